@@ -1,0 +1,1 @@
+"""MJCF assets of the MyBot arm, installed as the package ``mybot_env.assets``."""

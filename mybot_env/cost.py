@@ -1,0 +1,155 @@
+"""The paper's quadratic cost, eq. (7): one module for the environment's reward and the DDP.
+
+With e_i = p_i - p*_i the pose error (Euler-angle rows wrapped to (-pi, pi]) and
+ev_i = pdot_i - pdot*_i the pose-velocity error, both to the reference of Sec. III,
+
+    l_i(x_i, u_i) = Ts/2 (e_i' W1 e_i + ev_i' W2 ev_i + u_i' W3 u_i),   i = 0..N-1
+    l_N(x_N)      = Ts/2 (e_N' W1 e_N + ev_N' W2 ev_N)
+    J             = sum_i l_i + l_N.
+
+The environment's reward at step i is -l_i, and -l_N is added on the last step, so minus an
+episode's return equals J.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mybot_env.kinematics import ArmKinematics
+from mybot_env.task import CostWeights
+
+
+@dataclass(frozen=True)
+class CostTerms:
+    """The three parts of eq. (7) for one step or summed over a trajectory."""
+
+    pose: float
+    velocity: float
+    torque_rate: float
+
+    @property
+    def total(self) -> float:
+        return self.pose + self.velocity + self.torque_rate
+
+
+def wrap_angles(angles: np.ndarray) -> np.ndarray:
+    """Map angles to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angles, 2 * np.pi)
+
+
+class TrackingCost:
+    """Eq. (7) around a reference pose trajectory p* (N+1, 6) and its velocity pdot* (N+1, 6)."""
+
+    def __init__(
+        self,
+        weights: CostWeights,
+        reference_poses: np.ndarray,
+        reference_pose_velocities: np.ndarray,
+        timestep: float,
+    ) -> None:
+        self.weights = weights
+        self.reference_poses = np.asarray(reference_poses, dtype=float)
+        self.reference_pose_velocities = np.asarray(reference_pose_velocities, dtype=float)
+        if self.reference_poses.shape != self.reference_pose_velocities.shape or (
+            self.reference_poses.ndim != 2 or self.reference_poses.shape[1] != 6
+        ):
+            raise ValueError(
+                "reference poses and pose velocities must both have shape (N+1, 6), got "
+                f"{self.reference_poses.shape} and {self.reference_pose_velocities.shape}"
+            )
+        self.timestep = timestep
+        self.horizon = len(self.reference_poses) - 1
+
+    def pose_errors(self, poses: np.ndarray, steps: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """p - p* for poses at the given steps, Euler-angle rows wrapped to (-pi, pi]."""
+        error = poses - self.reference_poses[steps]
+        error[..., 3:] = wrap_angles(error[..., 3:])
+        return error
+
+    def _half_ts(self, vector: np.ndarray, weight: np.ndarray) -> float:
+        return 0.5 * self.timestep * float(vector @ (weight * vector))
+
+    def stage(
+        self, i: int, pose: np.ndarray, pose_velocity: np.ndarray, torque_rate: np.ndarray
+    ) -> CostTerms:
+        """l_i: the stage cost of step i (0 <= i < N) with its three terms."""
+        w = self.weights
+        return CostTerms(
+            pose=self._half_ts(self.pose_errors(pose, i), w.pose),
+            velocity=self._half_ts(pose_velocity - self.reference_pose_velocities[i], w.velocity),
+            torque_rate=self._half_ts(torque_rate, w.torque_rate),
+        )
+
+    def terminal(self, pose: np.ndarray, pose_velocity: np.ndarray) -> CostTerms:
+        """l_N: the terminal cost (no torque-rate term)."""
+        w, n = self.weights, self.horizon
+        return CostTerms(
+            pose=self._half_ts(self.pose_errors(pose, n), w.pose),
+            velocity=self._half_ts(pose_velocity - self.reference_pose_velocities[n], w.velocity),
+            torque_rate=0.0,
+        )
+
+    def trajectory_terms(
+        self, poses: np.ndarray, pose_velocities: np.ndarray, torque_rates: np.ndarray
+    ) -> CostTerms:
+        """The terms of J summed over a whole trajectory (poses (N+1, 6), controls (N, 7))."""
+        self._check_lengths(poses, torque_rates)
+        w, half_ts = self.weights, 0.5 * self.timestep
+        pose_error = self.pose_errors(poses)
+        velocity_error = pose_velocities - self.reference_pose_velocities
+        return CostTerms(
+            pose=half_ts * float(np.sum(w.pose * pose_error**2)),
+            velocity=half_ts * float(np.sum(w.velocity * velocity_error**2)),
+            torque_rate=half_ts * float(np.sum(w.torque_rate * torque_rates**2)),
+        )
+
+    def derivatives(
+        self, kinematics: dict[str, np.ndarray], torque_rates: np.ndarray
+    ) -> dict[str, np.ndarray]:
+        """Gradients and Gauss-Newton Hessians of l_0..l_N with respect to x = [q, qd, tau], u.
+
+        ``kinematics`` is :meth:`ArmKinematics.trajectory_derivatives` along the N+1 states.
+        The residuals r = [e, ev] have Jacobians dr/dq = [d_pose_dq; d_velocity_dq] and
+        dr/dqd = [0; J]; the Hessian is Ts (dr/dx)' W (dr/dx), the residuals' own curvature
+        omitted (Gauss-Newton, as Crocoddyl does for residual costs). Returns ``lx`` (N+1, 21),
+        ``lxx`` (N+1, 21, 21), ``lu`` (N, 7), ``luu`` (N, 7, 7), ``lux`` (N, 7, 21).
+        """
+        poses = kinematics["pose"]
+        self._check_lengths(poses, torque_rates)
+        count, nv = kinematics["jacobian"].shape[0], kinematics["jacobian"].shape[2]
+        residual = np.concatenate(
+            [self.pose_errors(poses), kinematics["pose_velocity"] - self.reference_pose_velocities],
+            axis=1,
+        )
+        residual_jacobian = np.zeros((count, 12, 3 * nv))
+        residual_jacobian[:, :6, :nv] = kinematics["d_pose_dq"]
+        residual_jacobian[:, 6:, :nv] = kinematics["d_velocity_dq"]
+        residual_jacobian[:, 6:, nv : 2 * nv] = kinematics["jacobian"]
+        weight = self.timestep * np.concatenate([self.weights.pose, self.weights.velocity])
+        weighted_jacobian = residual_jacobian * weight[None, :, None]
+        w3 = self.timestep * self.weights.torque_rate
+        return {
+            "lx": np.einsum("trx,tr->tx", weighted_jacobian, residual),
+            "lxx": np.einsum("trx,try->txy", weighted_jacobian, residual_jacobian),
+            "lu": torque_rates * w3,
+            "luu": np.broadcast_to(np.diag(w3), (len(torque_rates), nv, nv)).copy(),
+            "lux": np.zeros((len(torque_rates), nv, 3 * nv)),
+        }
+
+    def _check_lengths(self, poses: np.ndarray, torque_rates: np.ndarray) -> None:
+        if len(poses) != self.horizon + 1 or len(torque_rates) != self.horizon:
+            raise ValueError(
+                f"expected {self.horizon + 1} poses and {self.horizon} torque rates for a "
+                f"horizon of {self.horizon}, got {len(poses)} and {len(torque_rates)}"
+            )
+
+
+def trajectory_cost(
+    cost: TrackingCost, kinematics: ArmKinematics, states: np.ndarray, torque_rates: np.ndarray
+) -> CostTerms:
+    """J of eq. (7) for states (N+1, 21) and controls (N, 7), with its three terms."""
+    nv = kinematics.model.nv
+    poses, pose_velocities = kinematics.trajectory(states[:, :nv], states[:, nv : 2 * nv])
+    return cost.trajectory_terms(poses, pose_velocities, torque_rates)

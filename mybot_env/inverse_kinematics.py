@@ -1,0 +1,88 @@
+"""Damped least-squares inverse kinematics (paper eq. 3, Table II)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from mybot_env.kinematics import ArmKinematics, euler_to_rotation, rotation_error
+
+
+class InverseKinematicsError(RuntimeError):
+    """The damped least-squares iteration did not reach the requested posture."""
+
+    def __init__(self, message: str, residual: float, iterations: int) -> None:
+        super().__init__(message)
+        self.residual = residual
+        self.iterations = iterations
+
+
+@dataclass(frozen=True)
+class InverseKinematicsResult:
+    """Joint positions reaching a pose, the final posture-error norm and the iterations used."""
+
+    joint_positions: np.ndarray
+    residual: float
+    iterations: int
+
+
+def posture_error(kinematics: ArmKinematics, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
+    """Delta p of eq. (3): position error and rotation-vector orientation error (base frame).
+
+    The orientation error is the rotation vector from the current to the target orientation, so
+    that it matches the angular rows of the geometric Jacobian (Euler-angle differences would
+    not); it is zero exactly when the Euler angles agree.
+    """
+    position, rotation = kinematics.site_frame(q)
+    return np.concatenate(
+        [target_pose[:3] - position, rotation_error(euler_to_rotation(target_pose[3:]), rotation)]
+    )
+
+
+def solve_inverse_kinematics(
+    kinematics: ArmKinematics,
+    target_pose: np.ndarray,
+    initial_q: np.ndarray,
+    joint_ranges: np.ndarray,
+    damping: float = 0.001,
+    max_iterations: int = 10_000,
+    tolerance: float = 1e-6,
+) -> InverseKinematicsResult:
+    """Iterate eq. (3), q <- q + J^T (J J^T + lambda^2 I)^-1 Delta p, until |Delta p| < tolerance.
+
+    The 6x6 system is solved by a Cholesky factorization (J J^T + lambda^2 I is symmetric
+    positive definite; the paper uses LDL^T). After each update q is projected onto
+    ``joint_ranges`` (nv, 2), which keeps ELY at q4 <= 0 as the paper requires.
+
+    Raises
+    ------
+    InverseKinematicsError
+        If the residual is still above ``tolerance`` after ``max_iterations`` (an unreachable
+        target, or one outside the joint ranges); it carries the residual and iteration count.
+    """
+    target_pose = np.asarray(target_pose, dtype=float)
+    if target_pose.shape != (6,) or not np.all(np.isfinite(target_pose)):
+        raise ValueError(f"target_pose must be 6 finite numbers, got {target_pose!r}")
+    q = np.clip(np.asarray(initial_q, dtype=float), joint_ranges[:, 0], joint_ranges[:, 1])
+    damping_matrix = damping**2 * np.eye(6)
+    for iteration in range(max_iterations + 1):
+        error = posture_error(kinematics, q, target_pose)
+        residual = float(np.linalg.norm(error))
+        if residual < tolerance:
+            return InverseKinematicsResult(q, residual, iteration)
+        if iteration == max_iterations:
+            break
+        jacobian = kinematics.jacobian(q)
+        factor = cho_factor(jacobian @ jacobian.T + damping_matrix)
+        q = q + jacobian.T @ cho_solve(factor, error)
+        q = np.clip(q, joint_ranges[:, 0], joint_ranges[:, 1])
+    raise InverseKinematicsError(
+        f"inverse kinematics did not reach pose {np.array2string(target_pose, precision=4)}: "
+        f"posture error {residual:.3e} > tolerance {tolerance:.1e} after {max_iterations} "
+        "iterations. The target may be out of reach (the arm is 0.45 m long from the shoulder "
+        "at [0, 0.1, 0]) or need joints outside their ranges; try another target or initial q.",
+        residual,
+        max_iterations,
+    )
