@@ -1,0 +1,576 @@
+"""Discrete-time differential dynamic programming (DDP) and iLQR.
+
+The solver minimizes ``sum_i l_i(x_i, u_i) + l_N(x_N)`` subject to ``x_{i+1} = F_i(x_i, u_i)``
+for any :class:`~optimizers.problem.TrajectoryProblem`. Each iteration
+
+1. evaluates the derivatives along the nominal trajectory ``(X, U)``,
+2. runs the backward pass (Jacobson and Mayne 1970; Tassa, Erez and Todorov, "Synthesis and
+   stabilization of complex behaviors through online trajectory optimization", IROS 2012):
+
+   Q_x  = l_x  + f_x^T V_x+           Q_u  = l_u  + f_u^T V_x+
+   Q_xx = l_xx + f_x^T V_xx+ f_x      Q_ux = l_ux + f_u^T V_xx+ f_x    Q_uu = l_uu + f_u^T V_xx+ f_u
+
+   where ``+`` marks step ``i + 1`` (``method="ddp"`` adds the tensor contractions
+   ``V_x+ . f_xx``, ``V_x+ . f_ux``, ``V_x+ . f_uu``), ``k = -Q_uu^-1 Q_u``,
+   ``K = -Q_uu^-1 Q_ux`` and the value update of Tassa 2012, eq. (11),
+
+   V_x  = Q_x  + K^T Q_uu k + K^T Q_u  + Q_ux^T k
+   V_xx = Q_xx + K^T Q_uu K + K^T Q_ux + Q_ux^T K,
+
+   or, with control limits, solves the box-constrained QP for ``k`` with :func:`boxqp` and
+   zeroes the rows of ``K`` of clamped controls (Tassa, Mansard and Todorov, "Control-limited
+   differential dynamic programming", ICRA 2014),
+3. runs the forward pass ``u_i = clip(U_i + alpha k_i + K_i (x_i - X_i))`` with a backtracking
+   line search on ``alpha`` (or a fixed ``alpha``).
+
+Regularization is added to the control Hessian, ``Q_uu + mu I`` (Tassa's ``regType = 1``), and
+``mu`` follows the quadratic schedule of Tassa 2012, Sec. II-F. The value update and the
+expected reduction use the unregularized ``Q_uu``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Literal
+
+import numpy as np
+from scipy.linalg import cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
+
+from optimizers.boxqp import boxqp
+from optimizers.problem import Derivatives, TrajectoryProblem, validate_trajectory
+
+# Convergence is only declared while the regularization is below this value: a heavily
+# regularized backward pass yields small steps far from a minimum (Tassa's iLQG uses 1e-5).
+_MAX_REGULARIZATION_AT_CONVERGENCE = 1e-5
+
+
+class DDPStatus(StrEnum):
+    """Why :func:`solve` stopped; compares equal to its string value."""
+
+    CONVERGED_GRADIENT = "converged_gradient"
+    CONVERGED_EXPECTED_REDUCTION = "converged_expected_reduction"
+    MAX_ITERATIONS = "max_iterations"
+    REGULARIZATION_EXCEEDED = "regularization_exceeded"
+    LINE_SEARCH_FAILED = "line_search_failed"
+    FIXED_STEP = "fixed_step"
+
+
+@dataclass
+class IterationLog:
+    """Record of one solver iteration (one backward pass and at most one line search).
+
+    Attributes
+    ----------
+    iteration : int
+        Zero-based iteration index.
+    cost : float
+        Cost of the nominal trajectory at the end of the iteration.
+    expected_reduction : float
+        Reduction predicted by the quadratic model for ``step`` (for the full step when no
+        forward pass ran).
+    actual_reduction : float
+        Cost reduction of the last forward trial; ``-inf`` if it was not finite, 0 if none ran.
+    step : float
+        Step size ``alpha`` of the last forward trial, 0 if no forward pass ran.
+    regularization : float
+        ``mu`` used by the successful backward pass.
+    gradient_norm : float
+        ``max_i,j |k_ij| / (|U_ij| + 1)`` (Tassa 2012's gradient criterion, maximum form).
+    accepted : bool
+        Whether the nominal trajectory was replaced.
+    time_derivatives, time_backward, time_forward : float
+        Seconds spent in each phase of this iteration.
+    """
+
+    iteration: int
+    cost: float
+    expected_reduction: float
+    actual_reduction: float
+    step: float
+    regularization: float
+    gradient_norm: float
+    accepted: bool
+    time_derivatives: float
+    time_backward: float
+    time_forward: float
+
+
+@dataclass
+class DDPOptions:
+    """Options of :func:`solve`.
+
+    Attributes
+    ----------
+    method : {"ilqr", "ddp"}
+        ``"ddp"`` adds the second-order dynamics terms ``V_x' . f_xx`` etc. to ``Q``.
+    max_iterations : int
+        Maximum number of iterations, each one backward pass and at most one line search (a
+        failed line search counts as an iteration).
+    fixed_step : float in (0, 1], optional
+        If set, every iteration takes this step, without line search and without convergence
+        checks, and accepts it even if the cost increases (only a non-finite trial is
+        rejected). The solver then runs exactly ``max_iterations`` iterations unless the
+        regularization runs out.
+    line_search_steps : tuple of float in (0, 1]
+        Step sizes tried in order; the first that satisfies the acceptance test is taken.
+    accept_ratio : float in [0, 1)
+        A step is accepted if ``actual / expected reduction > accept_ratio`` (Tassa 2012's
+        ``c_1``, an Armijo condition).
+    reg_init, reg_min, reg_max, reg_factor : float
+        Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
+        (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
+        of the quadratic schedule. ``reg_init = 0`` makes an LQ problem converge in one
+        iteration.
+    tol_expected_reduction : float
+        Converged when the full-step expected reduction is below
+        ``tol_expected_reduction * (1 + |cost|)``.
+    tol_gradient : float
+        Converged when :attr:`IterationLog.gradient_norm` is below this.
+    u_min, u_max : array_like, shape (nu,) or scalar, optional
+        Control limits (either may be omitted, meaning unbounded on that side).
+    verbose : bool
+        Print one line per iteration.
+    callback : callable, optional
+        Called with each :class:`IterationLog` as soon as the iteration ends.
+    """
+
+    method: Literal["ilqr", "ddp"] = "ilqr"
+    max_iterations: int = 100
+    fixed_step: float | None = None
+    line_search_steps: tuple[float, ...] = tuple(0.5**j for j in range(11))
+    accept_ratio: float = 1e-4
+    reg_init: float = 0.0
+    reg_min: float = 1e-8
+    reg_max: float = 1e10
+    reg_factor: float = 1.6
+    tol_expected_reduction: float = 1e-9
+    tol_gradient: float = 1e-6
+    u_min: np.ndarray | float | None = None
+    u_max: np.ndarray | float | None = None
+    verbose: bool = False
+    callback: Callable[[IterationLog], None] | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in ("ilqr", "ddp"):
+            raise ValueError(f"method must be 'ilqr' or 'ddp', got {self.method!r}")
+        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
+            raise ValueError(
+                f"max_iterations must be a positive integer, got {self.max_iterations}"
+            )
+        if self.fixed_step is not None and not 0.0 < self.fixed_step <= 1.0:
+            raise ValueError(f"fixed_step must be in (0, 1], got {self.fixed_step}")
+        self.line_search_steps = tuple(float(a) for a in self.line_search_steps)
+        if not self.line_search_steps or not all(0.0 < a <= 1.0 for a in self.line_search_steps):
+            raise ValueError(
+                f"line_search_steps must be a non-empty sequence of values in (0, 1], "
+                f"got {self.line_search_steps}"
+            )
+        if not 0.0 <= self.accept_ratio < 1.0:
+            raise ValueError(f"accept_ratio must be in [0, 1), got {self.accept_ratio}")
+        if not 0.0 < self.reg_min <= self.reg_max:
+            raise ValueError(
+                f"need 0 < reg_min <= reg_max, got reg_min={self.reg_min}, reg_max={self.reg_max}"
+            )
+        if not 0.0 <= self.reg_init <= self.reg_max:
+            raise ValueError(f"reg_init must be in [0, reg_max], got {self.reg_init}")
+        if not self.reg_factor > 1.0:
+            raise ValueError(f"reg_factor must be > 1, got {self.reg_factor}")
+        if self.tol_expected_reduction < 0 or self.tol_gradient < 0:
+            raise ValueError("tol_expected_reduction and tol_gradient must be >= 0")
+        for name in ("u_min", "u_max"):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.array(value, dtype=float)
+                if value.ndim > 1 or np.isnan(value).any():
+                    raise ValueError(f"{name} must be a scalar or a 1-D array without NaN")
+                setattr(self, name, value)
+        if self.u_min is not None and self.u_max is not None:
+            try:
+                crossed = np.any(self.u_min > self.u_max)
+            except ValueError as error:
+                raise ValueError(f"u_min and u_max have incompatible shapes: {error}") from error
+            if crossed:
+                raise ValueError(f"u_min must be <= u_max, got {self.u_min} and {self.u_max}")
+
+    @classmethod
+    def paper(cls, method: Literal["ilqr", "ddp"] = "ddp", **overrides) -> DDPOptions:
+        """Settings of the paper's expert: 10 iterations with fixed step 0.7 and no initial
+        regularization (raised only after a failed backward pass or a non-finite trial);
+        ``overrides`` replace any field, e.g. ``u_min``/``u_max``."""
+        settings = {"method": method, "max_iterations": 10, "fixed_step": 0.7, "reg_init": 0.0}
+        return cls(**(settings | overrides))
+
+
+@dataclass
+class DDPResult:
+    """Output of :func:`solve`.
+
+    Attributes
+    ----------
+    X, U : ndarray, shapes (N+1, nx) and (N, nu)
+        Final trajectory: the best one found, except with ``fixed_step`` where it is the last
+        accepted one. Always finite.
+    k, K : ndarray, shapes (N, nu) and (N, nu, nx)
+        Feedforward and feedback gains of the last successful backward pass (computed around
+        the trajectory of that iteration; around ``X, U`` when converged). Zero if none
+        succeeded.
+    cost : float
+        Cost of ``X, U``.
+    cost_history : list of float
+        Initial cost followed by the cost after each accepted iteration.
+    log : list of IterationLog
+    status : DDPStatus
+    iterations : int
+        Number of iterations run (``len(log)``).
+    timings : dict
+        Seconds spent in ``"derivatives"``, ``"backward"``, ``"forward"`` and ``"total"``.
+    """
+
+    X: np.ndarray
+    U: np.ndarray
+    k: np.ndarray
+    K: np.ndarray
+    cost: float
+    cost_history: list[float]
+    log: list[IterationLog]
+    status: DDPStatus
+    iterations: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.status in (
+            DDPStatus.CONVERGED_GRADIENT,
+            DDPStatus.CONVERGED_EXPECTED_REDUCTION,
+        )
+
+
+@dataclass
+class _Expansion:
+    """Derivatives in homogeneous coordinates ``z = (1, dx, du)``.
+
+    The stage model is ``0.5 z' L z`` and the linearized dynamics ``(1, dx') = F z``, so the
+    backward pass needs one matrix product per step: ``Q = L + F' V F`` with the value function
+    ``0.5 (1, dx)' V (1, dx)``, i.e. ``V = [[*, V_x'], [V_x, V_xx]]``.
+    """
+
+    F: np.ndarray  # (N, 1 + nx, 1 + nx + nu)
+    L: np.ndarray  # (N, 1 + nx + nu, 1 + nx + nu)
+    L_terminal: np.ndarray  # (1 + nx, 1 + nx)
+    Fzz: np.ndarray | None  # (N, nx, (nx + nu)**2): second derivatives of F in (x, u)
+
+
+def _expand(d: Derivatives, nx: int, nu: int, n: int, second_order: bool) -> _Expansion:
+    d.check_shapes(nx, nu, n)
+    s, m = 1 + nx, 1 + nx + nu
+    F = np.zeros((n, s, m))
+    F[:, 0, 0] = 1.0
+    F[:, 1:, 1:s] = d.fx
+    F[:, 1:, s:] = d.fu
+    L = np.zeros((n, m, m))
+    L[:, 1:s, 0] = L[:, 0, 1:s] = d.lx[:n]
+    L[:, s:, 0] = L[:, 0, s:] = d.lu
+    L[:, 1:s, 1:s] = d.lxx[:n]
+    L[:, s:, s:] = d.luu
+    L[:, s:, 1:s] = d.lux
+    L[:, 1:s, s:] = np.swapaxes(d.lux, 1, 2)
+    L_terminal = np.zeros((s, s))
+    L_terminal[1:, 0] = L_terminal[0, 1:] = d.lx[n]
+    L_terminal[1:, 1:] = d.lxx[n]
+    Fzz = None
+    if second_order and any(t is not None for t in (d.fxx, d.fux, d.fuu)):
+        Fzz = np.zeros((n, nx, nx + nu, nx + nu))
+        if d.fxx is not None:
+            Fzz[:, :, :nx, :nx] = d.fxx
+        if d.fux is not None:
+            Fzz[:, :, nx:, :nx] = d.fux
+            Fzz[:, :, :nx, nx:] = np.swapaxes(d.fux, 2, 3)
+        if d.fuu is not None:
+            Fzz[:, :, nx:, nx:] = d.fuu
+        Fzz = Fzz.reshape(n, nx, (nx + nu) ** 2)
+    return _Expansion(F, L, L_terminal, Fzz)
+
+
+def _box_gains(
+    Quu: np.ndarray, rhs: np.ndarray, lower: np.ndarray, upper: np.ndarray, warm_start: np.ndarray
+) -> np.ndarray | None:
+    """``[k | K]`` under control limits (Tassa 2014): ``k`` from :func:`boxqp`, ``K`` from the
+    free block of ``Q_uu`` with zero rows for clamped controls; ``None`` if the QP fails."""
+    k, code, chol_free, free = boxqp(Quu, rhs[:, 0], lower, upper, warm_start)
+    if code < 1:
+        return None
+    kK = np.zeros_like(rhs)
+    kK[:, 0] = k
+    if free.any():
+        kK[free, 1:] = -cho_solve((chol_free, True), rhs[free, 1:], check_finite=False)
+    return kK
+
+
+def _backward_pass(
+    e: _Expansion, reg: float, lower: np.ndarray | None, upper: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """Riccati-like sweep; return ``(k, K, dV1, dV2)`` or ``None`` if ``Q_uu + reg I`` is not
+    positive definite (or the gains are not finite) at some step.
+
+    ``lower``/``upper`` (N, nu) bound ``du = u - U``; ``None`` means unconstrained. The expected
+    reduction for step ``alpha`` is ``-(alpha dV1 + alpha**2 dV2)``.
+    """
+    n, s, m = e.L.shape[0], e.F.shape[1], e.L.shape[1]
+    nu, nz = m - s, m - 1
+    k, K = np.empty((n, nu)), np.empty((n, nu, s - 1))
+    Qu_all, Quu_all = np.empty((n, nu)), np.empty((n, nu, nu))
+    reg_eye = reg * np.eye(nu)
+    warm_start = np.zeros(nu)
+    V = e.L_terminal
+    for i in range(n - 1, -1, -1):
+        Q = e.L[i] + e.F[i].T @ (V @ e.F[i])
+        if e.Fzz is not None:
+            Q[1:, 1:] += (V[1:, 0] @ e.Fzz[i]).reshape(nz, nz)
+        Quu = Q[s:, s:]
+        rhs = Q[s:, :s]  # [Q_u | Q_ux]
+        Quu_reg = Quu + reg_eye
+        chol, info = dpotrf(Quu_reg, lower=1)
+        kK = -dpotrs(chol, rhs, lower=1)[0] if info == 0 else None  # [k | K]
+        # With limits, the unconstrained minimizer solves the box QP when it is feasible.
+        if lower is not None and (
+            kK is None or np.any(kK[:, 0] < lower[i]) or np.any(kK[:, 0] > upper[i])
+        ):
+            kK = _box_gains(Quu_reg, rhs, lower[i], upper[i], warm_start)
+        if kK is None:
+            return None
+        warm_start = kK[:, 0]
+        k[i], K[i] = kK[:, 0], kK[:, 1:]
+        Qu_all[i], Quu_all[i] = rhs[:, 0], Quu
+        # Improved value update (Tassa 2012, eq. 11) with the unregularized Q_uu, written as
+        # the symmetric part of Q_xx + kK' (Q_uu kK + 2 rhs) in homogeneous coordinates.
+        S = Q[:s, :s] + kK.T @ (Quu @ kK + 2.0 * rhs)
+        V = 0.5 * (S + S.T)
+    if not (np.isfinite(k).all() and np.isfinite(K).all()):
+        return None
+    dV1 = float(np.sum(k * Qu_all))
+    dV2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Quu_all, k))
+    return k, K, dV1, dV2
+
+
+def _forward_pass(
+    problem: TrajectoryProblem,
+    X: np.ndarray,
+    U: np.ndarray,
+    k: np.ndarray,
+    K: np.ndarray,
+    alpha: float,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Closed-loop rollout of ``u = U + alpha k + K (x - X)``; ``None`` if a state is not
+    finite."""
+    X_new, U_new = np.empty_like(X), np.empty_like(U)
+    X_new[0] = X[0]
+    for i in range(U.shape[0]):
+        u = U[i] + alpha * k[i] + K[i] @ (X_new[i] - X[i])
+        if u_min is not None:
+            u = np.clip(u, u_min, u_max)
+        U_new[i] = u
+        x_next = problem.step(i, X_new[i], u)
+        if not np.isfinite(x_next).all():
+            return None
+        X_new[i + 1] = x_next
+    return X_new, U_new
+
+
+def _increase_regularization(reg: float, delta: float, o: DDPOptions) -> tuple[float, float]:
+    delta = max(o.reg_factor, delta * o.reg_factor)
+    return max(o.reg_min, reg * delta), delta
+
+
+def _decrease_regularization(reg: float, delta: float, o: DDPOptions) -> tuple[float, float]:
+    delta = min(1.0 / o.reg_factor, delta / o.reg_factor)
+    reg *= delta
+    return (reg if reg > o.reg_min else 0.0), delta
+
+
+def _control_bounds(
+    options: DDPOptions, nu: int
+) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    if options.u_min is None and options.u_max is None:
+        return None, None
+    bounds = []
+    for name, value, default in (
+        ("u_min", options.u_min, -np.inf),
+        ("u_max", options.u_max, np.inf),
+    ):
+        try:
+            bounds.append(np.broadcast_to(default if value is None else value, (nu,)).copy())
+        except ValueError as error:
+            raise ValueError(
+                f"options.{name} has shape {np.shape(value)}, expected ({nu},) = "
+                "(problem.control_dim,) or a scalar"
+            ) from error
+    return bounds[0], bounds[1]
+
+
+def solve(
+    problem: TrajectoryProblem,
+    x0: np.ndarray,
+    U0: np.ndarray,
+    options: DDPOptions | None = None,
+) -> DDPResult:
+    """Optimize the controls of ``problem`` from ``x0`` with DDP or iLQR.
+
+    Parameters
+    ----------
+    problem : TrajectoryProblem
+    x0 : array_like, shape (nx,)
+        Initial state.
+    U0 : array_like, shape (N, nu)
+        Initial control sequence; clipped into the control limits if there are any.
+    options : DDPOptions, optional
+
+    Returns
+    -------
+    DDPResult
+        Its trajectory is always finite. Numerical trouble (an indefinite ``Q_uu``, non-finite
+        trial trajectories) raises the regularization; when that exceeds ``reg_max`` the solver
+        stops with status ``"regularization_exceeded"`` (backward pass) or
+        ``"line_search_failed"`` (forward pass).
+
+    Raises
+    ------
+    ValueError
+        For inputs of the wrong shape or with non-finite values, control limits that do not
+        match ``problem.control_dim``, or a non-finite initial rollout or cost.
+
+    Notes
+    -----
+    Stopping rules, checked after each backward pass while ``mu < 1e-5`` and without
+    ``fixed_step``: ``max |k_ij| / (|U_ij| + 1) < tol_gradient`` (``"converged_gradient"``) or
+    an expected full-step reduction below ``tol_expected_reduction * (1 + |cost|)``
+    (``"converged_expected_reduction"``). A failed line search keeps the derivatives and
+    retries the backward pass with a larger ``mu`` in the next iteration.
+    """
+    o = options if options is not None else DDPOptions()
+    start = time.perf_counter()
+    x0, U = validate_trajectory(problem, x0, U0)
+    u_min, u_max = _control_bounds(o, problem.control_dim)
+    if u_min is not None:
+        U = np.clip(U, u_min, u_max)
+    X = np.array(problem.rollout(x0, U), dtype=float)
+    if not np.isfinite(X).all():
+        first = int(np.argmax(~np.isfinite(X).all(axis=1)))
+        raise ValueError(
+            f"the initial rollout is not finite (first at X[{first}]); choose another U0 or x0"
+        )
+    cost = float(problem.cost(X, U))
+    if not np.isfinite(cost):
+        raise ValueError(f"the cost of the initial trajectory is {cost}; choose another U0 or x0")
+
+    n, nu, nx = problem.horizon, problem.control_dim, problem.state_dim
+    second_order = o.method == "ddp"
+    steps = (o.fixed_step,) if o.fixed_step is not None else o.line_search_steps
+    k, K = np.zeros((n, nu)), np.zeros((n, nu, nx))
+    reg, delta = o.reg_init, 1.0
+    expansion = None
+    cost_history, log = [cost], []
+    timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
+    status = DDPStatus.FIXED_STEP if o.fixed_step is not None else DDPStatus.MAX_ITERATIONS
+    if o.verbose:
+        print(f"{'iter':>4} {'cost':>14} {'expected':>10} {'actual':>10} {'step':>8} {'reg':>8}")
+
+    for iteration in range(o.max_iterations):
+        t0 = time.perf_counter()
+        if expansion is None:
+            derivatives = problem.derivatives(X, U, second_order)
+            expansion = _expand(derivatives, nx, nu, n, second_order)
+        t1 = time.perf_counter()
+        lower, upper = (None, None) if u_min is None else (u_min - U, u_max - U)
+        while (backward := _backward_pass(expansion, reg, lower, upper)) is None:
+            reg, delta = _increase_regularization(reg, delta, o)
+            if reg > o.reg_max:
+                break
+        t2 = time.perf_counter()
+        timings["derivatives"] += t1 - t0
+        timings["backward"] += t2 - t1
+        if backward is None:
+            status = DDPStatus.REGULARIZATION_EXCEEDED
+            break
+        k, K, dV1, dV2 = backward
+        gradient_norm = float(np.max(np.abs(k) / (np.abs(U) + 1.0)))
+        expected = -(dV1 + dV2)
+
+        converged = None
+        if o.fixed_step is None and reg < _MAX_REGULARIZATION_AT_CONVERGENCE:
+            if gradient_norm < o.tol_gradient:
+                converged = DDPStatus.CONVERGED_GRADIENT
+            elif expected < o.tol_expected_reduction * (1.0 + abs(cost)):
+                converged = DDPStatus.CONVERGED_EXPECTED_REDUCTION
+
+        accepted, alpha, actual = False, 0.0, 0.0
+        if converged is None:
+            for alpha in steps:
+                expected = -(alpha * dV1 + alpha**2 * dV2)
+                trial = _forward_pass(problem, X, U, k, K, alpha, u_min, u_max)
+                trial_cost = np.inf if trial is None else float(problem.cost(*trial))
+                if not np.isfinite(trial_cost):
+                    actual = -np.inf
+                    continue
+                actual = cost - trial_cost
+                ratio = actual / expected if expected > 0 else np.sign(actual)
+                if o.fixed_step is not None or ratio > o.accept_ratio:
+                    accepted = True
+                    break
+        t3 = time.perf_counter()
+        timings["forward"] += t3 - t2
+
+        entry = IterationLog(
+            iteration=iteration,
+            cost=trial_cost if accepted else cost,
+            expected_reduction=expected,
+            actual_reduction=actual,
+            step=alpha,
+            regularization=reg,
+            gradient_norm=gradient_norm,
+            accepted=accepted,
+            time_derivatives=t1 - t0,
+            time_backward=t2 - t1,
+            time_forward=t3 - t2,
+        )
+        log.append(entry)
+        if o.verbose:
+            print(
+                f"{iteration:4d} {entry.cost:14.6e} {expected:10.3e} {actual:10.3e} "
+                f"{alpha:8.2e} {reg:8.1e}"
+            )
+        if o.callback is not None:
+            o.callback(entry)
+
+        if converged is not None:
+            status = converged
+            break
+        if accepted:
+            (X, U), cost = trial, trial_cost
+            cost_history.append(cost)
+            expansion = None
+            reg, delta = _decrease_regularization(reg, delta, o)
+        else:
+            reg, delta = _increase_regularization(reg, delta, o)
+            if reg > o.reg_max:
+                status = DDPStatus.LINE_SEARCH_FAILED
+                break
+
+    timings["total"] = time.perf_counter() - start
+    return DDPResult(
+        X=X,
+        U=U,
+        k=k,
+        K=K,
+        cost=cost,
+        cost_history=cost_history,
+        log=log,
+        status=status,
+        iterations=len(log),
+        timings=timings,
+    )

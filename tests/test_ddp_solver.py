@@ -1,0 +1,558 @@
+"""Tests of the generic DDP / iLQR solver, its box-QP and the problem interface."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.optimize import lsq_linear
+
+from optimizers.boxqp import boxqp
+from optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
+from optimizers.problem import (
+    Derivatives,
+    LinearQuadraticProblem,
+    TrajectoryProblem,
+    validate_trajectory,
+)
+
+# ---------------------------------------------------------------------------------------------
+# Test problems
+# ---------------------------------------------------------------------------------------------
+
+
+def random_lq(seed: int, nx: int = 4, nu: int = 2, horizon: int = 20, **kwargs):
+    rng = np.random.default_rng(seed)
+    S = rng.standard_normal((nx, nx))
+    A = expm(0.1 * (S - S.T)) + 0.05 * rng.standard_normal((nx, nx))
+    B = rng.standard_normal((nx, nu))
+    M = rng.standard_normal((nx, nx))
+    Q = M @ M.T / nx + 0.1 * np.eye(nx)
+    Mr = rng.standard_normal((nu, nu))
+    R = Mr @ Mr.T / nu + 0.1 * np.eye(nu)
+    problem = LinearQuadraticProblem(A, B, Q, R, 10 * Q, horizon, **kwargs)
+    return problem, rng.standard_normal(nx), rng.standard_normal((horizon, nu))
+
+
+def riccati(A, B, Q, R, QN, horizon, x0):
+    """Finite-horizon LQR: gains K_i (u_i = K_i x_i), optimal controls and optimal cost."""
+    P, gains = QN, []
+    for _ in range(horizon):
+        K = -np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A + B @ K)
+        P = 0.5 * (P + P.T)
+        gains.append(K)
+    gains = gains[::-1]
+    x, U = x0, []
+    for K in gains:
+        U.append(K @ x)
+        x = A @ x + B @ U[-1]
+    return np.array(gains), np.array(U), 0.5 * x0 @ P @ x0
+
+
+class FiniteDifferenceProblem:
+    """Quadratic cost ``0.5 dx'Q dx + 0.5 u'R u`` (terminal ``0.5 dx'QN dx``, ``dx = x - goal``)
+    with dynamics derivatives, first and second order, by central differences."""
+
+    def __init__(self, Q, R, QN, goal, horizon):
+        self.Q, self.R, self.QN, self.goal = Q, R, QN, goal
+        self.state_dim, self.control_dim, self.horizon = len(Q), len(R), horizon
+
+    def step(self, i, x, u):
+        raise NotImplementedError
+
+    def rollout(self, x0, U):
+        X = [np.asarray(x0, dtype=float)]
+        for i, u in enumerate(U):
+            X.append(self.step(i, X[-1], u))
+        return np.array(X)
+
+    def cost(self, X, U):
+        dX = X - self.goal
+        return 0.5 * float(
+            np.einsum("ni,ij,nj->", dX[:-1], self.Q, dX[:-1])
+            + np.einsum("ni,ij,nj->", U, self.R, U)
+            + dX[-1] @ self.QN @ dX[-1]
+        )
+
+    def _jacobian(self, i, z, h=1e-5):
+        nx = self.state_dim
+        columns = []
+        for j in range(len(z)):
+            e = np.zeros_like(z)
+            e[j] = h
+            plus, minus = z + e, z - e
+            columns.append(
+                (self.step(i, plus[:nx], plus[nx:]) - self.step(i, minus[:nx], minus[nx:]))
+                / (2 * h)
+            )
+        return np.array(columns).T  # (nx, nz)
+
+    def _second_derivatives(self, i, z, h=1e-4):
+        slices = []
+        for j in range(len(z)):
+            e = np.zeros_like(z)
+            e[j] = h
+            slices.append((self._jacobian(i, z + e) - self._jacobian(i, z - e)) / (2 * h))
+        T = np.stack(slices, axis=-1)  # T[out, a, b] = d^2 f_out / dz_a dz_b
+        return 0.5 * (T + np.swapaxes(T, 1, 2))
+
+    def derivatives(self, X, U, second_order):
+        nx, n = self.state_dim, self.horizon
+        Z = np.hstack([X[:-1], U])
+        J = np.array([self._jacobian(i, Z[i]) for i in range(n)])
+        lxx = np.repeat(self.Q[None], n + 1, axis=0)
+        lxx[n] = self.QN
+        d = Derivatives(
+            fx=J[:, :, :nx],
+            fu=J[:, :, nx:],
+            lx=np.einsum("nij,nj->ni", lxx, X - self.goal),
+            lu=U @ self.R,
+            lxx=lxx,
+            luu=np.repeat(self.R[None], n, axis=0),
+            lux=np.zeros((n, self.control_dim, nx)),
+        )
+        if second_order:
+            T = np.array([self._second_derivatives(i, Z[i]) for i in range(n)])
+            d.fxx, d.fux, d.fuu = T[:, :, :nx, :nx], T[:, :, nx:, :nx], T[:, :, nx:, nx:]
+        return d
+
+
+class Pendulum(FiniteDifferenceProblem):
+    """Damped pendulum swing-up, RK4 with dt = 0.05; state (angle, angular velocity)."""
+
+    def __init__(self, horizon=50):
+        super().__init__(
+            Q=1e-3 * np.eye(2),
+            R=1e-2 * np.eye(1),
+            QN=100 * np.eye(2),
+            goal=np.array([np.pi, 0]),
+            horizon=horizon,
+        )
+
+    @staticmethod
+    def _rate(x, u):
+        return np.array([x[1], -9.81 * np.sin(x[0]) - 0.2 * x[1] + u[0]])
+
+    def step(self, i, x, u):
+        dt = 0.05
+        k1 = self._rate(x, u)
+        k2 = self._rate(x + 0.5 * dt * k1, u)
+        k3 = self._rate(x + 0.5 * dt * k2, u)
+        k4 = self._rate(x + dt * k3, u)
+        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class TwoStepProblem(FiniteDifferenceProblem):
+    """Two nonlinear steps; the second ignores the control, so that the cost-to-go after step
+    0 is known exactly and DDP's first update of ``u_0`` must be Newton's step."""
+
+    def __init__(self):
+        super().__init__(
+            Q=0.1 * np.eye(2),
+            R=0.3 * np.eye(1),
+            QN=np.eye(2),
+            goal=np.array([2.0, -1.5]),
+            horizon=2,
+        )
+
+    def step(self, i, x, u):
+        if i == 0:
+            return np.array(
+                [x[0] + 0.5 * u[0] + 0.3 * u[0] ** 2 + 0.4 * u[0] * x[1],
+                 x[1] + np.sin(u[0]) + 0.1 * x[0] ** 2]
+            )  # fmt: skip
+        return np.array([np.sin(x[0]) + 0.5 * x[1] ** 2, x[1] + x[0] * x[1]])
+
+
+class DoubleWellControl:
+    """``x' = x + 0.1 u`` with the non-convex control cost ``w (u^4 / 4 - u^2 / 2)``: ``l_uu`` is
+    negative at ``u = 0``."""
+
+    state_dim, control_dim, horizon = 1, 1, 10
+
+    def step(self, i, x, u):
+        return x + 0.1 * u
+
+    def rollout(self, x0, U):
+        return x0 + np.concatenate([[0.0], 0.1 * np.cumsum(U[:, 0])])[:, None]
+
+    def cost(self, X, U):
+        u = U[:, 0]
+        return float(0.5 * np.sum(X**2) + np.sum(0.25 * u**4 - 0.5 * u**2))
+
+    def derivatives(self, X, U, second_order):
+        n = self.horizon
+        return Derivatives(
+            fx=np.ones((n, 1, 1)),
+            fu=np.full((n, 1, 1), 0.1),
+            lx=X.copy(),
+            lu=U**3 - U,
+            lxx=np.ones((n + 1, 1, 1)),
+            luu=(3 * U**2 - 1)[:, :, None],
+            lux=np.zeros((n, 1, 1)),
+        )
+
+
+class NaNForLargeControls(LinearQuadraticProblem):
+    """Integrator driven towards x = 10, whose dynamics return NaN for |u| > 1."""
+
+    def __init__(self):
+        super().__init__([[1.0]], [[0.1]], [[0.0]], [[1e-3]], [[100.0]], 20, x_ref=10.0)
+
+    def step(self, i, x, u):
+        return np.full(1, np.nan) if abs(u[0]) > 1 else super().step(i, x, u)
+
+
+class StepCounter:
+    """Delegates to ``problem`` and counts the ``step`` calls made by the solver."""
+
+    def __init__(self, problem):
+        self.problem, self.calls = problem, 0
+        self.state_dim, self.control_dim = problem.state_dim, problem.control_dim
+        self.horizon = problem.horizon
+
+    def step(self, i, x, u):
+        self.calls += 1
+        return self.problem.step(i, x, u)
+
+    def rollout(self, x0, U):
+        return self.problem.rollout(x0, U)
+
+    def cost(self, X, U):
+        return self.problem.cost(X, U)
+
+    def derivatives(self, X, U, second_order):
+        return self.problem.derivatives(X, U, second_order)
+
+
+def assert_consistent(problem, x0, result):
+    """The returned trajectory is finite, feasible for the dynamics, and its cost is correct."""
+    assert np.isfinite(result.X).all() and np.isfinite(result.U).all()
+    np.testing.assert_allclose(result.X, problem.rollout(x0, result.U), rtol=1e-12, atol=1e-12)
+    assert result.cost == pytest.approx(problem.cost(result.X, result.U), rel=1e-12)
+    assert result.cost == result.cost_history[-1]
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. LQ: one iteration is exact
+# ---------------------------------------------------------------------------------------------
+
+
+def test_problems_satisfy_protocol():
+    for problem in (random_lq(0)[0], Pendulum(), DoubleWellControl()):
+        assert isinstance(problem, TrajectoryProblem)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lq_one_iteration_matches_riccati(seed):
+    problem, x0, U0 = random_lq(seed)
+    p = problem
+    gains, U_star, cost_star = riccati(p.A, p.B, p.Q, p.R, p.QN, p.horizon, x0)
+    result = solve(problem, x0, U0, DDPOptions(max_iterations=1))
+    assert result.log[0].step == 1.0 and result.log[0].accepted
+    np.testing.assert_allclose(result.U, U_star, rtol=1e-8, atol=1e-10)
+    assert result.cost == pytest.approx(cost_star, rel=1e-8)
+    np.testing.assert_allclose(result.K, gains, rtol=1e-8, atol=1e-10)
+    # The quadratic model is exact: predicted and actual reductions agree.
+    assert result.log[0].actual_reduction == pytest.approx(result.log[0].expected_reduction)
+    # The next backward pass finds nothing left to do.
+    converged = solve(problem, x0, U0)
+    assert converged.converged and converged.iterations == 2
+    np.testing.assert_allclose(converged.U, U_star, rtol=1e-8, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. Nonlinear problems: descent, and second-order terms in "ddp"
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["ilqr", "ddp"])
+def test_pendulum_cost_decreases_monotonically(method):
+    problem, x0 = Pendulum(), np.zeros(2)
+    U0 = np.zeros((problem.horizon, 1))
+    result = solve(problem, x0, U0, DDPOptions(method=method, max_iterations=200))
+    history = np.array(result.cost_history)
+    assert np.all(np.diff(history) <= 0)
+    assert result.cost < 0.05 * history[0]
+    assert result.converged, result.status
+    assert abs(result.X[-1, 0] - np.pi) < 0.1
+    assert_consistent(problem, x0, result)
+
+
+def test_ddp_step_is_newton_step_and_ilqr_is_not():
+    """With the second step control-free, the exact cost-to-go after step 0 is quadratic-
+    expanded by the backward pass, so DDP's update of u_0 is the Newton step on
+    J(x0, u0) = l_0 + l_1 + l_N, and K_0 = -J_uu^-1 J_ux. This needs f_uu at step 0 and f_xx
+    at step 1; iLQR (Gauss-Newton) must differ."""
+    problem = TwoStepProblem()
+    x0, U0 = np.array([0.3, -0.2]), np.array([[0.4], [0.0]])
+
+    def J(z):
+        return problem.cost(problem.rollout(z[:2], [z[2:], [0.0]]), np.array([z[2:], [0.0]]))
+
+    z, h = np.concatenate([x0, U0[0]]), 1e-4
+    E = h * np.eye(3)
+    grad = np.array([(J(z + e) - J(z - e)) / (2 * h) for e in E])
+    hess = np.array(
+        [[(J(z + a + b) - J(z + a - b) - J(z - a + b) + J(z - a - b)) / (4 * h * h) for b in E]
+         for a in E]
+    )  # fmt: skip
+    assert hess[2, 2] > 0
+    newton_u0 = U0[0, 0] - grad[2] / hess[2, 2]
+    newton_K0 = -hess[2, :2] / hess[2, 2]
+
+    options = {"fixed_step": 1.0, "max_iterations": 1}
+    ddp = solve(problem, x0, U0, DDPOptions(method="ddp", **options))
+    ilqr = solve(problem, x0, U0, DDPOptions(method="ilqr", **options))
+    assert ddp.U[0, 0] == pytest.approx(newton_u0, rel=1e-5)
+    np.testing.assert_allclose(ddp.K[0, 0], newton_K0, rtol=1e-5)
+    assert ddp.U[1, 0] == ilqr.U[1, 0] == 0.0
+    assert abs(ilqr.U[0, 0] - newton_u0) > 0.1 * abs(newton_u0 - U0[0, 0])
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Fixed step (paper mode)
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["ilqr", "ddp"])
+def test_fixed_step_runs_exactly_max_iterations_without_line_search(method):
+    problem = StepCounter(Pendulum(horizon=30))
+    x0, U0 = np.zeros(2), np.zeros((30, 1))
+    result = solve(problem, x0, U0, DDPOptions.paper(method=method))
+    assert result.status == "fixed_step" and not result.converged
+    assert result.iterations == len(result.log) == 10
+    assert all(entry.step == 0.7 and entry.accepted for entry in result.log)
+    assert problem.calls == 10 * problem.horizon  # one forward pass per iteration
+    assert_consistent(problem, x0, result)
+
+
+def test_fixed_step_on_lq_moves_fraction_of_the_way():
+    """For LQ, the closed-loop forward pass with step alpha lands at U0 + alpha (U* - U0)."""
+    problem, x0, U0 = random_lq(3)
+    p = problem
+    _, U_star, _ = riccati(p.A, p.B, p.Q, p.R, p.QN, p.horizon, x0)
+    result = solve(problem, x0, U0, DDPOptions.paper(method="ilqr", max_iterations=1))
+    np.testing.assert_allclose(result.U, U0 + 0.7 * (U_star - U0), rtol=1e-8, atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. Control limits
+# ---------------------------------------------------------------------------------------------
+
+
+def random_box_qp(rng):
+    n = int(rng.integers(1, 9))
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    g = 3 * rng.standard_normal(n)
+    center, width = 0.5 * rng.standard_normal(n), rng.uniform(0.1, 2, n)
+    lower, upper = center - width, center + width
+    lower[rng.random(n) < 0.2] = -np.inf
+    upper[rng.random(n) < 0.2] = np.inf
+    return H, g, lower, upper
+
+
+def box_qp_reference(H, g, lower, upper):
+    """Solve the box QP as bounded least squares: 0.5 x'Hx + g'x = 0.5 |L'x + L^-1 g|^2 + c."""
+    L = np.linalg.cholesky(H)
+    return lsq_linear(L.T, -np.linalg.solve(L, g), bounds=(lower, upper), method="bvls").x
+
+
+def test_boxqp_matches_scipy_on_random_problems():
+    rng = np.random.default_rng(42)
+    for _ in range(200):
+        H, g, lower, upper = random_box_qp(rng)
+        warm = rng.standard_normal(len(g)) if rng.random() < 0.5 else None
+        x, code, chol_free, free = boxqp(H, g, lower, upper, warm)
+        assert code >= 1
+        assert np.all(lower <= x) and np.all(x <= upper)
+        reference = box_qp_reference(H, g, lower, upper)
+
+        def value(z, H=H, g=g):
+            return z @ g + 0.5 * z @ H @ z
+
+        assert value(x) == pytest.approx(value(reference), rel=1e-9, abs=1e-10)
+        np.testing.assert_allclose(x, reference, atol=1e-6)
+        np.testing.assert_allclose(chol_free @ chol_free.T, H[np.ix_(free, free)], atol=1e-12)
+        # KKT: zero gradient on free variables, outward gradient on clamped ones.
+        gradient = g + H @ x
+        assert np.all(np.abs(gradient[free]) < 1e-6)
+        assert np.all((x[~free] == lower[~free]) | (x[~free] == upper[~free]))
+
+
+def test_boxqp_reports_indefinite_hessian():
+    x, code, _, _ = boxqp(-np.eye(2), np.ones(2), -np.ones(2), np.ones(2))
+    assert code == -1 and np.isfinite(x).all()
+
+
+def test_box_limited_lq_matches_dense_qp():
+    problem, x0, U0 = random_lq(4, horizon=30, x_ref=[1.0, -1.0, 0.5, 0.0])
+    x0 = 3 * x0
+    u_min, u_max = np.array([-0.4, -0.3]), np.array([0.4, 0.5])
+    result = solve(problem, x0, U0, DDPOptions(u_min=u_min, u_max=u_max, tol_gradient=1e-10))
+    assert result.converged, result.status
+    controls = result.U
+    assert np.all(controls >= u_min) and np.all(controls <= u_max)
+
+    # Dense open-loop QP in U: X = Phi x0 + Gamma U (stacked), written independently.
+    p, n, nx, nu = problem, problem.horizon, problem.state_dim, problem.control_dim
+    Phi = np.zeros(((n + 1) * nx, nx))
+    Gamma = np.zeros(((n + 1) * nx, n * nu))
+    Phi[:nx] = np.eye(nx)
+    for i in range(n):
+        rows, prev = slice((i + 1) * nx, (i + 2) * nx), slice(i * nx, (i + 1) * nx)
+        Phi[rows] = p.A @ Phi[prev]
+        Gamma[rows] = p.A @ Gamma[prev]
+        Gamma[rows, i * nu : (i + 1) * nu] = p.B
+    Qbar = np.kron(np.eye(n + 1), p.Q)
+    Qbar[-nx:, -nx:] = p.QN
+    H = Gamma.T @ Qbar @ Gamma + np.kron(np.eye(n), p.R)
+    g = Gamma.T @ Qbar @ (Phi @ x0 - p.x_ref.ravel())
+    U_qp = box_qp_reference(H, g, np.tile(u_min, n), np.tile(u_max, n)).reshape(n, nu)
+    at_bound = (U_qp == u_min) | (U_qp == u_max)
+    assert 0 < at_bound.sum() < at_bound.size  # the limits are active, but not everywhere
+
+    np.testing.assert_allclose(result.U, U_qp, atol=1e-7)
+    assert result.cost == pytest.approx(problem.cost(problem.rollout(x0, U_qp), U_qp), rel=1e-9)
+    # Feedback rows of clamped controls are zero (Tassa 2014).
+    assert np.all(result.K[(controls == u_min) | (controls == u_max)] == 0)
+    assert_consistent(problem, x0, result)
+
+
+def test_initial_controls_are_clipped_into_the_box():
+    problem, x0, U0 = random_lq(5)
+    result = solve(problem, x0, 10 * U0, DDPOptions(u_min=-0.5, u_max=0.5, max_iterations=1))
+    assert np.all(np.abs(result.U) <= 0.5)
+    assert_consistent(problem, x0, result)
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. Input validation
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("x0", "U0", "message"),
+    [
+        (np.zeros(3), np.zeros((20, 2)), r"x0 has shape \(3,\), expected \(4,\)"),
+        (np.zeros(4), np.zeros((19, 2)), r"U has shape \(19, 2\), expected \(20, 2\)"),
+        (np.zeros(4), np.zeros(40), r"U has shape \(40,\)"),
+        (np.array([0, np.nan, 0, 0]), np.zeros((20, 2)), r"x0 contains 1 non-finite.*x0\[1\]"),
+        (np.zeros(4), np.full((20, 2), np.inf), r"U contains 40 non-finite"),
+        (np.zeros(4), [["a", "b"]] * 20, "U must be a real numeric array"),
+    ],
+)
+def test_bad_trajectory_raises(x0, U0, message):
+    problem = random_lq(0)[0]
+    with pytest.raises(ValueError, match=message):
+        solve(problem, x0, U0)
+    with pytest.raises(ValueError, match=message):
+        validate_trajectory(problem, x0, U0)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"fixed_step": 1.5}, "fixed_step"),
+        ({"fixed_step": 0.0}, "fixed_step"),
+        ({"method": "newton"}, "method"),
+        ({"max_iterations": 0}, "max_iterations"),
+        ({"line_search_steps": ()}, "line_search_steps"),
+        ({"line_search_steps": (1.0, 2.0)}, "line_search_steps"),
+        ({"accept_ratio": 1.0}, "accept_ratio"),
+        ({"reg_min": 1.0, "reg_max": 0.1}, "reg_min"),
+        ({"reg_factor": 1.0}, "reg_factor"),
+        ({"u_min": [1.0, 0.0], "u_max": [0.0, 1.0]}, "u_min must be <= u_max"),
+        ({"u_max": [np.nan]}, "u_max"),
+    ],
+)
+def test_bad_options_raise(options, message):
+    with pytest.raises(ValueError, match=message):
+        DDPOptions(**options)
+
+
+def test_limits_of_wrong_size_and_bad_problems_raise():
+    problem, x0, U0 = random_lq(0)
+    with pytest.raises(ValueError, match=r"options.u_min has shape \(3,\), expected \(2,\)"):
+        solve(problem, x0, U0, DDPOptions(u_min=[-1.0, -1.0, -1.0]))
+    with pytest.raises(ValueError, match="initial rollout is not finite"):
+        solve(NaNForLargeControls(), np.zeros(1), np.full((20, 1), 2.0))
+
+    class WrongDerivatives(LinearQuadraticProblem):
+        def derivatives(self, X, U, second_order):
+            d = super().derivatives(X, U, second_order)
+            d.fu = d.fu[:, :, :1]
+            return d
+
+    p = problem
+    bad = WrongDerivatives(p.A, p.B, p.Q, p.R, p.QN, p.horizon)
+    with pytest.raises(ValueError, match=r"Derivatives.fu has shape \(20, 4, 1\), expected"):
+        solve(bad, x0, U0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. Robustness: indefinite Q_uu, NaN dynamics
+# ---------------------------------------------------------------------------------------------
+
+
+def test_indefinite_control_hessian_is_regularized():
+    problem, x0 = DoubleWellControl(), np.array([1.0])
+    U0 = np.zeros((problem.horizon, 1))
+    result = solve(problem, x0, U0)
+    assert result.log[0].regularization > 0  # the first backward pass needed it
+    assert result.converged, result.status
+    assert result.cost < result.cost_history[0]
+    assert np.all(np.abs(result.U) > 0.5)  # away from the concave maximum of the control cost
+    assert_consistent(problem, x0, result)
+
+
+def test_regularization_exceeded_returns_initial_trajectory():
+    problem, x0 = DoubleWellControl(), np.array([1.0])
+    U0 = np.zeros((problem.horizon, 1))
+    result = solve(problem, x0, U0, DDPOptions(reg_max=1e-3, method="ddp"))
+    assert result.status == "regularization_exceeded" and not result.converged
+    assert result.iterations == 0
+    np.testing.assert_array_equal(result.U, U0)
+    assert_consistent(problem, x0, result)
+
+
+def test_nan_dynamics_count_as_failed_trials():
+    problem, x0 = NaNForLargeControls(), np.zeros(1)
+    U0 = np.zeros((problem.horizon, 1))
+    result = solve(problem, x0, U0, DDPOptions(max_iterations=30))
+    assert result.status in set(DDPStatus)
+    assert any(entry.actual_reduction == -np.inf for entry in result.log)
+    assert np.all(np.abs(result.U) <= 1)
+    assert result.cost < result.cost_history[0]
+    assert_consistent(problem, x0, result)
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. Logging
+# ---------------------------------------------------------------------------------------------
+
+
+def test_callback_log_and_timings():
+    problem, x0 = Pendulum(horizon=30), np.zeros(2)
+    received = []
+    result = solve(problem, x0, np.zeros((30, 1)), DDPOptions(callback=received.append))
+    assert received == result.log and len(received) == result.iterations > 1
+    assert all(isinstance(entry, IterationLog) for entry in received)
+    assert [entry.iteration for entry in received] == list(range(result.iterations))
+    accepted = [entry for entry in received if entry.accepted]
+    assert result.cost_history[1:] == [entry.cost for entry in accepted]
+    assert set(result.timings) == {"derivatives", "backward", "forward", "total"}
+    assert all(t >= 0 for t in result.timings.values())
+    parts = result.timings["derivatives"] + result.timings["backward"] + result.timings["forward"]
+    assert parts <= result.timings["total"]
+    assert result.timings["backward"] == pytest.approx(sum(e.time_backward for e in received))
+
+
+def test_verbose_prints_one_line_per_iteration(capsys):
+    problem, x0, U0 = random_lq(6)
+    result = solve(problem, x0, U0, DDPOptions(verbose=True))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:2] == ["iter", "cost"]
+    assert len(lines) == 1 + result.iterations
