@@ -30,6 +30,7 @@
 
   <visual>
     <global offwidth="640" offheight="480"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
 
   <default>
@@ -39,7 +40,7 @@
   </default>
 
   <asset>
-    <texture name="grid" type="2d" builtin="checker" rgb1="0.2 0.3 0.4" rgb2="0.1 0.15 0.2"
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.45 0.5 0.55" rgb2="0.3 0.35 0.4"
              width="512" height="512"/>
     <material name="grid" texture="grid" texrepeat="8 8" reflectance="0.1"/>
     <material name="link" rgba="0.8 0.8 0.85 1"/>
@@ -51,8 +52,9 @@
     <geom name="floor" type="plane" pos="0 0 -0.9" size="2 2 0.1" material="grid"/>
     <!-- A torso stand-in: shows where the arm is mounted; it has no dynamics. -->
     <geom name="torso" type="box" pos="0 -0.12 -0.15" size="0.08 0.1 0.2" rgba="0.35 0.35 0.4 1"/>
-    <camera name="side" pos="0.35 -1.3 -0.1" xyaxes="1 0 0 0 0.2 1" fovy="50"/>
-    <camera name="front" pos="1.4 0.1 -0.1" xyaxes="0 1 0 -0.2 0 1" fovy="50"/>
+    <!-- side: looks along -y at the arm's plane of motion (+x to the left); front: along -x -->
+    <camera name="side" pos="0.12 1.15 -0.12" xyaxes="-1 0 0 0 -0.15 1" fovy="45"/>
+    <camera name="front" pos="1.2 0.1 -0.12" xyaxes="0 1 0 -0.15 0 1" fovy="45"/>
 
     <body name="link1" pos="0 0 0">
       <joint name="SHY" axis="0 1 0" range="-3.1 1.0"/>

@@ -1,0 +1,287 @@
+"""The MyBot arm task of the paper (Sec. IV) as a :class:`~optimizers.problem.TrajectoryProblem`.
+
+Dynamics and cost are the environment's own, not copies: the step is
+:func:`mybot_env.dynamics.step` (eqs. 15-16, torque held over the step, MuJoCo RK4) and the cost
+is :class:`mybot_env.cost.TrackingCost` (eq. 7) around the reference of Sec. III. So the DDP's
+cost of a control sequence is exactly minus the environment's return for it.
+
+Derivatives: the dynamics Jacobians (and, for full DDP, Hessians) come from a
+:class:`~optimizers.derivatives.DynamicsDerivativeProvider` (by default batched finite
+differences, eq. 13); the cost gradients are analytic, from
+:meth:`mybot_env.kinematics.ArmKinematics.trajectory_derivatives` and
+:meth:`mybot_env.cost.TrackingCost.derivatives`. The cost Hessian l_xx is that module's
+Gauss-Newton one for iLQR and the full one for DDP (``second_order=True``): DDP's expansion
+(eq. 11) is then a consistent second-order one. Mixing the exact dynamics curvature V_x F_xx
+with the Gauss-Newton cost curvature is neither Newton nor Gauss-Newton; on the paper task it
+made DDP converge linearly (8 iterations, actual / expected reduction about 0.5) where the full
+Hessian gives quadratic convergence (3 iterations, the same optimum).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from mybot_env import dynamics
+from mybot_env.cost import TrackingCost, trajectory_cost
+from mybot_env.kinematics import ArmKinematics
+from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
+from mybot_env.reference import ReferenceTrajectory, compute_reference
+from mybot_env.task import CostWeights, Task
+from optimizers.ddp import DDPOptions, DDPResult, solve
+from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from optimizers.problem import Derivatives
+
+
+@dataclass(frozen=True)
+class DerivativeTimes:
+    """Seconds spent by one :meth:`MyBotProblem.derivatives` call, by part."""
+
+    jacobians: float
+    """Dynamics Jacobians F_x, F_u from the provider."""
+    second_order: float
+    """Dynamics Hessians F_xx, F_ux, F_uu (0 when not requested)."""
+    cost: float
+    """Kinematics and cost derivatives l_x, l_u, l_xx, l_uu, l_ux (full l_xx for DDP)."""
+
+
+class MyBotProblem:
+    """The paper's optimal-control problem: minimize eq. (7) subject to eqs. (15)-(16).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+        The arm (:func:`mybot_env.model.load_model`), with ``opt.timestep`` equal to the
+        reference task's Ts.
+    reference : ReferenceTrajectory
+        The reference of Sec. III (:func:`mybot_env.reference.compute_reference`): the cost
+        tracks its poses and pose velocities, and it supplies the initial state and controls
+        of eq. (9).
+    weights : CostWeights, optional
+        W1, W2, W3 of eq. (7); the reference task's (eq. 17 for the paper task) by default.
+    provider : DynamicsDerivativeProvider, optional
+        Source of the dynamics derivatives; a :class:`FiniteDifferenceProvider` with Table II's
+        alpha by default.
+
+    Attributes
+    ----------
+    state_dim, control_dim, horizon : int
+        21, 7 and the reference's N.
+    cost_model : TrackingCost
+        Eq. (7) around the reference.
+    derivative_times : list of DerivativeTimes
+        One entry per :meth:`derivatives` call, for profiling.
+    """
+
+    state_dim: int = STATE_DIM
+    control_dim: int = CONTROL_DIM
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        reference: ReferenceTrajectory,
+        weights: CostWeights | None = None,
+        provider: DynamicsDerivativeProvider | None = None,
+    ) -> None:
+        if not np.isclose(model.opt.timestep, reference.task.timestep, rtol=0, atol=1e-15):
+            raise ValueError(
+                f"model timestep {model.opt.timestep} differs from the reference's Ts "
+                f"{reference.task.timestep}; load the model with "
+                "load_model(timestep=task.timestep)"
+            )
+        horizon = reference.task.horizon
+        if reference.states.shape != (horizon + 1, STATE_DIM) or reference.actions.shape != (
+            horizon,
+            CONTROL_DIM,
+        ):
+            raise ValueError(
+                f"reference has states {reference.states.shape} and actions "
+                f"{reference.actions.shape}, expected {(horizon + 1, STATE_DIM)} and "
+                f"{(horizon, CONTROL_DIM)} for its task's horizon N = {horizon}"
+            )
+        self.model = model
+        self.reference = reference
+        self.horizon = horizon
+        self.cost_model = TrackingCost(
+            weights if weights is not None else reference.task.weights,
+            reference.poses,
+            reference.pose_velocities,
+            model.opt.timestep,
+        )
+        self.kinematics = ArmKinematics(model)
+        if provider is not None and not isinstance(provider, DynamicsDerivativeProvider):
+            raise TypeError(
+                f"provider must have jacobians(X, U) and second_order(X, U), got {provider!r}"
+            )
+        self.provider = provider if provider is not None else FiniteDifferenceProvider(model)
+        self.derivative_times: list[DerivativeTimes] = []
+        self._data = mujoco.MjData(model)
+
+    @property
+    def initial_state(self) -> np.ndarray:
+        """x_0 = x*_0 of eq. (9), shape (21,)."""
+        return self.reference.states[0].copy()
+
+    def initial_controls(self) -> np.ndarray:
+        """u_i = (tau*_{i+1} - tau*_i) / Ts of eq. (9), shape (N, 7): they reproduce x*."""
+        return self.reference.actions.copy()
+
+    def step(self, i: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x_{i+1} = F(x_i, u_i) by :func:`mybot_env.dynamics.step`, shape (21,).
+
+        The private ``MjData`` is reset at ``i = 0``, so steps 0, 1, ..., N-1 called in order
+        (the solver's forward pass) reproduce :meth:`rollout` bit for bit, solver warm start
+        included.
+        """
+        if i == 0:
+            mujoco.mj_resetData(self.model, self._data)
+        dynamics.set_state(self._data, x)
+        dynamics.step(self.model, self._data, u)
+        return dynamics.get_state(self._data)
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """States (N+1, 21) from ``x0`` under ``U`` (N, 7): :func:`mybot_env.dynamics.rollout`."""
+        U = self._check_controls(U)
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (STATE_DIM,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0 must be {STATE_DIM} finite numbers, got shape {x0.shape}: {x0}")
+        return dynamics.rollout(self.model, x0, U, data=self._data)
+
+    def cost(self, X: np.ndarray, U: np.ndarray) -> float:
+        """J of eq. (7): :func:`mybot_env.cost.trajectory_cost` of ``X`` (N+1, 21), ``U`` (N, 7)."""
+        X, U = self._check_trajectory(X, U)
+        return trajectory_cost(self.cost_model, self.kinematics, X, U).total
+
+    def derivatives(self, X: np.ndarray, U: np.ndarray, second_order: bool) -> Derivatives:
+        """Derivatives of eqs. (7) and (15)-(16) along ``X`` (N+1, 21), ``U`` (N, 7).
+
+        F_x, F_u (eq. 13) and, if ``second_order``, F_xx, F_ux, F_uu (``None`` = zero) come from
+        the provider. l_x, l_u, l_uu = Ts W3 and l_ux = 0 are analytic; l_xx is the Gauss-Newton
+        Hessian of :meth:`TrackingCost.derivatives`, or, if ``second_order``, the full Hessian
+        (:meth:`cost_hessian`). The time of each part is appended to :attr:`derivative_times`.
+        """
+        X, U = self._check_trajectory(X, U)
+        start = time.perf_counter()
+        fx, fu = self.provider.jacobians(X, U)
+        after_jacobians = time.perf_counter()
+        fxx = fux = fuu = None
+        if second_order:
+            fxx, fux, fuu = self.provider.second_order(X, U)
+        after_second_order = time.perf_counter()
+        cost = self._cost_derivatives(X, U)
+        if second_order:
+            cost["lxx"] = self.cost_hessian(X, U)
+        end = time.perf_counter()
+        self.derivative_times.append(
+            DerivativeTimes(
+                jacobians=after_jacobians - start,
+                second_order=after_second_order - after_jacobians,
+                cost=end - after_second_order,
+            )
+        )
+        return Derivatives(fx=fx, fu=fu, fxx=fxx, fux=fux, fuu=fuu, **cost)
+
+    def cost_hessian(self, X: np.ndarray, U: np.ndarray, step_size: float = 1e-6) -> np.ndarray:
+        """Full Hessians d^2 l_i / dx_i^2 (N+1, 21, 21) of eq. (7), residual curvature included.
+
+        Central differences of the analytic gradient l_x with step ``step_size``: since l_i
+        depends on x_i alone, shifting component a of every state at once gives column a of
+        every l_xx,i, so 28 gradient evaluations (the 14 q and qdot components; the cost does
+        not depend on tau) cost about 0.15 s at N = 200. The result is symmetrized; unlike the
+        Gauss-Newton Hessian it need not be positive semidefinite.
+        """
+        X, U = self._check_trajectory(X, U)
+        if not (np.isfinite(step_size) and step_size > 0):
+            raise ValueError(f"step_size must be a positive finite number, got {step_size!r}")
+        hessian = np.zeros((self.horizon + 1, STATE_DIM, STATE_DIM))
+        for a in range(2 * self.model.nv):
+            shift = np.zeros(STATE_DIM)
+            shift[a] = step_size
+            plus = self._cost_derivatives(X + shift, U)["lx"]
+            minus = self._cost_derivatives(X - shift, U)["lx"]
+            hessian[:, :, a] = (plus - minus) / (2 * step_size)
+        return 0.5 * (hessian + np.swapaxes(hessian, 1, 2))
+
+    def _cost_derivatives(self, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:
+        """l_x, l_u, l_uu, l_ux and Gauss-Newton l_xx of :meth:`TrackingCost.derivatives`."""
+        nv = self.model.nv
+        kinematics = self.kinematics.trajectory_derivatives(X[:, :nv], X[:, nv : 2 * nv])
+        return self.cost_model.derivatives(kinematics, U)
+
+    def _check_controls(self, U: np.ndarray) -> np.ndarray:
+        U = np.asarray(U, dtype=float)
+        if U.shape != (self.horizon, CONTROL_DIM):
+            raise ValueError(
+                f"U has shape {U.shape}, expected (N, {CONTROL_DIM}) = "
+                f"{(self.horizon, CONTROL_DIM)}"
+            )
+        if not np.all(np.isfinite(U)):
+            raise ValueError(
+                f"U is not finite, first at U{np.argwhere(~np.isfinite(U))[0].tolist()}"
+            )
+        return U
+
+    def _check_trajectory(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        U = self._check_controls(U)
+        X = np.asarray(X, dtype=float)
+        if X.shape != (self.horizon + 1, STATE_DIM):
+            raise ValueError(
+                f"X has shape {X.shape}, expected (N+1, {STATE_DIM}) = "
+                f"{(self.horizon + 1, STATE_DIM)}"
+            )
+        if not np.all(np.isfinite(X)):
+            raise ValueError(
+                f"X is not finite, first at X{np.argwhere(~np.isfinite(X))[0].tolist()}"
+            )
+        return X, U
+
+
+def plan(
+    task: Task | None = None,
+    preset: Literal["default", "paper"] = "default",
+    method: Literal["ilqr", "ddp"] | None = None,
+    model: mujoco.MjModel | None = None,
+    **options: object,
+) -> DDPResult:
+    """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV), from eq. (9).
+
+    Parameters
+    ----------
+    task : Task, optional
+        The motion to plan; :meth:`Task.paper` by default.
+    preset : {"default", "paper"}
+        ``"default"``: the robust solver (:class:`DDPOptions` defaults: regularization schedule,
+        line search, stopping tolerances) with ``method="ilqr"``. ``"paper"``:
+        :meth:`DDPOptions.paper`, 10 iterations at the fixed step eps = 0.7 with no
+        regularization, ``method="ddp"``.
+    method : {"ilqr", "ddp"}, optional
+        Overrides the preset's method.
+    model : mujoco.MjModel, optional
+        The arm; ``load_model(timestep=task.timestep)`` by default.
+    **options
+        Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
+
+    Returns
+    -------
+    DDPResult
+        ``cost_history[0]`` is the reference's cost, since eq. (9)'s controls reproduce it.
+
+    Raises
+    ------
+    ValueError
+        For an unknown preset or invalid options.
+    """
+    task = Task.paper() if task is None else task
+    model = load_model(timestep=task.timestep) if model is None else model
+    if preset == "paper":
+        settings = DDPOptions.paper(method=method or "ddp", **options)
+    elif preset == "default":
+        settings = DDPOptions(method=method or "ilqr", **options)
+    else:
+        raise ValueError(f"preset must be 'default' or 'paper', got {preset!r}")
+    problem = MyBotProblem(model, compute_reference(model, task))
+    return solve(problem, problem.initial_state, problem.initial_controls(), settings)
