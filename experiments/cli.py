@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
-from experiments.commands import COMMANDS
+# Offscreen rendering needs its OpenGL backend chosen before mujoco is first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from experiments.commands import COMMANDS  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:

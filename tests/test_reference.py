@@ -145,3 +145,18 @@ def test_other_horizon_and_timestep(model):
     reference = compute_reference(load_model(timestep=0.02), task)
     assert reference.states.shape == (101, 21)
     assert np.linalg.norm(reference.poses[-1, :3] - task.target_pose[:3]) < 2e-3
+
+
+def test_metrics_of_the_reference(model, paper_reference):
+    from mybot_env.metrics import path_length, trajectory_metrics
+
+    r = paper_reference
+    cost = TrackingCost(r.task.weights, r.poses, r.pose_velocities, r.task.timestep)
+    target = r.task.target_pose
+    metrics = trajectory_metrics(cost, ArmKinematics(model), r.states, r.actions, target)
+    assert metrics.cost == pytest.approx(metrics.torque_rate_cost)
+    assert metrics.torque_change_total == pytest.approx(np.abs(r.actions).sum() * 0.01, rel=1e-9)
+    assert metrics.final_position_error < 1e-3
+    straight = np.linalg.norm(r.task.target_pose[:3] - r.task.start_pose[:3])
+    assert straight < metrics.path_length < 2 * straight  # a curved path, longer than the chord
+    assert path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 12]], dtype=float)) == 17.0

@@ -1,5 +1,5 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
-from experiments.commands import reference
+from experiments.commands import ddp, reference, reproduce
 
-COMMANDS = [reference]
+COMMANDS = [reference, ddp, reproduce]
