@@ -9,13 +9,13 @@ OUT ?= results
 
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev,fast]"
 	touch $@
 
 install: $(BIN)/mybot
 
 reproduce: install
-	$(BIN)/mybot reference --out $(OUT)
+	$(BIN)/mybot reproduce --out $(OUT)
 
 test: install
 	$(BIN)/pytest

@@ -1,0 +1,229 @@
+"""AnalyticRK4Provider against MuJoCo: model, forward dynamics, step, Jacobians, limit detection.
+
+Every reference value comes from MuJoCo through :func:`mybot_env.dynamics.step`; the finite
+differences are this file's own central-difference loops (eq. 13), independent of both providers.
+"""
+
+import mujoco
+import numpy as np
+import pytest
+
+pin = pytest.importorskip("pinocchio")
+
+from mybot_env.dynamics import get_state, rollout, set_state, step  # noqa: E402
+from mybot_env.model import load_model, model_path  # noqa: E402
+from optimizers.analytic_derivatives import (  # noqa: E402
+    AnalyticRK4Provider,
+    JointLimitWarning,
+    build_pinocchio_model,
+)
+
+FD_STEP = 1e-5
+"""alpha of eq. (13) (Table II)."""
+
+
+def mujoco_next(model: mujoco.MjModel, data: mujoco.MjData, x: np.ndarray, u: np.ndarray):
+    """x_{i+1} = F(x, u) by MuJoCo."""
+    set_state(data, x)
+    step(model, data, u)
+    return get_state(data)
+
+
+def mujoco_jacobians(model, X, U, steps=None, h=FD_STEP):
+    """F_x, F_u of :func:`mybot_env.dynamics.step` at ``steps`` by central differences."""
+    data = mujoco.MjData(model)
+    steps = range(len(U)) if steps is None else steps
+    nx, nu = X.shape[1], U.shape[1]
+    fx, fu = np.empty((len(steps), nx, nx)), np.empty((len(steps), nx, nu))
+    for row, i in enumerate(steps):
+        for a in range(nx + nu):
+            plus, minus = [X[i].copy(), U[i].copy()], [X[i].copy(), U[i].copy()]
+            which, index = (0, a) if a < nx else (1, a - nx)
+            plus[which][index] += h
+            minus[which][index] -= h
+            column = (mujoco_next(model, data, *plus) - mujoco_next(model, data, *minus)) / (2 * h)
+            if a < nx:
+                fx[row, :, a] = column
+            else:
+                fu[row, :, index] = column
+    return fx, fu
+
+
+def relative_errors(actual: np.ndarray, expected: np.ndarray) -> np.ndarray:
+    """Per step max |actual - expected| / max |expected|."""
+    axes = tuple(range(1, expected.ndim))
+    return np.abs(actual - expected).max(axis=axes) / np.abs(expected).max(axis=axes)
+
+
+def limit_free(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the arm with MuJoCo's joint-limit constraint disabled."""
+    free = load_model(model.opt.timestep)
+    free.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
+    return free
+
+
+@pytest.fixture(scope="module")
+def provider(model):
+    return AnalyticRK4Provider(model)
+
+
+@pytest.fixture(scope="module")
+def random_trajectory(paper_reference, model):
+    """60 steps from a perturbed reference state x*_40 under perturbed reference controls."""
+    rng = np.random.default_rng(7)
+    x0 = paper_reference.states[40] + rng.normal(0.0, 1.0, 21) * np.repeat([0.1, 0.3, 0.02], 7)
+    actions = paper_reference.actions[40:100]
+    U = actions + rng.normal(0.0, 1.0, actions.shape) * actions.std(axis=0)
+    return rollout(model, x0, U), U
+
+
+def test_pinocchio_model_is_the_mujoco_arm(model):
+    ours = build_pinocchio_model(model)
+    parsed = pin.buildModelFromMJCF(str(model_path()))
+    assert ours.nq == ours.nv == parsed.nv == model.nv
+    np.testing.assert_allclose(ours.gravity.linear, [0.0, 0.0, -9.81], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(parsed.gravity.linear, ours.gravity.linear, rtol=0, atol=1e-15)
+    axis_letter = {0: "X", 1: "Y", 2: "Z"}
+    for joint in range(model.njnt):
+        index = joint + 1
+        body = model.jnt_bodyid[joint]
+        inertia, reference = ours.inertias[index], parsed.inertias[index]
+        assert ours.names[index] == parsed.names[index] == model.joint(joint).name
+        assert inertia.mass == pytest.approx(model.body_mass[body], abs=1e-12)
+        np.testing.assert_allclose(inertia.lever, model.body_ipos[body], atol=1e-12)
+        # MuJoCo's principal moments and axes rebuild the MJCF's full tensor (Pinocchio's
+        # parser reads that tensor as written).
+        rotation = np.empty(9)
+        mujoco.mju_quat2Mat(rotation, model.body_iquat[body])
+        rotation = rotation.reshape(3, 3)
+        tensor = rotation @ np.diag(model.body_inertia[body]) @ rotation.T
+        np.testing.assert_allclose(inertia.inertia, tensor, atol=1e-10)
+        np.testing.assert_allclose(inertia.inertia, reference.inertia, atol=1e-9)
+        assert inertia.mass == pytest.approx(reference.mass, abs=1e-12)
+        np.testing.assert_allclose(inertia.lever, reference.lever, atol=1e-12)
+        placement, parsed_placement = ours.jointPlacements[index], parsed.jointPlacements[index]
+        np.testing.assert_allclose(placement.translation, model.body_pos[body], atol=1e-15)
+        np.testing.assert_allclose(placement.homogeneous, parsed_placement.homogeneous, atol=1e-12)
+        axis = int(np.flatnonzero(model.jnt_axis[joint])[0])
+        np.testing.assert_array_equal(model.jnt_axis[joint], np.eye(3)[axis])
+        assert ours.joints[index].shortname() == f"JointModelR{axis_letter[axis]}"
+        assert parsed.joints[index].shortname() == ours.joints[index].shortname()
+
+
+def test_forward_dynamics_equal_mujoco_qacc(model, provider):
+    rng = np.random.default_rng(1)
+    low, high = model.jnt_range[:, 0], model.jnt_range[:, 1]
+    data, pinocchio_data = mujoco.MjData(model), provider.pinocchio_model.createData()
+    for _ in range(20):
+        q = low + (high - low) * rng.uniform(0.05, 0.95, model.nv)
+        qdot, tau = rng.normal(0.0, 1.0, model.nv), rng.normal(0.0, 2.0, model.nv)
+        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = q, qdot, tau, 0.0
+        mujoco.mj_forward(model, data)
+        acceleration = pin.aba(provider.pinocchio_model, pinocchio_data, q, qdot, tau)
+        scale = max(1.0, np.abs(data.qacc).max())
+        assert np.abs(acceleration - data.qacc).max() / scale < 1e-10
+
+
+def test_step_equals_mujoco_step(model, provider, paper_reference, random_trajectory):
+    data = mujoco.MjData(model)
+    for X, U in ((paper_reference.states, paper_reference.actions), random_trajectory):
+        reached = provider.step(X[:-1], U)
+        expected = [mujoco_next(model, data, x, u) for x, u in zip(X[:-1], U, strict=True)]
+        assert provider.last_limit_steps.size == 0
+        assert np.abs(reached - expected).max() < 1e-10
+
+
+def test_jacobians_match_mujoco_along_the_paper_reference(model, provider, paper_reference):
+    X, U = paper_reference.states, paper_reference.actions
+    fx, fu = provider.jacobians(X, U)
+    assert provider.last_limit_steps.size == 0
+    expected_fx, expected_fu = mujoco_jacobians(model, X, U)
+    free_fx, free_fu = mujoco_jacobians(limit_free(model), X, U)
+    # The analytic step is MuJoCo's without limit constraints: equal at every step.
+    assert relative_errors(fx, free_fx).max() < 1e-8
+    np.testing.assert_allclose(fu, free_fu, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(fu, expected_fu, rtol=0, atol=1e-10)
+    # With limits, the stencil of x_0 (q4 = 0 on ELY's upper limit, at rest) straddles the
+    # limit: MuJoCo's step has a kink there and a central difference averages its sides.
+    straddling = np.flatnonzero(np.abs(expected_fx - free_fx).max(axis=(1, 2)) > 0)
+    assert X[0, 3] == model.jnt_range[3, 1]
+    assert set(straddling) <= {0, 1}
+    smooth = np.setdiff1d(np.arange(len(U)), straddling)
+    assert relative_errors(fx[smooth], expected_fx[smooth]).max() < 1e-8
+
+
+def test_jacobians_match_mujoco_along_a_random_trajectory(model, provider, random_trajectory):
+    X, U = random_trajectory
+    fx, fu = provider.jacobians(X, U)
+    assert provider.last_limit_steps.size == 0
+    expected_fx, expected_fu = mujoco_jacobians(model, X, U)
+    assert relative_errors(fx, expected_fx).max() < 1e-8
+    np.testing.assert_allclose(fu, expected_fu, rtol=0, atol=1e-10)
+
+
+def test_second_order_matches_differences_of_mujoco_jacobians(model, provider, random_trajectory):
+    X, U = random_trajectory
+    steps, h = [10, 40], 1e-4
+    fxx, fux, fuu = provider.second_order(X, U)
+    assert fux is None and fuu is None
+    np.testing.assert_array_equal(fxx[:, 14:], 0.0)
+    np.testing.assert_allclose(fxx, np.swapaxes(fxx, 2, 3), rtol=0, atol=1e-12)
+    for i in steps:
+        expected = np.empty((21, 21, 21))
+        for b in range(21):
+            plus, minus = X[i : i + 2].copy(), X[i : i + 2].copy()
+            plus[0, b] += h
+            minus[0, b] -= h
+            difference = (
+                mujoco_jacobians(model, plus, U[i : i + 1], h=h)[0]
+                - mujoco_jacobians(model, minus, U[i : i + 1], h=h)[0]
+            )
+            expected[:, :, b] = difference[0] / (2 * h)
+        assert np.abs(fxx[i] - expected).max() / np.abs(expected).max() < 1e-5
+
+
+def test_limit_detection(model, paper_reference):
+    X, U = paper_reference.states[:21].copy(), paper_reference.actions[:20]
+    X[5, 3] = 0.05  # ELY above its upper limit 0
+    X[10, 0] = model.jnt_range[0, 0] - 0.01  # SHY below its lower limit
+    X[15, 3], X[15, 10] = -1e-4, 2.0  # inside, but the RK4 stages cross ELY's limit
+    provider = AnalyticRK4Provider(model, on_limit="ignore")
+    fx, _ = provider.jacobians(X, U)
+    assert provider.last_limit_steps.tolist() == [5, 10, 15]
+    # Where detected, MuJoCo's Jacobian has the constraint's; elsewhere they agree.
+    checked = [4, 5, 10, 15, 16]
+    expected = mujoco_jacobians(model, X, U, steps=checked)[0]
+    errors = dict(zip(checked, relative_errors(fx[checked], expected), strict=True))
+    assert all(errors[i] > 1e-3 for i in (5, 10, 15)), errors
+    assert all(errors[i] < 1e-8 for i in (4, 16)), errors
+    provider.second_order(X, U)
+    assert provider.last_limit_steps.tolist() == [5, 10, 15]
+    provider.step(X[[4, 5, 15]], U[[4, 5, 15]])
+    assert provider.last_limit_steps.tolist() == [1, 2]
+    with pytest.warns(JointLimitWarning, match=r"3 of 20 steps \(first: \[5, 10, 15\]\)"):
+        AnalyticRK4Provider(model).jacobians(X, U)
+    with pytest.raises(ValueError, match="outside its range"):
+        AnalyticRK4Provider(model, on_limit="raise").jacobians(X, U)
+
+
+def test_rejects_what_it_does_not_model():
+    damped = load_model()
+    damped.dof_damping[:] = 0.1
+    with pytest.raises(ValueError, match="forward dynamics differ"):
+        AnalyticRK4Provider(damped)
+    euler = load_model()
+    euler.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    with pytest.raises(ValueError, match="RK4"):
+        AnalyticRK4Provider(euler)
+
+
+def test_rejects_bad_arguments(model, provider, paper_reference):
+    X, U = paper_reference.states, paper_reference.actions
+    with pytest.raises(ValueError, match="on_limit"):
+        AnalyticRK4Provider(model, on_limit="loud")
+    with pytest.raises(ValueError, match="X has shape"):
+        provider.jacobians(X[:-1], U)
+    bad = X.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ValueError, match=r"X is not finite, first at X\[3, 2\]"):
+        provider.jacobians(bad, U)
