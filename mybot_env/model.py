@@ -39,6 +39,9 @@ def load_model(timestep: float | None = None) -> mujoco.MjModel:
         Integration step Ts in seconds; ``None`` keeps the MJCF's 0.01 s (Table II).
     """
     model = mujoco.MjModel.from_xml_path(str(model_path()))
+    # MuJoCo would silently reset a diverging simulation to the zero posture; we want the
+    # divergence to show (the environment flags it, the DDP line search rejects the trial).
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
     if timestep is not None:
         if not timestep > 0:
             raise ValueError(f"timestep must be positive, got {timestep!r}")

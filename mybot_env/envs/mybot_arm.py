@@ -1,0 +1,515 @@
+"""The paper's task as a Gymnasium MuJoCo environment: torque-rate actions, eq. (7) as reward.
+
+One source of truth: the environment steps with :func:`mybot_env.dynamics.step` (eqs. 15-16)
+and scores with :class:`mybot_env.cost.TrackingCost` (eq. 7), the very functions the DDP expert
+optimizes, so minus an episode's return is the DDP's J of the same controls.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import replace
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces, utils
+from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
+from gymnasium.error import ResetNeeded
+from numpy.typing import ArrayLike
+
+from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
+from mybot_env.cost import TrackingCost
+from mybot_env.dynamics import get_state, set_state, step
+from mybot_env.kinematics import ArmKinematics, rotation_to_euler
+from mybot_env.model import CONTROL_DIM, model_path
+from mybot_env.reference import ReferenceTrajectory, compute_reference
+from mybot_env.task import CostWeights, Task
+
+DEFAULT_ACTION_SCALE = 64.0
+"""Torque rate (Nm/s) of a unit action. A power of two, so that ``a = u / scale`` and
+``u = a * scale`` round-trip exactly in binary floating point (for |u| > 1e-305 Nm/s, where
+u / 64 is not subnormal): the DDP's torque rates pass through
+:meth:`MyBotArmEnv.action_from_torque_rate` and ``step`` bit for bit. The paper task's
+reference needs at most 5.1 Nm/s (SHY), an action of 0.08: a 12x margin for optimized controls."""
+
+DIVERGENCE_JOINT_SPEED = 1e3
+"""Joint-velocity norm (rad/s) above which the simulation counts as diverged. Joint limits keep
+the arm far below it (under 160 rad/s even at about 80x the default action bound)."""
+
+OBSERVATION_LAYOUT: dict[str, slice] = {
+    "qpos": slice(0, 7),
+    "qvel": slice(7, 14),
+    "torque": slice(14, 21),
+    "pose_error": slice(21, 27),
+    "pose_velocity_error": slice(27, 33),
+    "phase": slice(33, 34),
+    "start_pose": slice(34, 40),
+    "target_pose": slice(40, 46),
+}
+"""Where each part of the observation lies (see :class:`MyBotArmEnv`)."""
+OBSERVATION_DIM = 46
+
+_QPOS, _QVEL, _TORQUE, _POSE_ERROR, _VELOCITY_ERROR, _PHASE, _START, _TARGET = (
+    OBSERVATION_LAYOUT.values()
+)
+
+
+def _check_display() -> None:
+    """Fail with a clear error, before GLFW can abort the process, where no window can open."""
+    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    if not display:
+        raise RuntimeError(
+            'render_mode="human" needs a display, but neither DISPLAY nor WAYLAND_DISPLAY is '
+            'set. Use render_mode="rgb_array" on a headless machine (offscreen, MUJOCO_GL=egl '
+            "or osmesa)."
+        )
+    import glfw
+
+    if not glfw.init():
+        raise RuntimeError(
+            f'render_mode="human": GLFW cannot open the display {display!r}. Check that the '
+            'display server runs, or use render_mode="rgb_array".'
+        )
+
+
+def _diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
+    try:
+        return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
+
+
+class MyBotArmEnv(MujocoEnv, utils.EzPickle):
+    r"""The MyBot 7-DOF arm following the paper's reference from p0 to pN (``MyBotArm-v0``).
+
+    ## Description
+
+    The arm starts at the reference's first state x*_0 (the paper's p0 = [0, 0.1, -0.45, 0, 0,
+    0]) and should track the reference x*, p*, pdot* of Sec. III to pN = [0.3, 0.1, 0, 0, 0, 0]
+    in N = 200 steps of Ts = 0.01 s while changing its joint torques as little as possible.
+    The state is the paper's x = [q, qdot, tau] (Sec. IV); the action sets the torque rate
+    u = taudot. Each step holds tau over the step while MuJoCo integrates with RK4, then sets
+    tau <- tau + u Ts (eqs. 15-16, :func:`mybot_env.dynamics.step`).
+
+    ## Action Space
+
+    ``Box(-1, 1, (7,), float32)``: the torque rate of each joint, u = action * ``action_scale``
+    (default 64 Nm/s for every joint, :data:`DEFAULT_ACTION_SCALE`).
+
+    | Num | Action                           | Min | Max | Joint | Unit (after scaling) |
+    |-----|----------------------------------|-----|-----|-------|----------------------|
+    | 0   | torque rate of shoulder pitch    | -1  | 1   | SHY   | Nm/s                 |
+    | 1   | torque rate of shoulder roll     | -1  | 1   | SHX   | Nm/s                 |
+    | 2   | torque rate of shoulder yaw      | -1  | 1   | SHZ   | Nm/s                 |
+    | 3   | torque rate of elbow pitch       | -1  | 1   | ELY   | Nm/s                 |
+    | 4   | torque rate of wrist yaw         | -1  | 1   | WRZ   | Nm/s                 |
+    | 5   | torque rate of wrist pitch       | -1  | 1   | WRY   | Nm/s                 |
+    | 6   | torque rate of wrist roll        | -1  | 1   | WRX   | Nm/s                 |
+
+    Any float or integer array of shape (7,) is accepted and used at its full precision
+    (float64 actions are not rounded to float32). Entries outside [-1, 1] are clipped to the
+    box, ``info["action_clipped"]`` is then True, and the reward uses the clipped torque rate,
+    the one actually applied. A wrong shape, a non-numeric dtype, NaN or inf raise ValueError.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (46,), float64)``, Markov for the time-varying reference: the reference
+    is a function of (p0, pN, i) only, and all three are observed. Errors are to the reference
+    at the current step i; Euler-angle errors are wrapped to (-pi, pi] as the cost wraps them.
+    :data:`OBSERVATION_LAYOUT` names these slices.
+
+    | Num   | Observation                                              | Unit         |
+    |-------|----------------------------------------------------------|--------------|
+    | 0-6   | joint positions q (SHY, SHX, SHZ, ELY, WRZ, WRY, WRX)    | rad          |
+    | 7-13  | joint velocities qdot                                    | rad/s        |
+    | 14-20 | joint torques tau                                        | Nm           |
+    | 21-23 | end-effector position error p_i - p*_i (x, y, z)         | m            |
+    | 24-26 | Z-Y-X Euler-angle error (psi, theta, phi), wrapped       | rad          |
+    | 27-29 | end-effector linear-velocity error v_i - v*_i            | m/s          |
+    | 30-32 | angular-velocity error omega_i - omega*_i (base frame)   | rad/s        |
+    | 33    | phase i / N                                              | -            |
+    | 34-39 | start pose p0 = [x, y, z, psi, theta, phi]               | m, rad       |
+    | 40-45 | target pose pN                                           | m, rad       |
+
+    ## Rewards
+
+    Minus the cost of eq. (7), per step (:class:`mybot_env.cost.TrackingCost`): step i
+    (i = 0..N-1) gives -l_i(x_i, u_i) with
+
+        l_i = Ts/2 (e_i' W1 e_i + ev_i' W2 ev_i + u_i' W3 u_i),
+
+    the pose and pose-velocity errors e_i, ev_i taken at x_i, the state the action is applied
+    in. The last step also gives -l_N(x_N). So minus the return of an episode is exactly the
+    J of its controls (:func:`mybot_env.cost.trajectory_cost`). ``info`` holds:
+
+    - ``reward_pose``, ``reward_velocity``, ``reward_torque_rate``: minus the W1, W2 and W3
+      terms of this step (on the last step, with l_N's terms added); they sum to the reward;
+    - ``position_error``: |position of x_{i+1} - p*_{i+1}| in m (reset's info gives it for x_0:
+      together the curve of the paper's Fig. 4);
+    - ``torque_change``: |tau_{i+1} - tau_i| = Ts |u_i| in Nm (Euclidean norm);
+    - ``torque_rate``: the applied u_i (7,) in Nm/s; ``action_clipped``: whether it was clipped;
+    - ``diverged``: see Episode End.
+
+    ## Starting State
+
+    x*_0 of the reference: q from the IK of p0, qdot = 0 and the computed torque that holds the
+    arm (eq. 5). With ``reset_noise_scale`` s > 0, uniform noise in [-s, s] is added to q
+    (then clipped to the joint ranges) and to qdot, drawn from the generator seeded by
+    ``reset(seed=...)``; the reference itself does not move. ``reset`` takes no options.
+
+    ## Episode End
+
+    - Truncation: after N steps (the env's own horizon, so ``horizon=...`` needs no TimeLimit
+      change; the registered ids set no ``max_episode_steps``). As with Gymnasium's time
+      limits this is ``truncated``, although the observed phase makes step N a true end.
+    - Termination: only if the simulation diverges (a non-finite joint velocity, or a norm above
+      :data:`DIVERGENCE_JOINT_SPEED`); ``info["diverged"]`` is then True, the reward is the
+      (finite) stage cost of the step and the observation is the last finite one. MuJoCo's
+      automatic reset on bad accelerations is disabled in the env's model, so a divergence is
+      reported instead of silently restarting the arm. Unreachable within the default action
+      bound. Stepping after the end raises :class:`gymnasium.error.ResetNeeded`.
+
+    ## Arguments
+
+    ``gym.make("mybot_env:MyBotArm-v0", **kwargs)`` or ``MyBotArmEnv(**kwargs)``:
+
+    | Parameter          | Type                 | Default        | Meaning                        |
+    |--------------------|----------------------|----------------|--------------------------------|
+    | task               | Task or None         | Task.paper()   | p0, pN, N, Ts, W, IK, gains    |
+    | horizon            | int or None          | task's (200)   | N, overrides the task's        |
+    | timestep           | float or None        | task's (0.01)  | Ts in s, overrides the task's  |
+    | pose_weight        | float, (6,) or None  | task's (eq.17) | diagonal of W1                 |
+    | velocity_weight    | float, (6,) or None  | task's (eq.17) | diagonal of W2                 |
+    | torque_rate_weight | float, (7,) or None  | task's (eq.17) | diagonal of W3                 |
+    | action_scale       | float or (7,)        | 64.0           | Nm/s of a unit action          |
+    | reset_noise_scale  | float                | 0.0            | q, qdot noise at reset         |
+    | render_mode        | str or None          | None           | human, rgb_array, depth_array  |
+    | width, height      | int                  | 480, 480       | render size in pixels          |
+    | camera_name        | str or None          | "side"         | MJCF camera ("side", "front")  |
+
+    ## Public attributes (for the DDP expert and analysis)
+
+    ``model``, ``data`` (MuJoCo, ``model.opt.timestep`` = Ts), ``task`` (:class:`Task`),
+    ``reference`` (:class:`ReferenceTrajectory` of the task, on this model), ``cost``
+    (:class:`TrackingCost`), ``kinematics`` (:class:`ArmKinematics` on this model), ``state``
+    (the current x, (21,)), ``step_index`` (i of the current state), ``action_scale`` (7,),
+    :meth:`torque_rate_from_action` and :meth:`action_from_torque_rate`.
+
+    ## Rendering
+
+    Through Gymnasium's :class:`MujocoEnv` renderer. ``"rgb_array"`` renders offscreen; on a
+    machine with no display and no ``MUJOCO_GL`` set the env sets ``MUJOCO_GL=egl``.
+    ``"human"`` opens a GLFW window; without a display the constructor raises RuntimeError
+    (GLFW would otherwise abort the whole process).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
+
+    def __init__(
+        self,
+        task: Task | None = None,
+        horizon: int | None = None,
+        timestep: float | None = None,
+        pose_weight: ArrayLike | None = None,
+        velocity_weight: ArrayLike | None = None,
+        torque_rate_weight: ArrayLike | None = None,
+        action_scale: ArrayLike = DEFAULT_ACTION_SCALE,
+        reset_noise_scale: float = 0.0,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+        camera_name: str | None = "side",
+    ) -> None:
+        utils.EzPickle.__init__(
+            self,
+            task=task,
+            horizon=horizon,
+            timestep=timestep,
+            pose_weight=pose_weight,
+            velocity_weight=velocity_weight,
+            torque_rate_weight=torque_rate_weight,
+            action_scale=action_scale,
+            reset_noise_scale=reset_noise_scale,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera_name=camera_name,
+        )
+        task = self._configured_task(
+            task, horizon, timestep, pose_weight, velocity_weight, torque_rate_weight
+        )
+        self.action_scale = _diagonal(action_scale, CONTROL_DIM, "action_scale")
+        if not np.all(self.action_scale > 0) or not np.all(np.isfinite(self.action_scale)):
+            raise ValueError(f"action_scale must be positive and finite, got {action_scale!r}")
+        if not reset_noise_scale >= 0:
+            raise ValueError(f"reset_noise_scale must be >= 0, got {reset_noise_scale!r}")
+        self.reset_noise_scale = float(reset_noise_scale)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"got {render_mode!r}"
+            )
+        if render_mode == "human":
+            _check_display()
+        elif render_mode is not None and not (
+            os.environ.get("MUJOCO_GL")
+            or os.environ.get("DISPLAY")
+            or os.environ.get("WAYLAND_DISPLAY")
+        ):
+            os.environ["MUJOCO_GL"] = "egl"  # headless: GLFW would fail, EGL renders offscreen
+
+        self._timestep = task.timestep  # read by _initialize_simulation, called by MujocoEnv
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / task.timestep)}
+        MujocoEnv.__init__(
+            self,
+            str(model_path()),
+            frame_skip=1,
+            observation_space=spaces.Box(-np.inf, np.inf, (OBSERVATION_DIM,), np.float64),
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            camera_name=camera_name,
+        )
+        self.kinematics = ArmKinematics(self.model)
+        # Views into self.data's buffers (stable for its lifetime), for a lean step.
+        site_id = self.kinematics.site_id
+        self._qpos, self._qvel, self._act = self.data.qpos, self.data.qvel, self.data.act
+        self._site_position = self.data.site_xpos[site_id]
+        self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
+        self._site_id = site_id
+        self._jacobian = np.zeros((6, self.model.nv))
+        self._pose = np.zeros(6)
+        self._pose_velocity = np.zeros(6)
+        self._obs = np.zeros(OBSERVATION_DIM)
+        self._needs_reset = True
+        self.step_index = 0
+        self._install_reference(compute_reference(self.model, task))
+        set_state(self.data, self.reference.initial_state)
+        self._update_kinematics()
+        self._update_observation()
+
+    # ----------------------------------------------------------------------------- setup
+    @staticmethod
+    def _configured_task(
+        task: Task | None,
+        horizon: int | None,
+        timestep: float | None,
+        pose_weight: ArrayLike | None,
+        velocity_weight: ArrayLike | None,
+        torque_rate_weight: ArrayLike | None,
+    ) -> Task:
+        task = Task.paper() if task is None else task
+        if not isinstance(task, Task):
+            raise ValueError(f"task must be a mybot_env.Task, got {type(task).__name__}")
+        weights = task.weights
+        weights = CostWeights(
+            pose=weights.pose if pose_weight is None else _diagonal(pose_weight, 6, "pose_weight"),
+            velocity=weights.velocity
+            if velocity_weight is None
+            else _diagonal(velocity_weight, 6, "velocity_weight"),
+            torque_rate=weights.torque_rate
+            if torque_rate_weight is None
+            else _diagonal(torque_rate_weight, CONTROL_DIM, "torque_rate_weight"),
+        )
+        return replace(
+            task,
+            horizon=task.horizon if horizon is None else horizon,
+            timestep=task.timestep if timestep is None else timestep,
+            weights=weights,
+        )
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """MujocoEnv's model from the packaged MJCF, with Ts as its timestep and no auto-reset."""
+        model, data = super()._initialize_simulation()
+        model.opt.timestep = self._timestep
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        return model, data
+
+    def _set_action_space(self) -> spaces.Box:
+        self.action_space = spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
+        return self.action_space
+
+    def _install_reference(self, reference: ReferenceTrajectory) -> None:
+        """Make ``reference`` (and its task) the one the cost and the observation track."""
+        self.reference = reference
+        self.task = reference.task
+        self.cost = TrackingCost(
+            self.task.weights, reference.poses, reference.pose_velocities, self.task.timestep
+        )
+        self._obs[_START] = self.task.start_pose
+        self._obs[_TARGET] = self.task.target_pose
+
+    # ------------------------------------------------------------------------ public API
+    @property
+    def state(self) -> np.ndarray:
+        """The current state x = [q, qdot, tau] (21,), a copy."""
+        return get_state(self.data)
+
+    def torque_rate_from_action(self, action: ArrayLike) -> np.ndarray:
+        """The torque rate u (7,) in Nm/s that ``step(action)`` applies (clipped, scaled)."""
+        return self._torque_rate(action)[0]
+
+    def action_from_torque_rate(self, torque_rate: ArrayLike) -> np.ndarray:
+        """The float64 action(s) (..., 7) that apply torque rate(s) u: u / action_scale.
+
+        Not clipped: an entry outside [-1, 1] marks a u beyond the action bound, which
+        ``step`` would clip. With the default power-of-two scale the round trip is exact.
+        """
+        torque_rate = np.asarray(torque_rate, dtype=float)
+        if torque_rate.shape[-1:] != (CONTROL_DIM,):
+            raise ValueError(
+                f"torque_rate must have shape (..., {CONTROL_DIM}), got {torque_rate.shape}"
+            )
+        return torque_rate / self.action_scale
+
+    # ---------------------------------------------------------------------- gym interface
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        gym.Env.reset(self, seed=seed)
+        self._install_reference(self._episode_reference(options or {}))
+        initial_state = self.reference.initial_state.copy()
+        nq = self.model.nq
+        noise = self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale, size=2 * nq)
+        initial_state[:nq] = np.clip(
+            initial_state[:nq] + noise[:nq], JOINT_RANGES[:, 0], JOINT_RANGES[:, 1]
+        )
+        initial_state[nq : 2 * nq] += noise[nq:]
+        mujoco.mj_resetData(self.model, self.data)  # as mybot_env.dynamics.rollout does
+        set_state(self.data, initial_state)
+        self.step_index = 0
+        self._needs_reset = False
+        self._update_kinematics()
+        self._update_observation()
+        if self.render_mode == "human":
+            self.render()
+        error = self._obs[_POSE_ERROR]
+        return self._obs.copy(), {"position_error": math.hypot(error[0], error[1], error[2])}
+
+    def _episode_reference(self, options: dict[str, Any]) -> ReferenceTrajectory:
+        """The reference of the next episode: the paper task's, fixed."""
+        if options:
+            raise ValueError(
+                f"{type(self).__name__}.reset takes no options, got {sorted(options)}; "
+                "MyBotArmReach-v0 accepts start_pose and target_pose"
+            )
+        return self.reference
+
+    def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
+        torque_rate, clipped = self._torque_rate(action)
+        i = self.step_index
+        # l_i at x_i, whose pose and pose velocity the previous step (or reset) cached.
+        stage = self.cost.stage(i, self._pose, self._pose_velocity, torque_rate)
+        step(self.model, self.data, torque_rate)  # eqs. (15)-(16)
+        # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
+        diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
+        pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
+        if not diverged:
+            self.step_index = i = i + 1
+            self._update_kinematics()
+            self._update_observation()
+            if i == self.cost.horizon:
+                terminal = self.cost.terminal(self._pose, self._pose_velocity)  # l_N
+                pose += terminal.pose
+                velocity += terminal.velocity
+        truncated = not diverged and i == self.cost.horizon
+        self._needs_reset = diverged or truncated
+        error = self._obs[_POSE_ERROR]
+        info = {
+            "reward_pose": -pose,
+            "reward_velocity": -velocity,
+            "reward_torque_rate": -torque,
+            "position_error": math.hypot(error[0], error[1], error[2]),
+            "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
+            "torque_rate": torque_rate,
+            "action_clipped": clipped,
+            "diverged": diverged,
+        }
+        if self.render_mode == "human":
+            self.render()
+        return self._obs.copy(), -(pose + velocity + torque), diverged, truncated, info
+
+    # ------------------------------------------------------------------------- hot path
+    def _torque_rate(self, action: ArrayLike) -> tuple[np.ndarray, bool]:
+        """Validate, clip to [-1, 1] and scale an action; whether it was clipped."""
+        if type(action) is not np.ndarray:
+            try:
+                action = np.asarray(action)
+            except (TypeError, ValueError) as error:
+                raise ValueError(
+                    f"action must be a numeric array of shape ({CONTROL_DIM},), got {action!r}"
+                ) from error
+        if action.dtype.kind not in "fiu":
+            raise ValueError(
+                f"action must hold real numbers (a float or integer dtype), got dtype "
+                f"{action.dtype}: {action!r}"
+            )
+        if action.shape != (CONTROL_DIM,):
+            raise ValueError(
+                f"action must have shape ({CONTROL_DIM},), one torque rate per joint "
+                f"{JOINT_NAMES}, got shape {action.shape}"
+            )
+        values = action.tolist()
+        # A Python float sum is inf or NaN if any entry is; a finite overflow is rechecked.
+        if not math.isfinite(sum(values)) and not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        clipped = max(values) > 1.0 or min(values) < -1.0
+        if clipped:
+            action = np.clip(action, -1.0, 1.0)
+        return action * self.action_scale, clipped
+
+    def _update_kinematics(self) -> None:
+        """Pose and pose velocity (eq. 1) of the current state, on the env's own data."""
+        model, data = self.model, self.data
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacSite(model, data, self._jacobian[:3], self._jacobian[3:], self._site_id)
+        self._pose[:3] = self._site_position
+        self._pose[3:] = rotation_to_euler(self._site_rotation)
+        np.dot(self._jacobian, self._qvel, out=self._pose_velocity)
+
+    def _update_observation(self) -> None:
+        obs, i = self._obs, self.step_index
+        obs[_QPOS] = self._qpos
+        obs[_QVEL] = self._qvel
+        obs[_TORQUE] = self._act
+        obs[_POSE_ERROR] = self.cost.pose_errors(self._pose, i)
+        np.subtract(
+            self._pose_velocity, self.cost.reference_pose_velocities[i], out=obs[_VELOCITY_ERROR]
+        )
+        obs[_PHASE] = i / self.cost.horizon
+
+    # -------------------------------------------------------------------------- pickling
+    def __getstate__(self) -> dict[str, Any]:
+        """Constructor arguments (EzPickle) plus the episode: reference, MuJoCo state, RNG."""
+        state = utils.EzPickle.__getstate__(self)
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        mj_state = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, mj_state, spec)
+        state["episode"] = {
+            "reference": self.reference,
+            "mj_state": mj_state,
+            "step_index": self.step_index,
+            "needs_reset": self._needs_reset,
+            "np_random": (self._np_random, self._np_random_seed),
+            "obs": self._obs.copy(),
+        }
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        utils.EzPickle.__setstate__(self, state)
+        episode = state["episode"]
+        self._install_reference(episode["reference"])
+        mujoco.mj_setState(
+            self.model, self.data, episode["mj_state"], mujoco.mjtState.mjSTATE_INTEGRATION
+        )
+        self.step_index = episode["step_index"]
+        self._needs_reset = episode["needs_reset"]
+        self._np_random, self._np_random_seed = episode["np_random"]
+        self._update_kinematics()
+        self._obs[:] = episode["obs"]
