@@ -1,0 +1,243 @@
+"""Demonstration data: expert transitions on disk, written episode by episode.
+
+Format (version 1)
+------------------
+A demonstration set is a directory::
+
+    DIR/metadata.json        {"format": "mybot-demonstrations", "version": 1, "env_id": ...,
+                              "env_kwargs": {...}, "expert": {...}, "versions": {...}, ...}
+    DIR/episode_00000.npz    one file per finished episode, written atomically
+    DIR/episode_00001.npz    ...
+
+Each episode file holds, for its T transitions (T = N for a complete episode):
+
+==================  ============  ========  ==================================================
+array               shape         dtype     meaning
+==================  ============  ========  ==================================================
+observations        (T, obs_dim)  float64   observation before each action
+actions             (T, 7)        float64   env actions in [-1, 1] (torque rate / scale)
+rewards             (T,)          float64   env rewards (minus eq. (7) stage costs)
+next_observations   (T, obs_dim)  float64   observation after each action
+terminated          (T,)          bool      env's ``terminated`` flag
+truncated           (T,)          bool      env's ``truncated`` flag
+seed                ()            int64     the ``reset(seed=...)`` of the episode
+cost                ()            float64   the episode's J of eq. (7) (= minus its return)
+==================  ============  ========  ==================================================
+
+Because every episode is its own file, replaced atomically (written to a temporary name, then
+renamed), a collection that is interrupted keeps every finished episode and never leaves a
+half-written one. Files are read with ``allow_pickle=False``: a data file never executes code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT_NAME = "mybot-demonstrations"
+FORMAT_VERSION = 1
+METADATA_FILE = "metadata.json"
+EPISODE_PATTERN = "episode_*.npz"
+
+EPISODE_ARRAYS: dict[str, tuple[int, type]] = {
+    "observations": (2, np.floating),
+    "actions": (2, np.floating),
+    "rewards": (1, np.floating),
+    "next_observations": (2, np.floating),
+    "terminated": (1, np.bool_),
+    "truncated": (1, np.bool_),
+}
+"""Per-transition arrays of an episode file: their number of dimensions and dtype kind."""
+
+
+class DemonstrationFormatError(ValueError):
+    """A demonstration directory or file does not follow the documented format."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode of transitions (see the module docstring for the arrays)."""
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_observations: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    seed: int
+    cost: float
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+@dataclass(frozen=True)
+class Demonstrations:
+    """All episodes of a demonstration set, concatenated, with its metadata.
+
+    ``episode_starts`` (M,) marks the first transition of each episode; ``episode_costs`` (E,)
+    and ``episode_seeds`` (E,) are per episode.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_observations: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    episode_starts: np.ndarray
+    episode_costs: np.ndarray
+    episode_seeds: np.ndarray
+    metadata: dict[str, Any]
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.episode_costs)
+
+
+class DemonstrationWriter:
+    """Writes a demonstration set to ``directory``, one atomic file per episode.
+
+    Parameters
+    ----------
+    directory:
+        Created if missing. If it already holds a set, its metadata must match ``metadata``'s
+        ``env_id`` and ``env_kwargs`` and new episodes are appended after the existing ones.
+    metadata:
+        JSON-serializable description: at least ``env_id`` and ``env_kwargs``.
+    """
+
+    def __init__(self, directory: Path, metadata: dict[str, Any]) -> None:
+        for key in ("env_id", "env_kwargs"):
+            if key not in metadata:
+                raise ValueError(
+                    f"demonstration metadata needs {key!r}, got keys {sorted(metadata)}"
+                )
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        metadata = {"format": FORMAT_NAME, "version": FORMAT_VERSION, **metadata}
+        metadata_path = self.directory / METADATA_FILE
+        if metadata_path.exists():
+            existing = read_metadata(self.directory)
+            for key in ("env_id", "env_kwargs"):
+                if existing[key] != json.loads(json.dumps(metadata[key])):
+                    raise DemonstrationFormatError(
+                        f"{self.directory} already holds demonstrations with {key}="
+                        f"{existing[key]!r}, not {metadata[key]!r}: use another directory"
+                    )
+        else:
+            _atomic_write(metadata_path, json.dumps(metadata, indent=2).encode())
+        self.count = len(episode_files(self.directory))
+
+    def write(self, episode: Episode) -> Path:
+        """Validate and write one episode; returns its file."""
+        arrays = {name: np.asarray(getattr(episode, name)) for name in EPISODE_ARRAYS}
+        _validate_episode_arrays(arrays, f"episode {self.count}")
+        path = self.directory / f"episode_{self.count:05d}.npz"
+        with tempfile.NamedTemporaryFile(dir=self.directory, suffix=".tmp", delete=False) as file:
+            np.savez(file, **arrays, seed=np.int64(episode.seed), cost=np.float64(episode.cost))
+        os.replace(file.name, path)
+        self.count += 1
+        return path
+
+
+def episode_files(directory: Path) -> list[Path]:
+    """The episode files of a set, in order."""
+    return sorted(Path(directory).glob(EPISODE_PATTERN))
+
+
+def read_metadata(directory: Path) -> dict[str, Any]:
+    """Read and check ``metadata.json``; raises :class:`DemonstrationFormatError`."""
+    path = Path(directory) / METADATA_FILE
+    if not path.is_file():
+        raise DemonstrationFormatError(
+            f"{directory} is not a demonstration set: {METADATA_FILE} is missing "
+            "(create one with `mybot demos --out DIR`)"
+        )
+    try:
+        metadata = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise DemonstrationFormatError(f"{path} is not valid JSON: {error}") from error
+    if not isinstance(metadata, dict) or metadata.get("format") != FORMAT_NAME:
+        raise DemonstrationFormatError(f"{path} does not describe a {FORMAT_NAME} set")
+    if metadata.get("version") != FORMAT_VERSION:
+        raise DemonstrationFormatError(
+            f"{path} has format version {metadata.get('version')!r}; this package reads "
+            f"version {FORMAT_VERSION}"
+        )
+    return metadata
+
+
+def iter_episodes(directory: Path) -> Iterator[Episode]:
+    """Read the episodes of a set one by one, validating each."""
+    for path in episode_files(directory):
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                contents = {name: data[name] for name in data.files}
+        except (OSError, ValueError) as error:
+            raise DemonstrationFormatError(f"{path} is not a readable npz file: {error}") from error
+        missing = {*EPISODE_ARRAYS, "seed", "cost"} - contents.keys()
+        if missing:
+            raise DemonstrationFormatError(f"{path} lacks the arrays {sorted(missing)}")
+        _validate_episode_arrays(contents, str(path))
+        yield Episode(
+            **{name: contents[name] for name in EPISODE_ARRAYS},
+            seed=int(contents["seed"]),
+            cost=float(contents["cost"]),
+        )
+
+
+def load_demonstrations(directory: Path) -> Demonstrations:
+    """Load a whole set; raises :class:`DemonstrationFormatError` on any format problem."""
+    metadata = read_metadata(directory)
+    episodes = list(iter_episodes(directory))
+    if not episodes:
+        raise DemonstrationFormatError(f"{directory} holds no episode files ({EPISODE_PATTERN})")
+    dims = {e.observations.shape[1] for e in episodes}
+    if len(dims) != 1:
+        raise DemonstrationFormatError(f"{directory}: episodes disagree on obs_dim: {sorted(dims)}")
+    starts = np.concatenate([np.arange(len(e)) == 0 for e in episodes])
+    return Demonstrations(
+        **{name: np.concatenate([getattr(e, name) for e in episodes]) for name in EPISODE_ARRAYS},
+        episode_starts=starts,
+        episode_costs=np.array([e.cost for e in episodes]),
+        episode_seeds=np.array([e.seed for e in episodes], dtype=np.int64),
+        metadata=metadata,
+    )
+
+
+def _validate_episode_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
+    length = len(arrays["actions"])
+    if length == 0:
+        raise DemonstrationFormatError(f"{where}: an episode needs at least one transition")
+    for name, (ndim, kind) in EPISODE_ARRAYS.items():
+        array = arrays[name]
+        if array.ndim != ndim or len(array) != length:
+            raise DemonstrationFormatError(
+                f"{where}: {name} has shape {array.shape}, expected {ndim} dimensions with "
+                f"{length} rows (one per transition)"
+            )
+        if not np.issubdtype(array.dtype, kind):
+            raise DemonstrationFormatError(f"{where}: {name} has dtype {array.dtype}")
+        if kind is np.floating and not np.all(np.isfinite(array)):
+            raise DemonstrationFormatError(f"{where}: {name} contains NaN or inf")
+    if arrays["observations"].shape != arrays["next_observations"].shape:
+        raise DemonstrationFormatError(
+            f"{where}: observations and next_observations differ in shape"
+        )
+
+
+def _atomic_write(path: Path, content: bytes) -> None:
+    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as file:
+        file.write(content)
+    os.replace(file.name, path)
