@@ -1,5 +1,5 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
-from experiments.commands import ddp, reference, reproduce
+from experiments.commands import ddp, reference, reproduce, sweep
 
-COMMANDS = [reference, ddp, reproduce]
+COMMANDS = [reference, ddp, reproduce, sweep]
