@@ -1,0 +1,26 @@
+"""The README's code examples run as written, and its two commands exist."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+README = Path(__file__).resolve().parent.parent / "README.md"
+EXAMPLES = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+
+
+def test_readme_has_examples():
+    assert len(EXAMPLES) >= 2
+
+
+@pytest.mark.parametrize("code", EXAMPLES, ids=[f"example{i}" for i in range(len(EXAMPLES))])
+def test_readme_example_runs(code):
+    exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
+
+
+def test_readme_commands_are_make_targets():
+    makefile = (README.parent / "Makefile").read_text()
+    for target in ("reproduce", "test"):
+        assert f"make {target}" in README.read_text()
+        assert re.search(rf"^{target}:", makefile, flags=re.MULTILINE)
+    assert "make test" in (README.parent / ".ci" / "run").read_text()
