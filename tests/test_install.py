@@ -41,4 +41,12 @@ def test_wheel_ships_the_model_and_loads_it_elsewhere(tmp_path):
     assert output[0].startswith(str(target))
     assert output[1] == str(target / "mybot_env" / "assets" / "mybot_arm.xml")
     assert output[2] == "7"
-    assert (target / "experiments" / "cli.py").exists()  # the mybot command's package ships
+    help_text = subprocess.run(
+        [sys.executable, "-m", "experiments.cli", "--help"],
+        cwd=elsewhere,
+        env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "reproduce" in help_text  # the mybot command ships with its subcommands

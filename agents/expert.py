@@ -1,0 +1,472 @@
+"""The DDP expert (paper Sec. IV) as a policy with stable-baselines3's ``predict``.
+
+:class:`DDPExpert` plans with :class:`optimizers.mybot_problem.MyBotProblem` on a copy of the
+environment's own MuJoCo model and around the episode's own reference (Sec. III), so it
+minimizes exactly the J of eq. (7) that the environment's rewards sum to, under exactly the
+step of eqs. (15)-(16) that ``env.step`` takes. It reads everything it needs from the
+observation (:data:`mybot_env.envs.mybot_arm.OBSERVATION_LAYOUT`): the state x = obs[0:21],
+the step index i = round(N obs[33]) and the reference's start and target poses obs[34:46],
+which together with the env's task template (N, Ts, W1..W3, IK settings, gains) determine the
+reference. One expert therefore serves any number of envs of the same id (a VecEnv's rows).
+
+Modes
+-----
+``"open_loop"``
+    u_i = U_i: the nominal DDP controls, planned once per reference from its nominal initial
+    state x*_0 (eq. 9 start), whatever the observed state.
+``"closed_loop"``
+    u_i = U_i + K_i (x_i - X_i): the same plan with the DDP's feedback gains K (the forward
+    pass of eq. 14 at eps = 0). It corrects reset noise to first order.
+``"mpc"``
+    Shrinking-horizon model-predictive control: at the episode's first step and then every
+    ``replan_every`` steps it re-solves the tail problem from the observed x_i over steps
+    i..N (cost l_i + ... + l_N of eq. 7 on the tail of the same reference,
+    :func:`reference_tail`), for at most ``mpc_iterations`` iterations, warm-started from the
+    previous plan (the nominal one at the first step) shifted to step i and run in closed loop
+    from x_i. Between re-plans it applies the latest plan in closed loop. Without disturbances
+    inside the episode (the env is deterministic after reset) its J is then at most the
+    closed-loop expert's, up to round-off: each re-plan starts from closed loop's trajectory
+    and the line search accepts only decreases.
+
+The DDP's controls are torque rates u; the expert returns env actions a = u / action_scale
+(float64, exact for the default power-of-two scale). An action outside [-1, 1] (a plan or a
+feedback correction beyond the env's action bound) is clipped to the box, as ``env.step``
+would, and counted in :attr:`DDPExpert.clipped_actions`; the paper task's optimum uses about
+6 % of the bound. To plan within the bound instead, pass ``options=DDPOptions(u_min=...,
+u_max=...)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike
+
+from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotArmEnv
+from mybot_env.inverse_kinematics import InverseKinematicsError
+from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
+from optimizers.ddp import DDPOptions, DDPStatus, solve
+from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from optimizers.mybot_problem import MyBotProblem
+
+ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
+EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
+
+PLAN_CACHE_SIZE = 16
+"""Nominal plans kept (one per reference, least recently used dropped first)."""
+
+PHASE_TOLERANCE = 1e-3
+"""How far N * phase may be from an integer (in steps) before the observation is rejected;
+loose enough for a float32 copy of the observation."""
+
+_STATE = slice(0, STATE_DIM)
+_PHASE = OBSERVATION_LAYOUT["phase"].start
+_POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
+_FAILED = (DDPStatus.REGULARIZATION_EXCEEDED, DDPStatus.LINE_SEARCH_FAILED)
+
+
+def reference_tail(reference: ReferenceTrajectory, start: int) -> ReferenceTrajectory:
+    """The reference restricted to steps ``start``..N, as a reference of horizon N - start.
+
+    Its cost (eq. 7 around its poses and pose velocities, same Ts and weights) is the tail
+    l_start + ... + l_N of the full problem's: stage j of the tail is stage start + j of the
+    full reference. Times keep their absolute values.
+
+    Raises
+    ------
+    ValueError
+        Unless 0 <= start < N.
+    """
+    horizon = reference.task.horizon
+    if not 0 <= start < horizon:
+        raise ValueError(f"start must be in [0, N) = [0, {horizon}), got {start!r}")
+    if start == 0:
+        return reference
+    desired = reference.desired
+    return replace(
+        reference,
+        task=replace(reference.task, horizon=horizon - start),
+        states=reference.states[start:],
+        actions=reference.actions[start:],
+        poses=reference.poses[start:],
+        pose_velocities=reference.pose_velocities[start:],
+        times=reference.times[start:],
+        desired=MinimumJerkPath(
+            desired.positions[start:], desired.velocities[start:], desired.accelerations[start:]
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A DDP solution over steps ``start``..N of one reference.
+
+    ``X`` (N-start+1, 21), ``U`` (N-start, 7) and ``K`` (N-start, 7, 21) hold the states,
+    torque rates and feedback gains of steps start, start+1, ...; ``cost`` is the solver's J
+    of the (tail) problem.
+    """
+
+    start: int
+    X: np.ndarray
+    U: np.ndarray
+    K: np.ndarray
+    cost: float
+    status: DDPStatus
+
+    def torque_rate(self, i: int, x: np.ndarray, feedback: bool) -> np.ndarray:
+        """u_i = U_i (+ K_i (x - X_i) with ``feedback``), for start <= i < N."""
+        j = i - self.start
+        if feedback:
+            return self.U[j] + self.K[j] @ (x - self.X[j])
+        return self.U[j]
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One solver call of the expert: a nominal plan (``nominal``) or an MPC re-plan."""
+
+    step: int
+    """The step i the plan starts at (0 for a nominal plan)."""
+    horizon: int
+    """N - i, the plan's number of steps."""
+    iterations: int
+    seconds: float
+    cost: float
+    status: DDPStatus
+    nominal: bool
+
+
+@dataclass
+class _Track:
+    """MPC state of one observation row (one env of a VecEnv): its reference and latest plan."""
+
+    key: bytes
+    plan: Plan
+    last_step: int
+
+
+class DDPExpert:
+    """The DDP expert of Sec. IV as a policy: ``predict(obs) -> (actions, state)``.
+
+    Parameters
+    ----------
+    env : MyBotArmEnv, gymnasium.Env or str
+        The environment the expert acts in (wrappers are looked through) or its id
+        (``"mybot_env:MyBotArm-v0"``, ``"mybot_env:MyBotArmReach-v0"``), made with
+        ``env_kwargs``. The expert keeps a copy of its model, its task template and its
+        action scale; it never steps it.
+    mode : {"closed_loop", "open_loop", "mpc"}
+        See the module docstring.
+    replan_every : int
+        MPC: steps between re-plans (``"mpc"`` only).
+    mpc_iterations : int
+        MPC: maximum solver iterations of a re-plan (``"mpc"`` only).
+    options : DDPOptions, optional
+        Solver settings of the nominal plans (default: ``DDPOptions()``, the robust iLQR of
+        :func:`optimizers.mybot_problem.plan`); MPC re-plans use them with
+        ``max_iterations=mpc_iterations``.
+    provider : DynamicsDerivativeProvider, optional
+        Dynamics derivatives; finite differences (eq. 13) on the expert's model by default.
+    env_kwargs : dict, optional
+        Keywords of ``gym.make`` when ``env`` is an id.
+
+    Attributes
+    ----------
+    solves : list of SolveRecord
+        Every solver call, in order (nominal plans and MPC re-plans).
+    clipped_actions : int
+        Actions that had to be clipped to [-1, 1].
+
+    Notes
+    -----
+    A new episode is noticed per observation row by ``episode_start``, by a step index of 0 or
+    one lower than the row's last, or by start and target poses that differ from the row's
+    current reference; on MyBotArmReach-v0 the new poses make the expert build their
+    reference and plan for the new target. Nominal plans are cached per reference
+    (:data:`PLAN_CACHE_SIZE`), so the fixed paper task is planned once.
+    """
+
+    def __init__(
+        self,
+        env: MyBotArmEnv | gym.Env | str,
+        mode: ExpertMode = "closed_loop",
+        replan_every: int = 10,
+        mpc_iterations: int = 3,
+        options: DDPOptions | None = None,
+        provider: DynamicsDerivativeProvider | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if mode not in EXPERT_MODES:
+            raise ValueError(f"mode must be one of {EXPERT_MODES}, got {mode!r}")
+        for name, value in (("replan_every", replan_every), ("mpc_iterations", mpc_iterations)):
+            if not (isinstance(value, int | np.integer) and value >= 1):
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if options is not None and not isinstance(options, DDPOptions):
+            raise TypeError(f"options must be a DDPOptions, got {type(options).__name__}")
+        unwrapped = self._unwrap(env, env_kwargs)
+        self.mode: ExpertMode = mode
+        self.replan_every = int(replan_every)
+        self.mpc_iterations = int(mpc_iterations)
+        self.options = options if options is not None else DDPOptions()
+        self.model = copy.deepcopy(unwrapped.model)
+        self.task = unwrapped.task
+        self.horizon = self.task.horizon
+        self.action_scale = unwrapped.action_scale.copy()
+        self._owns_provider = provider is None
+        self.provider = provider if provider is not None else FiniteDifferenceProvider(self.model)
+        self.solves: list[SolveRecord] = []
+        self.clipped_actions = 0
+        self._references = {self._key_of(unwrapped.task): unwrapped.reference}
+        self._plans: OrderedDict[bytes, tuple[ReferenceTrajectory, Plan]] = OrderedDict()
+        self._tracks: dict[int, _Track] = {}
+        if isinstance(env, str):
+            unwrapped.close()
+
+    @staticmethod
+    def _unwrap(env: MyBotArmEnv | gym.Env | str, env_kwargs: dict[str, Any] | None) -> MyBotArmEnv:
+        if isinstance(env, str):
+            env = gym.make(env, **(env_kwargs or {}))
+        elif env_kwargs:
+            raise ValueError("env_kwargs are only used with an env id; this env is already made")
+        unwrapped = getattr(env, "unwrapped", env)
+        if not isinstance(unwrapped, MyBotArmEnv):
+            raise TypeError(
+                "DDPExpert needs a MyBot arm env (MyBotArmEnv, MyBotArmReachEnv, a wrapper of "
+                f"one, or its id), got {type(unwrapped).__name__}"
+            )
+        return unwrapped
+
+    @staticmethod
+    def _key_of(task: Any) -> bytes:
+        return np.concatenate([task.start_pose, task.target_pose]).tobytes()
+
+    # ------------------------------------------------------------------------ public API
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """Actions for one observation (46,) or a batch (n, 46), as SB3's ``predict``.
+
+        Parameters
+        ----------
+        observation : array_like, shape (46,) or (n, 46)
+            Observations of the MyBot env (row r is env r of a VecEnv).
+        state : any
+            Returned unchanged (the expert has no recurrent state; MPC keeps its own per row).
+        episode_start : array_like of bool, shape (n,), optional
+            True for rows whose observation is the first of an episode.
+        deterministic : bool
+            Ignored: the expert is deterministic.
+
+        Returns
+        -------
+        actions : ndarray, shape (7,) or (n, 7), float64
+            Env actions in [-1, 1].
+        state : any
+            ``state``, unchanged.
+
+        Raises
+        ------
+        ValueError
+            For an observation of the wrong shape, with NaN or inf, with a phase that is not
+            i/N for a step 0 <= i < N of the expert's horizon, or with poses the IK cannot
+            reach.
+        """
+        batch, single = self._check_observation(observation)
+        starts = self._check_episode_start(episode_start, len(batch))
+        steps = self._step_indices(batch)
+        actions = np.empty((len(batch), CONTROL_DIM))
+        for row, (obs, i, start) in enumerate(zip(batch, steps, starts, strict=True)):
+            actions[row] = self._torque_rate(row, obs, int(i), bool(start)) / self.action_scale
+        outside = np.any(np.abs(actions) > 1.0, axis=1)
+        if outside.any():
+            self.clipped_actions += int(outside.sum())
+            actions = np.clip(actions, -1.0, 1.0)
+        return (actions[0] if single else actions), state
+
+    def nominal_plan(self, observation: ArrayLike) -> Plan:
+        """The open- and closed-loop plan of the reference an observation (46,) names.
+
+        Solved from the reference's x*_0 with the reference's controls (eq. 9) as the initial
+        guess, exactly as :func:`optimizers.mybot_problem.plan`, and cached.
+        """
+        batch, single = self._check_observation(observation)
+        if not single:
+            raise ValueError(f"nominal_plan takes one observation (46,), got {batch.shape}")
+        return self._nominal(batch[0])[1]
+
+    def close(self) -> None:
+        """Release the threads of the expert's own derivative provider (not a given one); the
+        expert cannot plan new references afterwards."""
+        if self._owns_provider:
+            self.provider.close()
+
+    def settings(self) -> dict[str, Any]:
+        """JSON-serializable description of the expert (for demonstration metadata)."""
+        options = {
+            name: value.tolist() if isinstance(value, np.ndarray) else value
+            for name, value in vars(self.options).items()
+            if name != "callback"
+        }
+        settings: dict[str, Any] = {"name": type(self).__name__, "mode": self.mode}
+        if self.mode == "mpc":
+            settings |= {"replan_every": self.replan_every, "mpc_iterations": self.mpc_iterations}
+        return settings | {"options": options, "provider": type(self.provider).__name__}
+
+    # -------------------------------------------------------------------------- planning
+    def _torque_rate(self, row: int, obs: np.ndarray, i: int, episode_start: bool) -> np.ndarray:
+        reference, nominal = self._nominal(obs)
+        x = obs[_STATE]
+        if self.mode != "mpc":
+            return nominal.torque_rate(i, x, feedback=self.mode == "closed_loop")
+        key = obs[_POSES].tobytes()
+        track = self._tracks.get(row)
+        if (
+            episode_start
+            or track is None
+            or track.key != key
+            or i == 0
+            or i < track.last_step  # time went back: a reset
+        ):
+            track = self._tracks[row] = _Track(key, self._replan(reference, nominal, i, x), i)
+        elif i - track.plan.start >= self.replan_every:
+            track.plan = self._replan(reference, track.plan, i, x)
+        track.last_step = i
+        return track.plan.torque_rate(i, x, feedback=True)
+
+    def _nominal(self, obs: np.ndarray) -> tuple[ReferenceTrajectory, Plan]:
+        key = obs[_POSES].tobytes()
+        if key in self._plans:
+            self._plans.move_to_end(key)
+            return self._plans[key]
+        reference = self._references.pop(key, None)
+        if reference is None:
+            reference = self._reference_for(obs)
+        problem = MyBotProblem(self.model, reference, provider=self.provider)
+        plan = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
+        if plan.status in _FAILED:
+            warnings.warn(
+                f"the nominal DDP plan stopped with status {plan.status.value!r} (cost "
+                f"{plan.cost:.6g}); the expert uses the best trajectory found",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        self._plans[key] = (reference, plan)
+        if len(self._plans) > PLAN_CACHE_SIZE:
+            self._plans.popitem(last=False)
+        return reference, plan
+
+    def _reference_for(self, obs: np.ndarray) -> ReferenceTrajectory:
+        poses = obs[_POSES]
+        task = replace(self.task, start_pose=poses[:6].copy(), target_pose=poses[6:].copy())
+        try:
+            return compute_reference(self.model, task)
+        except InverseKinematicsError as error:
+            raise ValueError(
+                f"the observation's start pose {poses[:6].tolist()} and target pose "
+                f"{poses[6:].tolist()} have no reference: {error}"
+            ) from error
+
+    def _replan(
+        self, reference: ReferenceTrajectory, previous: Plan, i: int, x: np.ndarray
+    ) -> Plan:
+        """MPC: solve the tail problem i..N from x for at most ``mpc_iterations`` iterations.
+
+        The warm start is the previous plan shifted to step i and run in closed loop from x
+        (u_j = U_j + K_j (x_j - X_j) along the model): the solver's first iterate is then what
+        the closed-loop expert would do from x, and its line search only accepts decreases, so
+        a re-plan never predicts a higher tail cost than closed loop from the same state.
+        """
+        problem = MyBotProblem(self.model, reference_tail(reference, i), provider=self.provider)
+        warm_start = np.empty((problem.horizon, CONTROL_DIM))
+        state = x
+        for j in range(problem.horizon):
+            warm_start[j] = previous.torque_rate(i + j, state, feedback=True)
+            state = problem.step(j, state, warm_start[j])
+        return self._solve(problem, i, x, warm_start, nominal=False)
+
+    def _solve(
+        self, problem: MyBotProblem, start: int, x0: np.ndarray, U0: np.ndarray, nominal: bool
+    ) -> Plan:
+        """Run the solver (nominal settings, or at most ``mpc_iterations``) and log the call."""
+        options = self.options
+        if not nominal:
+            options = replace(options, max_iterations=self.mpc_iterations)
+        begin = time.perf_counter()
+        result = solve(problem, x0, U0, options)
+        seconds = time.perf_counter() - begin
+        self.solves.append(
+            SolveRecord(
+                step=start,
+                horizon=problem.horizon,
+                iterations=result.iterations,
+                seconds=seconds,
+                cost=result.cost,
+                status=result.status,
+                nominal=nominal,
+            )
+        )
+        return Plan(start, result.X, result.U, result.K, result.cost, result.status)
+
+    # ------------------------------------------------------------------------ validation
+    @staticmethod
+    def _check_observation(observation: ArrayLike) -> tuple[np.ndarray, bool]:
+        try:
+            batch = np.asarray(observation, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"observation must be numeric, shape ({OBSERVATION_DIM},) or "
+                f"(n, {OBSERVATION_DIM}), got {observation!r}"
+            ) from error
+        single = batch.ndim == 1
+        if single:
+            batch = batch[None]
+        if batch.ndim != 2 or batch.shape[1] != OBSERVATION_DIM or len(batch) == 0:
+            raise ValueError(
+                f"observation must have shape ({OBSERVATION_DIM},) or (n, {OBSERVATION_DIM}) "
+                f"with n >= 1 (a MyBot arm observation, see OBSERVATION_LAYOUT), got "
+                f"{np.shape(observation)}"
+            )
+        if not np.all(np.isfinite(batch)):
+            row, column = np.argwhere(~np.isfinite(batch))[0]
+            raise ValueError(
+                f"observation is not finite: row {row}, entry {column} is {batch[row, column]}"
+            )
+        return batch, single
+
+    @staticmethod
+    def _check_episode_start(episode_start: ArrayLike | None, rows: int) -> np.ndarray:
+        if episode_start is None:
+            return np.zeros(rows, dtype=bool)
+        starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+        if starts.shape != (rows,):
+            raise ValueError(
+                f"episode_start must hold one flag per observation row ({rows}), got shape "
+                f"{np.shape(episode_start)}"
+            )
+        return starts
+
+    def _step_indices(self, batch: np.ndarray) -> np.ndarray:
+        scaled = batch[:, _PHASE] * self.horizon
+        steps = np.rint(scaled)
+        bad = (np.abs(scaled - steps) > PHASE_TOLERANCE) | (steps < 0) | (steps >= self.horizon)
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise ValueError(
+                f"observation row {row} has phase {batch[row, _PHASE]!r}, which is not i/N for "
+                f"a step 0 <= i < N = {self.horizon} of the expert's env (phase 1 is the "
+                "episode's final observation, which takes no action; a different horizon "
+                "means an env other than the expert's)"
+            )
+        return steps.astype(int)

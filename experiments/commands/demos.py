@@ -1,0 +1,100 @@
+"""``mybot demos --out DIR``: DDP-expert demonstrations on the paper task and random targets.
+
+By default (no ``--env``) two demonstration sets, in the :mod:`agents.demonstrations` format:
+
+- ``DIR/paper``: one episode of ``mybot_env:MyBotArm-v0`` (the paper task; deterministic
+  without reset noise, so one episode is the whole expert),
+- ``DIR/reach``: ``--paper-and-random K`` episodes of ``mybot_env:MyBotArmReach-v0``, a new
+  random start and target each, seeds S, S+1, ...
+
+With ``--env ID`` a single set of ``--episodes N`` episodes of that env goes to ``DIR`` itself.
+Running again on the same directory appends, continuing the seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from agents.collection import collect_demonstrations
+from agents.demonstrations import load_demonstrations
+from agents.expert import EXPERT_MODES
+
+PAPER_ENV = "mybot_env:MyBotArm-v0"
+REACH_ENV = "mybot_env:MyBotArmReach-v0"
+DEFAULT_RANDOM_EPISODES = 100
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demos",
+        help="roll out the DDP expert and write demonstrations",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument(
+        "--paper-and-random",
+        type=int,
+        metavar="K",
+        default=None,
+        help="DIR/paper: 1 paper-task episode, DIR/reach: K random-target episodes (the "
+        f"default layout, K = {DEFAULT_RANDOM_EPISODES})",
+    )
+    source.add_argument("--env", help="a single set of this env id into DIR instead")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes of --env (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument(
+        "--mode", choices=EXPERT_MODES, default="closed_loop", help="DDP expert mode"
+    )
+    parser.add_argument(
+        "--env-kwargs",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="gym.make keywords for every set, e.g. '{\"reset_noise_scale\": 0.01}'",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not isinstance(args.env_kwargs, dict):
+        raise SystemExit(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}")
+    if args.env is None:
+        if args.episodes is not None:
+            raise SystemExit("--episodes goes with --env; use --paper-and-random K for the layout")
+        random_episodes = (
+            DEFAULT_RANDOM_EPISODES if args.paper_and_random is None else args.paper_and_random
+        )
+        if random_episodes < 1:
+            raise SystemExit(f"--paper-and-random must be at least 1, got {random_episodes}")
+        sets = [
+            (PAPER_ENV, 1, args.out / "paper"),
+            (REACH_ENV, random_episodes, args.out / "reach"),
+        ]
+    else:
+        episodes = 10 if args.episodes is None else args.episodes
+        if episodes < 1:
+            raise SystemExit(f"--episodes must be at least 1, got {episodes}")
+        sets = [(args.env, episodes, args.out)]
+    for env_id, episodes, directory in sets:
+        collect_demonstrations(
+            env_id,
+            episodes,
+            directory,
+            seed=args.seed,
+            env_kwargs=args.env_kwargs,
+            expert_mode=args.mode,
+            progress=not args.no_progress,
+        )
+        demonstrations = load_demonstrations(directory)
+        costs = demonstrations.episode_costs
+        print(
+            f"{directory}: {demonstrations.episodes} episodes of {env_id} "
+            f"({len(demonstrations)} transitions), expert J mean {costs.mean():.6g}, "
+            f"min {costs.min():.6g}, max {costs.max():.6g}"
+        )
+    return 0

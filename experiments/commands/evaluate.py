@@ -1,0 +1,106 @@
+"""``mybot evaluate``: the torque-change cost (eq. 7) of an SB3 model or of the DDP expert.
+
+Runs one episode per seed S, S+1, ..., S+N-1 and prints mean and standard deviation of J
+(minus the return), its torque-rate term, the total torque change sum |delta tau| and the
+final end-effector position error (:func:`agents.evaluation.evaluate_policy_cost`).
+
+``--model PATH --algo ppo|sac|td3`` loads a stable-baselines3 model (a .zip, or a ``mybot
+train`` output directory holding ``model.zip``); its VecNormalize statistics are read from
+``--vecnormalize PATH`` or, if that is not given, from ``vecnormalize.pkl`` beside the model
+when present (the layout of :mod:`agents.training`). ``--expert MODE`` evaluates the DDP expert
+(:class:`agents.expert.DDPExpert`) instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from agents.evaluation import evaluate_policy_cost
+from agents.expert import EXPERT_MODES, DDPExpert
+from agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="episode cost J of an SB3 model or the DDP expert",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    policy = parser.add_mutually_exclusive_group(required=True)
+    policy.add_argument("--model", type=Path, help="an SB3 model (.zip) or a training run's dir")
+    policy.add_argument("--expert", choices=EXPERT_MODES, help="evaluate the DDP expert")
+    parser.add_argument("--algo", choices=sorted(ALGORITHMS), help="the model's SB3 algorithm")
+    parser.add_argument("--vecnormalize", type=Path, help="VecNormalize statistics (.pkl)")
+    parser.add_argument("--env", default="mybot_env:MyBotArm-v0", help="env id")
+    parser.add_argument(
+        "--env-kwargs",
+        type=json.loads,
+        default={},
+        metavar="JSON",
+        help="gym.make keywords, e.g. '{\"reset_noise_scale\": 0.01}'",
+    )
+    parser.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument("--json", type=Path, help="also write the numbers to this JSON file")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be at least 1, got {args.episodes}")
+    if not isinstance(args.env_kwargs, dict):
+        raise SystemExit(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}")
+    normalize: Callable[[np.ndarray], np.ndarray] | None = None
+    if args.expert is not None:
+        if args.algo or args.vecnormalize:
+            raise SystemExit("--algo and --vecnormalize go with --model, not --expert")
+        policy: Any = DDPExpert(args.env, mode=args.expert, env_kwargs=args.env_kwargs)
+        description: dict[str, Any] = policy.settings()
+    else:
+        if args.algo is None:
+            raise SystemExit("--model needs --algo (one of ppo, sac, td3)")
+        policy, normalize, description = _load_model(args)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    result = evaluate_policy_cost(policy, args.env, seeds, args.env_kwargs, normalize)
+    if isinstance(policy, DDPExpert):
+        policy.close()
+    label = f"DDP expert ({args.expert})" if args.expert else f"{args.algo} model {args.model}"
+    print(f"{label} on {args.env} {args.env_kwargs or ''}, seeds {seeds[0]}..{seeds[-1]}")
+    print(result.table())
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"policy": description, **result.to_dict()}, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _load_model(
+    args: argparse.Namespace,
+) -> tuple[Any, Callable[[np.ndarray], np.ndarray] | None, dict[str, Any]]:
+    """The SB3 model, its observation normalization (or None) and a description."""
+    path = args.model / MODEL_FILE if args.model.is_dir() else args.model
+    if not path.is_file():
+        raise SystemExit(f"--model {args.model}: {path} is not a file")
+    model = ALGORITHMS[args.algo].load(path, device="cpu")
+    statistics = args.vecnormalize
+    if statistics is None and (path.parent / VECNORMALIZE_FILE).is_file():
+        statistics = path.parent / VECNORMALIZE_FILE
+    elif statistics is not None and not statistics.is_file():
+        raise SystemExit(f"--vecnormalize {statistics} is not a file")
+    description = {"model": str(path), "algo": args.algo, "vecnormalize": None}
+    if statistics is None:
+        return model, None, description
+    venv = DummyVecEnv([lambda: gym.make(args.env, **args.env_kwargs)])
+    vec_normalize = VecNormalize.load(str(statistics), venv)
+    vec_normalize.training = False
+    description["vecnormalize"] = str(statistics)
+    return model, vec_normalize.normalize_obs, description

@@ -1,0 +1,185 @@
+"""The DDP expert as a policy: it replays the DDP optimum exactly, feeds back, re-plans."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mybot_env  # noqa: F401  (registers the ids)
+from agents.evaluation import evaluate_policy_cost
+from agents.expert import DDPExpert, reference_tail
+from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
+from optimizers.mybot_problem import MyBotProblem, plan
+
+PAPER = "mybot_env:MyBotArm-v0"
+REACH = "mybot_env:MyBotArmReach-v0"
+NOISE = 0.05
+"""Reset noise (rad, rad/s) under which open loop drifts: its J is about 5x closed loop's."""
+MPC_MARGIN = 1e-9
+"""Relative margin of MPC's J over closed loop's: MPC re-plans start from closed loop's
+trajectory and only accept decreases, so it is never worse beyond round-off."""
+
+
+@pytest.fixture(scope="module")
+def optimum():
+    return plan()
+
+
+@pytest.fixture(scope="module")
+def experts():
+    env = gym.make(PAPER)
+    made = {mode: DDPExpert(env, mode=mode) for mode in ("closed_loop", "open_loop")}
+    yield made
+    for expert in made.values():
+        expert.close()
+
+
+def _episode(env, expert, seed=0, options=None):
+    """J and the observations of one episode of ``expert`` in ``env``."""
+    observation, _ = env.reset(seed=seed, options=options)
+    total, start, observations = 0.0, True, []
+    while True:
+        observations.append(observation)
+        action, _ = expert.predict(observation, episode_start=np.array([start]))
+        observation, reward, terminated, truncated, _ = env.step(action)
+        total, start = total + reward, False
+        if terminated or truncated:
+            return -total, np.array(observations)
+
+
+@pytest.mark.parametrize("mode", ["closed_loop", "open_loop"])
+def test_predict_reproduces_the_ddp_controls_from_the_nominal_start(experts, optimum, mode):
+    env = gym.make(PAPER)
+    unwrapped = env.unwrapped
+    observation, _ = env.reset(seed=0)
+    expert = experts[mode]
+    np.testing.assert_array_equal(expert.nominal_plan(observation).U, optimum.U)
+    total = 0.0
+    for i, u in enumerate(optimum.U):
+        action, state = expert.predict(observation)
+        assert state is None and action.shape == (7,) and action.dtype == np.float64
+        np.testing.assert_allclose(action, unwrapped.action_from_torque_rate(u), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(unwrapped.state, optimum.X[i], rtol=0, atol=1e-12)
+        observation, reward, _, truncated, _ = env.step(action)
+        total += reward
+    assert truncated
+    assert -total == pytest.approx(optimum.cost, rel=1e-9)
+    assert expert.clipped_actions == 0
+
+
+def test_closed_loop_beats_open_loop_under_reset_noise(experts):
+    seeds = range(3)
+    costs = {
+        mode: evaluate_policy_cost(experts[mode], PAPER, seeds, {"reset_noise_scale": NOISE})
+        for mode in experts
+    }
+    closed, opened = costs["closed_loop"].mean("cost"), costs["open_loop"].mean("cost")
+    assert closed < 0.5 * opened
+    assert np.all(costs["closed_loop"].cost < costs["open_loop"].cost)
+
+
+def test_mpc_replans_at_the_scheduled_steps_and_is_no_worse_than_closed_loop(experts):
+    env = gym.make(PAPER, reset_noise_scale=NOISE)
+    mpc = DDPExpert(env, mode="mpc", replan_every=50, mpc_iterations=2)
+    mpc_cost, _ = _episode(env, mpc, seed=1)
+    replans = [record for record in mpc.solves if not record.nominal]
+    assert [record.step for record in replans] == [0, 50, 100, 150]
+    assert [record.horizon for record in replans] == [200, 150, 100, 50]
+    assert all(record.iterations <= 2 for record in replans)
+    closed_cost, _ = _episode(env, experts["closed_loop"], seed=1)
+    assert mpc_cost <= closed_cost * (1 + MPC_MARGIN)
+    # A second episode (time went back to step 0) starts a new schedule; the nominal plan is
+    # reused from the cache.
+    _episode(env, mpc, seed=2)
+    assert [record.step for record in mpc.solves if not record.nominal][4:] == [0, 50, 100, 150]
+    assert sum(record.nominal for record in mpc.solves) == 1
+    mpc.close()
+
+
+def test_mpc_without_noise_keeps_the_ddp_cost(optimum):
+    env = gym.make(PAPER)
+    mpc = DDPExpert(env, mode="mpc", replan_every=100, mpc_iterations=1)
+    cost, _ = _episode(env, mpc)
+    assert cost == pytest.approx(optimum.cost, rel=1e-9)
+    mpc.close()
+
+
+def test_the_tail_problem_costs_the_tail_of_eq_7(optimum):
+    env = gym.make(PAPER)
+    env.reset(seed=0)
+    rewards = [env.step(env.unwrapped.action_from_torque_rate(u))[1] for u in optimum.U]
+    reference = env.unwrapped.reference
+    for start in (0, 1, 120, 199):
+        problem = MyBotProblem(env.unwrapped.model, reference_tail(reference, start))
+        assert problem.horizon == 200 - start
+        tail = problem.cost(optimum.X[start:], optimum.U[start:])
+        assert tail == pytest.approx(-sum(rewards[start:]), rel=1e-12)
+    with pytest.raises(ValueError, match="start must be in"):
+        reference_tail(reference, 200)
+
+
+@pytest.mark.parametrize("mode", ["closed_loop", "mpc"])
+def test_reach_expert_plans_the_new_target_after_each_reset(mode):
+    env = gym.make(REACH)
+    expert = DDPExpert(REACH, mode=mode, replan_every=100, mpc_iterations=1)
+    targets = []
+    for seed in (0, 1):
+        cost, observations = _episode(env, expert, seed=seed)
+        target = env.unwrapped.task.target_pose
+        targets.append(target)
+        np.testing.assert_array_equal(observations[0, OBSERVATION_LAYOUT["target_pose"]], target)
+        # Without reset noise the episode is the plan for this reference: the same J.
+        assert cost == pytest.approx(expert.nominal_plan(observations[0]).cost, rel=1e-9)
+    assert not np.allclose(targets[0], targets[1])
+    nominal = [record for record in expert.solves if record.nominal]
+    assert len(nominal) == 2
+    expert.close()
+
+
+def test_a_batch_is_predicted_row_by_row(experts):
+    env = gym.make(PAPER, reset_noise_scale=NOISE)
+    rows = [env.reset(seed=seed)[0] for seed in (3, 4)]
+    expert = experts["closed_loop"]
+    actions, _ = expert.predict(np.array(rows), episode_start=np.array([True, True]))
+    assert actions.shape == (2, 7)
+    for row, observation in enumerate(rows):
+        np.testing.assert_array_equal(actions[row], expert.predict(observation)[0])
+    single, _ = expert.predict(rows[0].astype(np.float32))  # a float32 copy is accepted
+    np.testing.assert_allclose(single, actions[0], rtol=0, atol=1e-4)
+
+
+def test_actions_beyond_the_bound_are_clipped_and_counted(optimum):
+    env = gym.make(PAPER, action_scale=1.0)  # |U| reaches 3.6 Nm/s: beyond a bound of 1
+    observation, _ = env.reset(seed=0)
+    expert = DDPExpert(env, mode="open_loop")
+    i = int(np.argmax(np.abs(optimum.U).max(axis=1)))
+    observation[OBSERVATION_LAYOUT["phase"]] = i / 200
+    action, _ = expert.predict(observation)
+    np.testing.assert_array_equal(action, np.clip(optimum.U[i], -1, 1))
+    assert expert.clipped_actions == 1
+    expert.close()
+
+
+def test_bad_inputs_raise_clear_errors(experts):
+    expert = experts["closed_loop"]
+    observation, _ = gym.make(PAPER).reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        expert.predict(observation[:45])
+    with pytest.raises(ValueError, match="shape"):
+        expert.predict(observation.reshape(1, 1, 46))
+    bad = observation.copy()
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="row 0, entry 3"):
+        expert.predict(bad)
+    for phase in (0.5 / 200, 1.0):
+        bad = observation.copy()
+        bad[OBSERVATION_LAYOUT["phase"]] = phase
+        with pytest.raises(ValueError, match="not i/N"):
+            expert.predict(bad)
+    with pytest.raises(ValueError, match="one flag per observation row"):
+        expert.predict(observation, episode_start=np.array([True, False]))
+    with pytest.raises(ValueError, match="mode must be one of"):
+        DDPExpert(PAPER, mode="closed")
+    with pytest.raises(ValueError, match="replan_every"):
+        DDPExpert(PAPER, mode="mpc", replan_every=0)
+    with pytest.raises(TypeError, match="MyBot arm env"):
+        DDPExpert(gym.make("CartPole-v1"))
