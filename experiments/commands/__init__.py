@@ -1,5 +1,5 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
-from experiments.commands import ddp, reference, reproduce, sweep
+from experiments.commands import ddp, demos, evaluate, reference, reproduce, sweep, train
 
-COMMANDS = [reference, ddp, reproduce, sweep]
+COMMANDS = [reference, ddp, reproduce, sweep, demos, evaluate, train]
