@@ -1,5 +1,14 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
-from experiments.commands import ddp, demos, evaluate, reference, reproduce, sweep, train
+from experiments.commands import (
+    compare,
+    ddp,
+    demos,
+    evaluate,
+    reference,
+    reproduce,
+    sweep,
+    train,
+)
 
-COMMANDS = [reference, ddp, reproduce, sweep, demos, evaluate, train]
+COMMANDS = [reference, ddp, reproduce, sweep, demos, evaluate, train, compare]

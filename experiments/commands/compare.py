@@ -1,0 +1,57 @@
+"""``mybot compare --out DIR``: learned versus optimal torque-change cost on the paper task.
+
+Trains each algorithm from scratch and warm-started from DDP demonstrations over several
+seeds, evaluates them beside the reference and the DDP expert, and writes comparison.md,
+comparison.csv, comparison.json and learning_curves.png. Re-running with the same DIR reuses
+finished trainings and resumes interrupted ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+ALGOS = ("ppo", "sac", "td3")
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "compare", help="benchmark SB3 agents against the DDP optimum", description=__doc__
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="T",
+        help="agent steps per training: one value for all algorithms, or one per --algos entry "
+        "(default: ppo 50000, sac 20000, td3 20000)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments.comparison import ComparisonPlan, run_comparison
+
+    defaults = ComparisonPlan()
+    if args.timesteps is None:
+        budgets = {algo: defaults.timesteps[algo] for algo in args.algos}
+    elif len(args.timesteps) in (1, len(args.algos)):
+        values = args.timesteps * len(args.algos) if len(args.timesteps) == 1 else args.timesteps
+        budgets = dict(zip(args.algos, values, strict=True))
+    else:
+        raise SystemExit(
+            f"--timesteps takes one value or one per algorithm ({len(args.algos)}), "
+            f"got {len(args.timesteps)}"
+        )
+    if min(budgets.values()) < 1 or not args.seeds:
+        raise SystemExit("--timesteps must be positive and --seeds non-empty")
+    plan = ComparisonPlan(timesteps=budgets, seeds=tuple(args.seeds))
+    run_comparison(args.out, plan, progress=not args.no_progress)
+    print((args.out / "comparison.md").read_text())
+    print(f"wrote {args.out}")
+    return 0
