@@ -18,7 +18,14 @@ One yaml file per algorithm in the RL Zoo style, keyed by env id (:func:`load_hy
       behaviour_cloning: {}     # BehaviourCloningConfig fields (warm starts "bc", "bc+demos")
       noise_type: normal        # SAC/TD3 action noise: normal or ornstein-uhlenbeck
       noise_std: 0.1
+      critic_warmup_steps: 0    # SAC/TD3: first agent steps that train the critic only
       learning_rate: 3.0e-4     # ... and any other keyword of the algorithm's constructor
+
+``critic_warmup_steps`` (SAC, TD3): for the first K agent steps of RL the gradient steps train
+the critic alone; the actor (and SAC's entropy coefficient) stays as the warm start left it while
+it collects data. A behaviour-cloned actor otherwise starts climbing the gradient of a randomly
+initialized critic, whose action gradients are orders of magnitude larger than those of the
+MyBot rewards (about 1e-5 a step near the optimum), and loses the cloned policy.
 
 Values must be plain yaml (numbers, strings, lists, mappings): unlike the RL Zoo nothing is
 evaluated as Python. Unknown keys raise ValueError. ``env``, ``seed``, ``verbose`` and
@@ -76,6 +83,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 import yaml
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -109,6 +117,7 @@ CHECKPOINT_FILE = "checkpoint.json"
 
 _OWN_KEYS = ("policy", "n_envs", "normalize", "n_timesteps", "env_kwargs", "behaviour_cloning")
 _NOISE_KEYS = ("noise_type", "noise_std")
+_OFF_POLICY_KEYS = (*_NOISE_KEYS, "critic_warmup_steps")
 _NOISE_TYPES = {"normal": NormalActionNoise, "ornstein-uhlenbeck": OrnsteinUhlenbeckActionNoise}
 _NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon")
 _RESERVED_KEYS = {
@@ -136,6 +145,8 @@ class Hyperparameters:
     """(noise_type, noise_std) of SAC/TD3 action noise."""
     algorithm_kwargs: dict[str, Any]
     """The remaining keywords, passed to the algorithm's constructor."""
+    critic_warmup_steps: int = 0
+    """SAC/TD3: agent steps during which gradient steps train the critic only."""
 
 
 def validate_hyperparameters(
@@ -153,7 +164,8 @@ def validate_hyperparameters(
         raise ValueError(f"{source}: expected a mapping of hyperparameters, got {entry!r}")
     constructor = set(inspect.signature(cls.__init__).parameters) - {"self", "policy"}
     constructor -= set(_RESERVED_KEYS)
-    own = set(_OWN_KEYS) | (set(_NOISE_KEYS) if issubclass(cls, OffPolicyAlgorithm) else set())
+    off_policy = issubclass(cls, OffPolicyAlgorithm)
+    own = set(_OWN_KEYS) | (set(_OFF_POLICY_KEYS) if off_policy else set())
     for key in entry:
         if key in _RESERVED_KEYS:
             raise ValueError(f"{source}: {key!r} is set by {_RESERVED_KEYS[key]}; remove it")
@@ -199,6 +211,11 @@ def validate_hyperparameters(
         if not (isinstance(noise_std, int | float) and noise_std > 0):
             raise ValueError(f"{source}: noise_std must be a positive number, got {noise_std!r}")
         noise = (noise_type, float(noise_std))
+    critic_warmup_steps = entry.get("critic_warmup_steps", 0)
+    if not (isinstance(critic_warmup_steps, int) and critic_warmup_steps >= 0):
+        raise ValueError(
+            f"{source}: critic_warmup_steps must be an integer >= 0, got {critic_warmup_steps!r}"
+        )
     return Hyperparameters(
         policy=policy,
         n_envs=n_envs,
@@ -208,6 +225,7 @@ def validate_hyperparameters(
         behaviour_cloning=dict(entry.get("behaviour_cloning", {})),
         noise=noise,
         algorithm_kwargs={key: value for key, value in entry.items() if key in constructor},
+        critic_warmup_steps=critic_warmup_steps,
     )
 
 
@@ -373,6 +391,49 @@ class _PeriodicCheckpoint(BaseCallback):
             save_checkpoint(self.model, self.directory)
             self.last = self.num_timesteps
         return True
+
+
+class _CriticWarmup(BaseCallback):
+    """Freezes the actor (and SAC's entropy coefficient) for the first ``steps`` agent steps.
+
+    During them the agent acts with its (cloned) actor and its exploration noise, and every
+    gradient step trains the critic as usual, but the actor's and the entropy coefficient's
+    optimizer steps are skipped: their gradients are computed and dropped (the Adam states are
+    left untouched). Target networks keep their Polyak updates (a frozen actor's target stays
+    equal to it). Counted in ``num_timesteps``, so a resumed run continues the same schedule.
+    """
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.frozen: list[th.optim.Optimizer] = []
+
+    def _on_training_start(self) -> None:
+        if self.num_timesteps < self.steps:
+            optimizers = [self.model.actor.optimizer]
+            if getattr(self.model, "ent_coef_optimizer", None) is not None:
+                optimizers.append(self.model.ent_coef_optimizer)
+            for optimizer in optimizers:
+                optimizer.step = _skip_step  # an instance attribute shadows the method
+            self.frozen = optimizers
+
+    def _on_step(self) -> bool:
+        if self.frozen and self.num_timesteps >= self.steps:
+            self.release()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.release()
+
+    def release(self) -> None:
+        """Restore the optimizers' own ``step``."""
+        for optimizer in self.frozen:
+            del optimizer.step
+        self.frozen = []
+
+
+def _skip_step(*args: Any, **kwargs: Any) -> None:
+    return None
 
 
 # -------------------------------------------------------------------------- public API
@@ -633,6 +694,8 @@ def _learn(
         own.append(_PeriodicCheckpoint(out / CHECKPOINT_DIR, run["checkpoint_freq"]))
     if run["eval_freq"] > 0:
         own.append(_evaluation_callback(model, hyper, run, out))
+    if hyper.critic_warmup_steps > 0:
+        own.append(_CriticWarmup(hyper.critic_warmup_steps))
     bar = TqdmProgress(total) if progress else None
     run["status"] = "training"
     _write_json(out / RUN_FILE, run)
@@ -651,6 +714,9 @@ def _learn(
     finally:
         if bar is not None:
             bar.close()
+        for callback in own:
+            if isinstance(callback, _CriticWarmup):
+                callback.release()  # also after an interruption (no _on_training_end then)
     result.num_timesteps = run["num_timesteps"] = model.num_timesteps
     if not result.interrupted:
         model.save(out / MODEL_FILE)

@@ -105,6 +105,7 @@ def test_packaged_configs_are_valid(algo, env_id):
         ({ENV_ID: {"normalize": {"norm_obz": True}}}, "unknown normalize keys"),
         ({ENV_ID: {"n_envs": 0}}, "n_envs must be a positive integer"),
         ({ENV_ID: {"noise_std": 0.1}}, "unknown ppo hyperparameter 'noise_std'"),
+        ({ENV_ID: {"critic_warmup_steps": 10}}, "unknown ppo hyperparameter 'critic_warmup_st"),
         ({ENV_ID: {"behaviour_cloning": {"epoch": 3}}}, "unknown behaviour_cloning keys"),
         ({ENV_ID: {"behaviour_cloning": {"epochs": -1}}}, "epochs must be a positive"),
         ({"mybot_env:MyBotArmReach-v0": {}}, "no hyperparameters for 'mybot_env:MyBotArm-v0'"),
@@ -254,3 +255,27 @@ def test_cli_warm_start_and_resume(tmp_path, demos, capsys):
     assert "trained 384 steps" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="mybot train: .*warm_start is 'none'"):
         main(["train", "--algo", "ppo", "--demos", str(demos), "--out", str(tmp_path / "x")])
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_critic_warmup_trains_the_critic_only(tmp_path, algo):
+    class Snapshot(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.actor = {k: v.clone() for k, v in self.model.actor.state_dict().items()}
+            self.critic = {k: v.clone() for k, v in self.model.critic.state_dict().items()}
+
+        def _on_step(self) -> bool:
+            return True
+
+    snapshot = Snapshot()
+    hyper = tiny(algo, learning_starts=16, critic_warmup_steps=1000)
+    result = train(config(tmp_path, algo, hyperparameters=hyper, total_timesteps=128), [snapshot])
+    for key, value in result.model.actor.state_dict().items():
+        torch.testing.assert_close(value, snapshot.actor[key], rtol=0, atol=0)
+    assert any(
+        not torch.equal(value, snapshot.critic[key])
+        for key, value in result.model.critic.state_dict().items()
+    )
+    assert result.model.actor.optimizer.step.__func__ is type(result.model.actor.optimizer).step
+    with pytest.raises(ValueError, match="critic_warmup_steps must be an integer >= 0"):
+        validate_hyperparameters(algo, {"critic_warmup_steps": -1})

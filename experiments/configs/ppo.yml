@@ -3,27 +3,42 @@
 # and any keyword of stable_baselines3.PPO (see agents/training.py). Plain yaml only.
 #
 # Action scale: the DDP optimum uses actions of at most 0.06 (SHY) and an action error of 1e-3
-# already triples J, so the Gaussian starts narrow (log_std_init -3: sigma 0.05) instead of
-# SB3's sigma 1, which saturates the torque rate and costs about 24 (a random policy).
+# already triples J, so the Gaussian starts narrow instead of SB3's sigma 1, which saturates the
+# torque rate and costs about 24 (a random policy).
 #
-# normalize: false: VecNormalize statistics fitted to DDP demonstrations make the cloned policy
-# diverge (pose errors vary by ~1e-4 m in them; see agents/behaviour_cloning.py). The
-# observation's entries are O(1) or smaller in SI units already.
+# Fine-tuning a behaviour-cloned policy (measured, BC+DAgger warm start J = 0.00671, DDP optimum
+# 0.006675; 20k steps, 1 eval episode): SB3-style settings (lr 3e-4, clip 0.2, sigma 0.05) wreck
+# it at the first update (J 0.18 after 2k steps, 0.39 at 20k); these keep it (J 0.0067-0.00674
+# at every evaluation over 20k steps):
+# - log_std_init -6 (sigma 0.0025): the cloned mean is already within ~1e-3 of the optimal
+#   action; sigma 0.05 makes every sampled episode cost ~0.1-1, and the advantages are then
+#   about the noise, not the mean.
+# - target_kl 0.01 with a small sigma bounds each update's mean shift (KL = da^2 / 2 sigma^2:
+#   |da| <~ 3.5e-4), below the ~1e-3 action error that triples J; lr 3e-5, clip_range 0.05.
+# - normalize: reward only. Per-step rewards are ~1e-5 near the optimum, so the value loss (and
+#   its gradient) is ~1e-10 and the critic never fits; VecNormalize's return scaling fixes the
+#   scale. Observations stay raw: statistics fitted to DDP demonstrations make the cloned
+#   policy diverge (pose errors vary by ~1e-4 m in them; see agents/behaviour_cloning.py).
+# From scratch (warm start none) these settings barely explore: use log_std_init -3 there (no
+# setting tried learns from scratch in 50k steps).
 mybot_env:MyBotArm-v0: &paper
   policy: MlpPolicy
   n_envs: 4
-  normalize: false
+  normalize:
+    norm_obs: false
+    norm_reward: true
   n_timesteps: 50000
   n_steps: 512
   batch_size: 256
   n_epochs: 10
-  learning_rate: 3.0e-4
+  learning_rate: 3.0e-5
   gamma: 0.99
   gae_lambda: 0.95
-  clip_range: 0.2
+  clip_range: 0.05
+  target_kl: 0.01
   ent_coef: 0.0
   policy_kwargs:
-    log_std_init: -3.0
+    log_std_init: -6.0
     net_arch: [64, 64]
   behaviour_cloning:
     epochs: 100

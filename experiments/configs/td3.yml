@@ -5,6 +5,20 @@
 # normalize: false: VecNormalize statistics fitted to DDP demonstrations make the cloned policy
 # diverge (pose errors vary by ~1e-4 m in them; see agents/behaviour_cloning.py). The
 # observation's entries are O(1) or smaller in SI units already.
+# Fine-tuning a behaviour-cloned actor is NOT solved with these settings (measured with SAC;
+# TD3 not measured, its actor update has the same Adam step-size problem;
+# bc+demos, BC+DAgger warm start J = 0.0067): J rises to 3-35 within 1000 steps of actor updates
+# with the settings below, and also with any of: critic-only gradient steps for the first 1000
+# steps, target_entropy -22 (sigma ~0.01 per joint instead of SB3's -dim(A), which asks for
+# sigma ~0.1 and makes alpha grow), ent_coef auto_0.0001, reward normalization
+# (normalize: {norm_obs: false, norm_reward: true}), replay_buffer_kwargs
+# {handle_timeout_termination: false}, learning_starts 200, learning_rate 1e-4 or 1e-5. Even at
+# learning_rate 1e-6 J drifts (0.0067 -> 0.0114 after 1000 actor steps with critic_warmup_steps
+# 1000; 0.0118 -> 0.31 by step 2000 without it): critic_warmup_steps helps but is not enough.
+# Adam moves each actor weight by ~learning_rate per step whatever the (tiny, noisy) critic
+# gradient is, so 1000 steps shift the action by far more than the ~1e-3 that triples J; a fix
+# needs a regularized actor update (e.g. a BC term, TD3+BC / AWAC), not a setting. For fine-tuning
+# use PPO (ppo.yml), whose KL-bounded updates keep the cloned cost.
 mybot_env:MyBotArm-v0: &paper
   policy: MlpPolicy
   n_envs: 1
