@@ -118,21 +118,27 @@ class TrackingCost:
         """
         poses = kinematics["pose"]
         self._check_lengths(poses, torque_rates)
-        count, nv = kinematics["jacobian"].shape[0], kinematics["jacobian"].shape[2]
+        jacobian = kinematics["jacobian"]
+        count, nv = jacobian.shape[0], jacobian.shape[2]
         residual = np.concatenate(
             [self.pose_errors(poses), kinematics["pose_velocity"] - self.reference_pose_velocities],
             axis=1,
         )
-        residual_jacobian = np.zeros((count, 12, 3 * nv))
+        # The residuals depend on (q, qd) only: their Jacobian's nonzero block (T, 12, 14).
+        residual_jacobian = np.zeros((count, 12, 2 * nv))
         residual_jacobian[:, :6, :nv] = kinematics["d_pose_dq"]
         residual_jacobian[:, 6:, :nv] = kinematics["d_velocity_dq"]
-        residual_jacobian[:, 6:, nv : 2 * nv] = kinematics["jacobian"]
+        residual_jacobian[:, 6:, nv:] = jacobian
         weight = self.timestep * np.concatenate([self.weights.pose, self.weights.velocity])
-        weighted_jacobian = residual_jacobian * weight[None, :, None]
+        weighted_transpose = np.swapaxes(residual_jacobian, 1, 2) * weight  # (dr/dx)' W
+        lx = np.zeros((count, 3 * nv))
+        lx[:, : 2 * nv] = (weighted_transpose @ residual[..., None])[..., 0]
+        lxx = np.zeros((count, 3 * nv, 3 * nv))
+        lxx[:, : 2 * nv, : 2 * nv] = weighted_transpose @ residual_jacobian
         w3 = self.timestep * self.weights.torque_rate
         return {
-            "lx": np.einsum("trx,tr->tx", weighted_jacobian, residual),
-            "lxx": np.einsum("trx,try->txy", weighted_jacobian, residual_jacobian),
+            "lx": lx,
+            "lxx": lxx,
             "lu": torque_rates * w3,
             "luu": np.broadcast_to(np.diag(w3), (len(torque_rates), nv, nv)).copy(),
             "lux": np.zeros((len(torque_rates), nv, 3 * nv)),

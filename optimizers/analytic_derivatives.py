@@ -74,11 +74,12 @@ are exactly zero (the control enters only through the linear tau rows).
 
 Cost
 ----
-N = 200 on this project's 2-core machine: :meth:`AnalyticRK4Provider.jacobians` about 7 ms
+N = 200 on this project's 2-core machine: :meth:`AnalyticRK4Provider.jacobians` about 6.5 ms
 (the 4 N = 800 ``computeABADerivatives`` calls, about 6 us each with the Python call, are 5 ms
-of it), against about 45 ms for FiniteDifferenceProvider's central differences on 2 threads
-(``benchmarks/bench_derivatives.py``); :meth:`AnalyticRK4Provider.second_order` about 0.4 s
-(FiniteDifferenceProvider: about 0.55 s).
+of it, the batched chain rule about 0.6 ms; the Pinocchio calls hold Python's GIL, so threads
+cannot share them), against about 45 ms for FiniteDifferenceProvider's central differences on
+2 threads (``benchmarks/bench_derivatives.py``); :meth:`AnalyticRK4Provider.second_order` about
+0.4 s (FiniteDifferenceProvider: about 0.55 s).
 """
 
 from __future__ import annotations
@@ -313,13 +314,18 @@ class AnalyticRK4Provider:
             q_sum = q_sum + weight * stage_qdot
             qdot_sum = qdot_sum + weight * acceleration
             if derivatives:
-                slope = np.concatenate(
-                    [
-                        velocity_rows + c * slope[:, NV:],
-                        dynamics + c * (dynamics[:, :, : 2 * NV] @ slope),
-                    ],
-                    axis=1,
-                )
+                if offset == 0.0:  # K_0 = 0: the chain-rule terms vanish (exactly)
+                    slope = np.concatenate(
+                        [np.broadcast_to(velocity_rows, dynamics.shape), dynamics], axis=1
+                    )
+                else:
+                    slope = np.concatenate(
+                        [
+                            velocity_rows + c * slope[:, NV:],
+                            dynamics + c * (dynamics[:, :, : 2 * NV] @ slope),
+                        ],
+                        axis=1,
+                    )
                 slope_sum = slope_sum + weight * slope
         reached = np.concatenate([q + h / 6 * q_sum, qdot + h / 6 * qdot_sum], axis=1)
         if not derivatives:
@@ -355,7 +361,9 @@ class AnalyticRK4Provider:
                 )
         if not derivatives:
             return acceleration, None
-        return acceleration, flat.reshape(NV, count, STATE_DIM).transpose(1, 0, 2)
+        return acceleration, np.ascontiguousarray(
+            flat.reshape(NV, count, STATE_DIM).transpose(1, 0, 2)
+        )
 
 
 def build_pinocchio_model(model: mujoco.MjModel) -> pin.Model:

@@ -26,6 +26,12 @@ for any :class:`~optimizers.problem.TrajectoryProblem`. Each iteration
 Regularization is added to the control Hessian, ``Q_uu + mu I`` (Tassa's ``regType = 1``), and
 ``mu`` follows the quadratic schedule of Tassa 2012, Sec. II-F. The value update and the
 expected reduction use the unregularized ``Q_uu``.
+
+Speed: the backward recursion is compiled with numba (:func:`_sweep`; about 1.4 ms for
+nx = 21, nu = 7, N = 200 on this project's machine, against 4.4 ms for the same recursion as
+numpy calls, whose per-step overhead dominated). It is compiled once per machine and cached
+beside this file (the first solve after an install or an edit of this file takes about 5 s
+more). The forward pass is a plain loop over ``problem.step``, the problem's own dynamics.
 """
 
 from __future__ import annotations
@@ -36,9 +42,9 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal
 
+import numba
 import numpy as np
 from scipy.linalg import cho_solve
-from scipy.linalg.lapack import dpotrf, dpotrs
 
 from optimizers.boxqp import boxqp
 from optimizers.problem import Derivatives, TrajectoryProblem, validate_trajectory
@@ -251,36 +257,31 @@ class DDPResult:
 
 @dataclass
 class _Expansion:
-    """Derivatives in homogeneous coordinates ``z = (1, dx, du)``.
+    """The derivatives as the backward pass reads them: float64, C-contiguous.
 
-    The stage model is ``0.5 z' L z`` and the linearized dynamics ``(1, dx') = F z``, so the
-    backward pass needs one matrix product per step: ``Q = L + F' V F`` with the value function
-    ``0.5 (1, dx)' V (1, dx)``, i.e. ``V = [[*, V_x'], [V_x, V_xx]]``.
+    The pass works in homogeneous coordinates ``z = (1, dx, du)``: the stage model is
+    ``0.5 z' L_i z`` and the linearized dynamics ``(1, dx') = F_i z``, so each step needs one
+    matrix product ``Q = L_i + F_i' V F_i`` with the value function ``0.5 (1, dx)' V (1, dx)``,
+    i.e. ``V = [[*, V_x'], [V_x, V_xx]]``. :func:`_sweep` assembles F_i and L_i from these
+    arrays step by step (no (N, 29, 29) copies).
     """
 
-    F: np.ndarray  # (N, 1 + nx, 1 + nx + nu)
-    L: np.ndarray  # (N, 1 + nx + nu, 1 + nx + nu)
-    L_terminal: np.ndarray  # (1 + nx, 1 + nx)
+    fx: np.ndarray  # (N, nx, nx)
+    fu: np.ndarray  # (N, nx, nu)
+    lx: np.ndarray  # (N+1, nx)
+    lxx: np.ndarray  # (N+1, nx, nx)
+    lu: np.ndarray  # (N, nu)
+    luu: np.ndarray  # (N, nu, nu)
+    lux: np.ndarray  # (N, nu, nx)
     Fzz: np.ndarray | None  # (N, nx, (nx + nu)**2): second derivatives of F in (x, u)
 
 
 def _expand(d: Derivatives, nx: int, nu: int, n: int, second_order: bool) -> _Expansion:
     d.check_shapes(nx, nu, n)
-    s, m = 1 + nx, 1 + nx + nu
-    F = np.zeros((n, s, m))
-    F[:, 0, 0] = 1.0
-    F[:, 1:, 1:s] = d.fx
-    F[:, 1:, s:] = d.fu
-    L = np.zeros((n, m, m))
-    L[:, 1:s, 0] = L[:, 0, 1:s] = d.lx[:n]
-    L[:, s:, 0] = L[:, 0, s:] = d.lu
-    L[:, 1:s, 1:s] = d.lxx[:n]
-    L[:, s:, s:] = d.luu
-    L[:, s:, 1:s] = d.lux
-    L[:, 1:s, s:] = np.swapaxes(d.lux, 1, 2)
-    L_terminal = np.zeros((s, s))
-    L_terminal[1:, 0] = L_terminal[0, 1:] = d.lx[n]
-    L_terminal[1:, 1:] = d.lxx[n]
+    arrays = {
+        name: np.ascontiguousarray(getattr(d, name), dtype=float)
+        for name in ("fx", "fu", "lx", "lxx", "lu", "luu", "lux")
+    }
     Fzz = None
     if second_order and any(t is not None for t in (d.fxx, d.fux, d.fuu)):
         Fzz = np.zeros((n, nx, nx + nu, nx + nu))
@@ -292,7 +293,7 @@ def _expand(d: Derivatives, nx: int, nu: int, n: int, second_order: bool) -> _Ex
         if d.fuu is not None:
             Fzz[:, :, nx:, nx:] = d.fuu
         Fzz = Fzz.reshape(n, nx, (nx + nu) ** 2)
-    return _Expansion(F, L, L_terminal, Fzz)
+    return _Expansion(**arrays, Fzz=Fzz)
 
 
 def _box_gains(
@@ -318,42 +319,117 @@ def _backward_pass(
 
     ``lower``/``upper`` (N, nu) bound ``du = u - U``; ``None`` means unconstrained. The expected
     reduction for step ``alpha`` is ``-(alpha dV1 + alpha**2 dV2)``.
+
+    The recursion runs compiled (:func:`_sweep`); it hands a step back only where the box QP
+    is needed (limits violated by the unconstrained gains, or ``Q_uu + reg I`` indefinite under
+    limits), whose gains :func:`_box_gains` supplies before the sweep resumes at that step.
     """
-    n, s, m = e.L.shape[0], e.F.shape[1], e.L.shape[1]
-    nu, nz = m - s, m - 1
-    k, K = np.empty((n, nu)), np.empty((n, nu, s - 1))
+    (n, nx), nu = e.lx.shape, e.lu.shape[1]
+    n, s, m = n - 1, 1 + nx, 1 + nx + nu
+    gains = np.empty((n, nu, s))  # [k_i | K_i]
     Qu_all, Quu_all = np.empty((n, nu)), np.empty((n, nu, nu))
-    reg_eye = reg * np.eye(nu)
-    warm_start = np.zeros(nu)
-    V = e.L_terminal
-    for i in range(n - 1, -1, -1):
-        Q = e.L[i] + e.F[i].T @ (V @ e.F[i])
-        if e.Fzz is not None:
-            Q[1:, 1:] += (V[1:, 0] @ e.Fzz[i]).reshape(nz, nz)
-        Quu = Q[s:, s:]
-        rhs = Q[s:, :s]  # [Q_u | Q_ux]
-        Quu_reg = Quu + reg_eye
-        chol, info = dpotrf(Quu_reg, lower=1)
-        kK = -dpotrs(chol, rhs, lower=1)[0] if info == 0 else None  # [k | K]
-        # With limits, the unconstrained minimizer solves the box QP when it is feasible.
-        if lower is not None and (
-            kK is None or np.any(kK[:, 0] < lower[i]) or np.any(kK[:, 0] > upper[i])
-        ):
-            kK = _box_gains(Quu_reg, rhs, lower[i], upper[i], warm_start)
+    Q, V = np.empty((m, m)), np.zeros((s, s))
+    V[1:, 0] = V[0, 1:] = e.lx[n]
+    V[1:, 1:] = e.lxx[n]
+    Fzz = _NO_ARRAY_3D if e.Fzz is None else e.Fzz
+    derivatives = (e.fx, e.fu, e.lx, e.lxx, e.lu, e.luu, e.lux, Fzz)
+    limits = (_NO_ARRAY_2D, _NO_ARRAY_2D) if lower is None else (lower, upper)
+    reg, step, given = float(reg), n - 1, False  # fixed argument types: one compilation
+    while (
+        stop := _sweep(derivatives, *limits, reg, step, given, V, Q, gains, Qu_all, Quu_all)
+    ) >= 0:
+        if lower is None:
+            return None
+        warm_start = gains[stop + 1, :, 0] if stop + 1 < n else np.zeros(nu)
+        Quu_reg = Q[s:, s:] + reg * np.eye(nu)
+        kK = _box_gains(Quu_reg, Q[s:, :s], lower[stop], upper[stop], warm_start)
         if kK is None:
             return None
-        warm_start = kK[:, 0]
-        k[i], K[i] = kK[:, 0], kK[:, 1:]
-        Qu_all[i], Quu_all[i] = rhs[:, 0], Quu
-        # Improved value update (Tassa 2012, eq. 11) with the unregularized Q_uu, written as
-        # the symmetric part of Q_xx + kK' (Q_uu kK + 2 rhs) in homogeneous coordinates.
-        S = Q[:s, :s] + kK.T @ (Quu @ kK + 2.0 * rhs)
-        V = 0.5 * (S + S.T)
-    if not (np.isfinite(k).all() and np.isfinite(K).all()):
+        gains[stop] = kK
+        step, given = stop, True
+    if not np.isfinite(gains).all():
         return None
+    k, K = gains[:, :, 0], gains[:, :, 1:]
     dV1 = float(np.sum(k * Qu_all))
     dV2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Quu_all, k))
     return k, K, dV1, dV2
+
+
+_NO_ARRAY_2D = np.empty((0, 0))
+_NO_ARRAY_3D = np.empty((0, 0, 0))
+
+
+@numba.njit(cache=True)
+def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Quu_all):
+    """The backward recursion of the module docstring from step ``start`` down to 0, compiled.
+
+    Per step, in homogeneous coordinates (:class:`_Expansion`): ``Q = L + F' V F`` (plus
+    ``V_x . Fzz`` when ``Fzz`` is not empty), the Cholesky factor of ``Q_uu + reg I``,
+    ``[k | K] = -(Q_uu + reg I)^-1 [Q_u | Q_ux]`` and the value update
+    ``V = sym(Q_xx + kK' (Q_uu kK + 2 [Q_u | Q_ux]))`` of Tassa 2012, eq. (11), with the
+    unregularized ``Q_uu``. ``derivatives`` is ``(fx, fu, lx, lxx, lu, luu, lux, Fzz)``. ``V``
+    holds V_{start+1} on entry and is updated in place; ``given`` means ``gains[start]`` is
+    already set (the box QP's).
+
+    Returns -1 when the sweep is done, or the step i whose gains the caller must supply: the
+    factorization failed or (with non-empty ``lower``/``upper``) ``k`` left the box. ``Q`` then
+    holds Q_i and ``V`` still V_{i+1}.
+    """
+    fx, fu, lx, lxx, lu, luu, lux, Fzz = derivatives
+    nx, nu = fu.shape[1], fu.shape[2]
+    s, m, nz = 1 + nx, 1 + nx + nu, nx + nu
+    chol = np.zeros((nu, nu))
+    F, L = np.zeros((s, m)), np.zeros((m, m))  # F_i and L_i, assembled below
+    F[0, 0] = 1.0
+    for i in range(start, -1, -1):
+        F[1:, 1:s], F[1:, s:] = fx[i], fu[i]
+        L[1:s, 0], L[0, 1:s], L[s:, 0], L[0, s:] = lx[i], lx[i], lu[i], lu[i]
+        L[1:s, 1:s], L[s:, s:], L[s:, 1:s], L[1:s, s:] = lxx[i], luu[i], lux[i], lux[i].T
+        Q[:, :] = F.T @ (V @ F) + L
+        if Fzz.shape[0] > 0:
+            for a in range(s - 1):
+                value_gradient = V[1 + a, 0]
+                for p in range(nz):
+                    for r in range(nz):
+                        Q[1 + p, 1 + r] += value_gradient * Fzz[i, a, p * nz + r]
+        kK = gains[i]
+        if not given:
+            for a in range(nu):  # Cholesky factor of Q_uu + reg I
+                for b in range(a + 1):
+                    total = Q[s + a, s + b] + (reg if a == b else 0.0)
+                    for c in range(b):
+                        total -= chol[a, c] * chol[b, c]
+                    if a == b:
+                        if not total > 0.0:
+                            return i
+                        chol[a, a] = np.sqrt(total)
+                    else:
+                        chol[a, b] = total / chol[b, b]
+            for col in range(s):  # kK = -chol'^-1 chol^-1 [Q_u | Q_ux]
+                for a in range(nu):
+                    total = -Q[s + a, col]
+                    for c in range(a):
+                        total -= chol[a, c] * kK[c, col]
+                    kK[a, col] = total / chol[a, a]
+                for a in range(nu - 1, -1, -1):
+                    total = kK[a, col]
+                    for c in range(a + 1, nu):
+                        total -= chol[c, a] * kK[c, col]
+                    kK[a, col] = total / chol[a, a]
+            if lower.shape[0] > 0:
+                for a in range(nu):
+                    if kK[a, 0] < lower[i, a] or kK[a, 0] > upper[i, a]:
+                        return i
+        given = False
+        Quu = Q[s:, s:].copy()
+        rhs = Q[s:, :s].copy()
+        Qu_all[i] = rhs[:, 0]
+        Quu_all[i] = Quu
+        S = kK.T @ (Quu @ kK + 2.0 * rhs) + Q[:s, :s]
+        for a in range(s):
+            for b in range(s):
+                V[a, b] = 0.5 * (S[a, b] + S[b, a])
+    return -1
 
 
 def _forward_pass(
@@ -367,18 +443,19 @@ def _forward_pass(
     u_max: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Closed-loop rollout of ``u = U + alpha k + K (x - X)``; ``None`` if a state is not
-    finite."""
+    finite (checked once, after the rollout)."""
     X_new, U_new = np.empty_like(X), np.empty_like(U)
     X_new[0] = X[0]
+    x, feedforward = X_new[0], U + alpha * k
     for i in range(U.shape[0]):
-        u = U[i] + alpha * k[i] + K[i] @ (X_new[i] - X[i])
+        u = feedforward[i] + K[i] @ (x - X[i])
         if u_min is not None:
             u = np.clip(u, u_min, u_max)
         U_new[i] = u
-        x_next = problem.step(i, X_new[i], u)
-        if not np.isfinite(x_next).all():
-            return None
-        X_new[i + 1] = x_next
+        X_new[i + 1] = problem.step(i, x, u)
+        x = X_new[i + 1]
+    if not np.isfinite(X_new).all():
+        return None
     return X_new, U_new
 
 

@@ -88,7 +88,8 @@ def test_actors_are_fitted_in_the_scaled_action_space(cls, demos):
 def test_sac_log_prob_loss_decreases(demos):
     model = SAC("MlpPolicy", make_vec_env(ENV_ID, 1), buffer_size=10, seed=0)
     result = behaviour_clone(model, demos, replace(FAST, loss="log_prob"))
-    assert result.losses[-1] < result.losses[0] - 10
+    # The squashed-Gaussian log-likelihood spikes from epoch to epoch: judge the last ten.
+    assert np.median(result.losses[-10:]) < result.losses[0] - 10
 
 
 def test_vecnormalize_statistics_come_from_the_demonstrations(demos):

@@ -8,7 +8,7 @@ from scipy.linalg import expm
 from scipy.optimize import lsq_linear
 
 from optimizers.boxqp import boxqp
-from optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
+from optimizers.ddp import DDPOptions, DDPStatus, IterationLog, _backward_pass, _expand, solve
 from optimizers.problem import (
     Derivatives,
     LinearQuadraticProblem,
@@ -309,6 +309,54 @@ def test_ddp_step_is_newton_step_and_ilqr_is_not():
     np.testing.assert_allclose(ddp.K[0, 0], newton_K0, rtol=1e-5)
     assert ddp.U[1, 0] == ilqr.U[1, 0] == 0.0
     assert abs(ilqr.U[0, 0] - newton_u0) > 0.1 * abs(newton_u0 - U0[0, 0])
+
+
+def test_compiled_backward_pass_matches_the_textbook_recursion():
+    """The compiled sweep against Tassa 2012's recursion written out in numpy, on random
+    derivatives with second-order dynamics terms and regularization."""
+    rng = np.random.default_rng(3)
+    nx, nu, n, reg = 4, 2, 6, 0.3
+
+    def spd(size, count):
+        A = rng.normal(size=(count, size, size))
+        return A @ np.swapaxes(A, 1, 2) + size * np.eye(size)
+
+    fxx = 0.01 * rng.normal(size=(n, nx, nx, nx))
+    fux = 0.01 * rng.normal(size=(n, nx, nu, nx))
+    fuu = 0.01 * rng.normal(size=(n, nx, nu, nu))
+    d = Derivatives(
+        fx=0.5 * rng.normal(size=(n, nx, nx)),
+        fu=rng.normal(size=(n, nx, nu)),
+        lx=rng.normal(size=(n + 1, nx)),
+        lu=rng.normal(size=(n, nu)),
+        lxx=spd(nx, n + 1),
+        luu=spd(nu, n),
+        lux=0.1 * rng.normal(size=(n, nu, nx)),
+        fxx=0.5 * (fxx + np.swapaxes(fxx, 2, 3)),
+        fux=fux,
+        fuu=0.5 * (fuu + np.swapaxes(fuu, 2, 3)),
+    )
+    k, K, dV1, dV2 = _backward_pass(_expand(d, nx, nu, n, second_order=True), reg, None, None)
+
+    Vx, Vxx = d.lx[n], d.lxx[n]
+    expected_dV1 = expected_dV2 = 0.0
+    for i in range(n - 1, -1, -1):
+        fx, fu = d.fx[i], d.fu[i]
+        Qx, Qu = d.lx[i] + fx.T @ Vx, d.lu[i] + fu.T @ Vx
+        Qxx = d.lxx[i] + fx.T @ Vxx @ fx + np.einsum("a,aij->ij", Vx, d.fxx[i])
+        Qux = d.lux[i] + fu.T @ Vxx @ fx + np.einsum("a,aij->ij", Vx, d.fux[i])
+        Quu = d.luu[i] + fu.T @ Vxx @ fu + np.einsum("a,aij->ij", Vx, d.fuu[i])
+        regularized = Quu + reg * np.eye(nu)
+        ki, Ki = -np.linalg.solve(regularized, Qu), -np.linalg.solve(regularized, Qux)
+        np.testing.assert_allclose(k[i], ki, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(K[i], Ki, rtol=1e-10, atol=1e-12)
+        expected_dV1 += ki @ Qu
+        expected_dV2 += 0.5 * ki @ Quu @ ki
+        Vx = Qx + Ki.T @ Quu @ ki + Ki.T @ Qu + Qux.T @ ki
+        Vxx = Qxx + Ki.T @ Quu @ Ki + Ki.T @ Qux + Qux.T @ Ki
+        Vxx = 0.5 * (Vxx + Vxx.T)
+    assert dV1 == pytest.approx(expected_dV1, rel=1e-10)
+    assert dV2 == pytest.approx(expected_dV2, rel=1e-10)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -268,3 +268,30 @@ def test_problem_rejects_bad_inputs(model, problem, paper_reference):
         MyBotProblem(load_model(timestep=0.005), paper_reference)
     with pytest.raises(TypeError, match="provider"):
         MyBotProblem(model, paper_reference, provider=object())
+
+
+def test_cost_derivatives_equal_the_dense_gauss_newton_products(problem, perturbed):
+    """l_x = Ts (dr/dx)' W r and l_xx = Ts (dr/dx)' W (dr/dx) with the full (T, 12, 21) residual
+    Jacobian, as eq. (7) defines them, against the block-wise products of TrackingCost."""
+    X, U = perturbed
+    cost = problem.cost_model
+    kinematics = problem.kinematics.trajectory_derivatives(X[:, :7], X[:, 7:14])
+    d = cost.derivatives(kinematics, U)
+    residual = np.concatenate(
+        [
+            cost.pose_errors(kinematics["pose"]),
+            kinematics["pose_velocity"] - cost.reference_pose_velocities,
+        ],
+        axis=1,
+    )
+    jacobian = np.zeros((len(X), 12, NX))
+    jacobian[:, :6, :7] = kinematics["d_pose_dq"]
+    jacobian[:, 6:, :7] = kinematics["d_velocity_dq"]
+    jacobian[:, 6:, 7:14] = kinematics["jacobian"]
+    weight = cost.timestep * np.concatenate([cost.weights.pose, cost.weights.velocity])
+    lx = np.einsum("trx,r,tr->tx", jacobian, weight, residual)
+    lxx = np.einsum("trx,r,try->txy", jacobian, weight, jacobian)
+    np.testing.assert_allclose(d["lx"], lx, rtol=0, atol=1e-12 * np.abs(lx).max())
+    np.testing.assert_allclose(d["lxx"], lxx, rtol=0, atol=1e-12 * np.abs(lxx).max())
+    np.testing.assert_array_equal(d["lu"], cost.timestep * cost.weights.torque_rate * U)
+    np.testing.assert_array_equal(d["luu"][7], cost.timestep * np.diag(cost.weights.torque_rate))

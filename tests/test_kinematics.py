@@ -1,5 +1,7 @@
-"""Pose, Euler convention, Jacobian (eq. 1) and their derivatives against finite differences."""
+"""Pose, Euler convention, Jacobian (eq. 1) and their derivatives against finite differences,
+and the batched trajectory kinematics against MuJoCo."""
 
+import mujoco
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -109,3 +111,68 @@ def test_trajectory_derivatives_match_finite_differences(kinematics):
             ) / (2 * h)
             np.testing.assert_allclose(result["d_pose_dq"][t][:, j], d_pose, atol=1e-7)
             np.testing.assert_allclose(result["d_velocity_dq"][t][:, j], d_velocity, atol=1e-7)
+
+
+def test_batched_kinematics_are_mujocos_bit_for_bit(model, kinematics):
+    """The vectorized chain repeats mj_kinematics' operations: site frame, joint axes and
+    anchors equal MuJoCo's exactly (so the reference's poses equal the environment's)."""
+    rng = np.random.default_rng(11)
+    positions = rng.uniform(-np.pi, np.pi, size=(400, 7))
+    positions[:3] = 0.0  # identity rotations take MuJoCo's special cases
+    positions[3:6, ::2] = 0.0
+    frames = kinematics._chain.frames(positions)
+    data = mujoco.MjData(model)
+    for t, q in enumerate(positions):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        site = kinematics.site_id
+        np.testing.assert_array_equal(frames.site_position[t], data.site_xpos[site])
+        np.testing.assert_array_equal(frames.site_rotation[t].ravel(), data.site_xmat[site])
+        np.testing.assert_array_equal(frames.axes[:, t], data.xaxis)
+        np.testing.assert_array_equal(frames.anchors[:, t], data.xanchor)
+
+
+def test_batched_trajectory_matches_mujoco_jacobian(kinematics):
+    """pose, J (mj_jacSite) and J qdot along random states, to 1e-12."""
+    positions = random_configurations(50, seed=4)
+    velocities = np.random.default_rng(5).normal(scale=2.0, size=(50, 7))
+    poses, pose_velocities = kinematics.trajectory(positions, velocities)
+    result = kinematics.trajectory_derivatives(positions, velocities)
+    np.testing.assert_array_equal(result["pose"], poses)
+    np.testing.assert_array_equal(result["pose_velocity"], pose_velocities)
+    for t, (q, qdot) in enumerate(zip(positions, velocities, strict=True)):
+        pose, velocity = kinematics.pose_and_velocity(q, qdot)
+        np.testing.assert_array_equal(poses[t], pose)
+        np.testing.assert_allclose(pose_velocities[t], velocity, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(
+            result["jacobian"][t], kinematics.jacobian(q), rtol=0, atol=1e-12
+        )
+
+
+def test_velocity_derivative_matches_differences_of_the_batched_velocity(kinematics):
+    """d(J qdot)/dq of the prefix/suffix-sum formula against central differences, 50 states."""
+    positions = random_configurations(50, seed=6)
+    velocities = np.random.default_rng(7).normal(size=(50, 7))
+    result = kinematics.trajectory_derivatives(positions, velocities)
+    h = 1e-6
+    for j in range(7):
+        shift = np.zeros(7)
+        shift[j] = h
+        plus = kinematics.trajectory(positions + shift, velocities)
+        minus = kinematics.trajectory(positions - shift, velocities)
+        np.testing.assert_allclose(
+            result["d_velocity_dq"][:, :, j], (plus[1] - minus[1]) / (2 * h), rtol=0, atol=1e-8
+        )
+        d_pose = (plus[0] - minus[0]) / (2 * h)
+        np.testing.assert_allclose(result["d_pose_dq"][:, :, j], d_pose, rtol=0, atol=1e-7)
+
+
+def test_rejects_a_model_that_is_not_a_serial_hinge_chain():
+    branched = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody>"
+        "<body><joint type='hinge'/><geom size='0.1'/></body>"
+        "<body><joint type='hinge'/><geom size='0.1'/><site name='end_effector'/></body>"
+        "</worldbody></mujoco>"
+    )
+    with pytest.raises(ValueError, match="serial chain"):
+        ArmKinematics(branched)

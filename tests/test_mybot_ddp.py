@@ -13,6 +13,7 @@ from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
 from optimizers.ddp import DDPOptions, DDPStatus, solve
+from optimizers.derivatives import FiniteDifferenceProvider
 from optimizers.mybot_problem import MyBotProblem, plan
 
 
@@ -57,3 +58,18 @@ def test_paper_preset_runs_exactly_ten_iterations(model):
 def test_plan_rejects_unknown_preset(model):
     with pytest.raises(ValueError, match="preset"):
         plan(Task(horizon=5), preset="fast", model=model)
+
+
+def test_analytic_jacobians_reach_the_finite_difference_optimum(model, paper_reference):
+    """The paper task with the default iLQR: AnalyticRK4Provider and FiniteDifferenceProvider
+    converge to the same cost (relative 1e-6, the fast DDP's acceptance criterion)."""
+    analytic = pytest.importorskip("optimizers.analytic_derivatives")
+    finite_differences = FiniteDifferenceProvider(model)
+    costs = []
+    for provider in (finite_differences, analytic.AnalyticRK4Provider(model)):
+        problem = MyBotProblem(model, paper_reference, provider=provider)
+        result = solve(problem, problem.initial_state, problem.initial_controls(), DDPOptions())
+        assert result.converged
+        costs.append(result.cost)
+    finite_differences.close()
+    assert abs(costs[1] - costs[0]) <= 1e-6 * costs[0]

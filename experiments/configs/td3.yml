@@ -37,7 +37,7 @@ mybot_env:MyBotArm-v0: &paper
     net_arch: [256, 256]
   behaviour_cloning:
     epochs: 100
-    batch_size: 64
+    batch_size: 256  # 4x fewer steps than PPO's 64: the 256x256 actor makes BC slow on CPU
     learning_rate: 1.0e-3
     dagger_iterations: 6
     dagger_episodes: 2
