@@ -69,16 +69,28 @@ class TrackingCost:
         return error
 
     def _half_ts(self, vector: np.ndarray, weight: np.ndarray) -> float:
-        return 0.5 * self.timestep * float(vector @ (weight * vector))
+        return 0.5 * self.timestep * float(np.dot(vector * vector, weight))
 
     def stage(
         self, i: int, pose: np.ndarray, pose_velocity: np.ndarray, torque_rate: np.ndarray
     ) -> CostTerms:
         """l_i: the stage cost of step i (0 <= i < N) with its three terms."""
+        return self.stage_from_errors(
+            self.pose_errors(pose, i),
+            pose_velocity - self.reference_pose_velocities[i],
+            torque_rate,
+        )
+
+    def stage_from_errors(
+        self, pose_error: np.ndarray, velocity_error: np.ndarray, torque_rate: np.ndarray
+    ) -> CostTerms:
+        """l_i from the errors e_i = p_i - p*_i (wrapped, :meth:`pose_errors`) and
+        ev_i = pdot_i - pdot*_i, for callers that have them already (the environment observes
+        them)."""
         w = self.weights
         return CostTerms(
-            pose=self._half_ts(self.pose_errors(pose, i), w.pose),
-            velocity=self._half_ts(pose_velocity - self.reference_pose_velocities[i], w.velocity),
+            pose=self._half_ts(pose_error, w.pose),
+            velocity=self._half_ts(velocity_error, w.velocity),
             torque_rate=self._half_ts(torque_rate, w.torque_rate),
         )
 

@@ -57,6 +57,11 @@ def rotation_to_euler(rotation: np.ndarray) -> np.ndarray:
 
     ``rotation`` (3, 3) gives (3,); a stack (..., 3, 3) gives (..., 3).
     """
+    if rotation.ndim == 2:  # the environment's hot path: scalars beat 3x3 array indexing
+        (r00, _, _), (r10, _, _), (r20, r21, r22) = rotation.tolist()
+        # numpy's own arctan2 and hypot, so that both paths agree to the last bit
+        theta = np.arctan2(-r20, np.hypot(r00, r10))
+        return np.array([np.arctan2(r10, r00), theta, np.arctan2(r21, r22)])
     psi = np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
     theta = np.arctan2(-rotation[..., 2, 0], np.hypot(rotation[..., 0, 0], rotation[..., 1, 0]))
     phi = np.arctan2(rotation[..., 2, 1], rotation[..., 2, 2])

@@ -403,8 +403,10 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
         torque_rate, clipped = self._torque_rate(action)
         i = self.step_index
-        # l_i at x_i, whose pose and pose velocity the previous step (or reset) cached.
-        stage = self.cost.stage(i, self._pose, self._pose_velocity, torque_rate)
+        # l_i at x_i, whose errors to the reference the previous step (or reset) observed.
+        stage = self.cost.stage_from_errors(
+            self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate
+        )
         step(self.model, self.data, torque_rate)  # eqs. (15)-(16)
         # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
         diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
