@@ -52,7 +52,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -65,21 +65,10 @@ from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from agents.demonstrations import Demonstrations
+from agents.evaluation import Policy
 
 BCLoss = Literal["log_prob", "mse"]
 BC_LOSSES: tuple[str, ...] = ("log_prob", "mse")
-
-
-class Expert(Protocol):
-    """Anything with SB3's ``predict`` (such as :class:`agents.expert.DDPExpert`)."""
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -194,7 +183,7 @@ def behaviour_clone(
     demonstrations: Demonstrations,
     config: BehaviourCloningConfig | None = None,
     vec_normalize: VecNormalize | None = None,
-    expert: Expert | None = None,
+    expert: Policy | None = None,
     env: gym.Env | None = None,
 ) -> BehaviourCloningResult:
     """Fit ``model``'s policy to the demonstrations (then DAgger rounds), in place.
@@ -338,7 +327,7 @@ def _fit(
 
 def _dagger_rollout(
     model: BaseAlgorithm,
-    expert: Expert,
+    expert: Policy,
     env: gym.Env,
     vec_normalize: VecNormalize | None,
     beta: float,
