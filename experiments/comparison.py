@@ -274,7 +274,7 @@ def plot_learning_curves(
         costs = np.array([c[1][:length] for c in curves])
         label = f"{algo.upper()} {'scratch' if warm == 'none' else warm}"
         color = f"C{index}"
-        axes.plot(steps, costs.mean(axis=0), color=color, label=label)
+        axes.plot(steps, costs.mean(axis=0), "o-", color=color, label=label, markersize=3)
         axes.fill_between(steps, costs.min(axis=0), costs.max(axis=0), color=color, alpha=0.15)
     axes.axhline(optimum, color="k", linestyle="--", label=f"DDP optimum J = {optimum:.5f}")
     axes.set(xlabel="agent steps", ylabel="evaluation cost J (eq. 7)", yscale="log")
