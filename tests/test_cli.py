@@ -34,3 +34,13 @@ def test_console_script_is_installed():
         [sys.executable, "-m", "experiments.cli", "--help"], capture_output=True, text=True
     )
     assert completed.returncode == 0 and "reference" in completed.stdout
+
+
+def test_the_command_line_loads_without_the_rl_stack():
+    """The core install has no stable-baselines3 or torch (they are the ``rl`` extra)."""
+    probe = (
+        "import sys, experiments.cli; "
+        "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))"
+    )
+    completed = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert completed.returncode == 0 and completed.stdout.strip() == "[]"

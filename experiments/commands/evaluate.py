@@ -21,11 +21,12 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from agents.evaluation import evaluate_policy_cost
 from agents.expert import EXPERT_MODES, DDPExpert
-from agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
+
+SB3_ALGORITHMS = ("ppo", "sac", "td3")
+"""The --algo choices; stable-baselines3 (the ``rl`` extra) is imported only to load a model."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     policy = parser.add_mutually_exclusive_group(required=True)
     policy.add_argument("--model", type=Path, help="an SB3 model (.zip) or a training run's dir")
     policy.add_argument("--expert", choices=EXPERT_MODES, help="evaluate the DDP expert")
-    parser.add_argument("--algo", choices=sorted(ALGORITHMS), help="the model's SB3 algorithm")
+    parser.add_argument("--algo", choices=SB3_ALGORITHMS, help="the model's SB3 algorithm")
     parser.add_argument("--vecnormalize", type=Path, help="VecNormalize statistics (.pkl)")
     parser.add_argument("--env", default="mybot_env:MyBotArm-v0", help="env id")
     parser.add_argument(
@@ -87,6 +88,10 @@ def _load_model(
     args: argparse.Namespace,
 ) -> tuple[Any, Callable[[np.ndarray], np.ndarray] | None, dict[str, Any]]:
     """The SB3 model, its observation normalization (or None) and a description."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
+
     path = args.model / MODEL_FILE if args.model.is_dir() else args.model
     if not path.is_file():
         raise SystemExit(f"--model {args.model}: {path} is not a file")
