@@ -18,15 +18,24 @@ Modes
     u_i = U_i + K_i (x_i - X_i): the same plan with the DDP's feedback gains K (the forward
     pass of eq. 14 at eps = 0). It corrects reset noise to first order.
 ``"mpc"``
-    Shrinking-horizon model-predictive control: at the episode's first step and then every
-    ``replan_every`` steps it re-solves the tail problem from the observed x_i over steps
-    i..N (cost l_i + ... + l_N of eq. 7 on the tail of the same reference,
-    :func:`reference_tail`), for at most ``mpc_iterations`` iterations, warm-started from the
-    previous plan (the nominal one at the first step) shifted to step i and run in closed loop
-    from x_i. Between re-plans it applies the latest plan in closed loop. Without disturbances
-    inside the episode (the env is deterministic after reset) its J is then at most the
-    closed-loop expert's, up to round-off: each re-plan starts from closed loop's trajectory
-    and the line search accepts only decreases.
+    Model-predictive control: at the episode's first step and then every ``replan_every``
+    steps it re-solves the tail problem from the observed x_i over steps i..N (cost
+    l_i + ... + l_N of eq. 7 on the tail of the same reference, :func:`reference_tail`), for
+    at most ``mpc_iterations`` iterations, warm-started from the previous plan (the nominal
+    one at the first step) shifted to step i and run in closed loop from x_i. Between
+    re-plans it applies the latest plan in closed loop. Without disturbances inside the
+    episode (the env is deterministic after reset) its J is then at most the closed-loop
+    expert's, up to round-off: each re-plan starts from closed loop's trajectory and the line
+    search accepts only decreases.
+
+    With ``mpc_horizon = H`` the re-plan is receding-horizon instead: it solves only steps
+    i..M, M = min(i + H, N), of the same reference (:func:`reference_tail` with
+    ``stop=M``), so its time no longer grows with the remaining horizon. The window's cost
+    is l_i + ... + l_{M-1} + l_M, where l_M is eq. 7's terminal form at step M (the pose and
+    pose-velocity terms of the stage cost l_M, without its torque-rate term: nothing acts at
+    M inside the window); at M = N that is the real l_N. This truncation is myopic about
+    steps beyond M, so the guarantee above no longer holds exactly; the plan beyond the
+    previous window's end is warm-started from the nominal plan in closed loop.
 
 The DDP's controls are torque rates u; the expert returns env actions a = u / action_scale
 (float64, exact for the default power-of-two scale). An action outside [-1, 1] (a plan or a
@@ -73,45 +82,55 @@ _POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["targe
 _FAILED = (DDPStatus.REGULARIZATION_EXCEEDED, DDPStatus.LINE_SEARCH_FAILED)
 
 
-def reference_tail(reference: ReferenceTrajectory, start: int) -> ReferenceTrajectory:
-    """The reference restricted to steps ``start``..N, as a reference of horizon N - start.
+def reference_tail(
+    reference: ReferenceTrajectory, start: int, stop: int | None = None
+) -> ReferenceTrajectory:
+    """The reference restricted to steps ``start``..``stop`` (N by default), as a reference
+    of horizon stop - start.
 
     Its cost (eq. 7 around its poses and pose velocities, same Ts and weights) is the tail
     l_start + ... + l_N of the full problem's: stage j of the tail is stage start + j of the
-    full reference. Times keep their absolute values.
+    full reference. With ``stop`` < N it is l_start + ... + l_{stop-1} plus the terminal form
+    of eq. 7 at step ``stop`` (its pose and pose-velocity terms, no torque-rate term). Times
+    keep their absolute values.
 
     Raises
     ------
     ValueError
-        Unless 0 <= start < N.
+        Unless 0 <= start < stop <= N.
     """
     horizon = reference.task.horizon
     if not 0 <= start < horizon:
         raise ValueError(f"start must be in [0, N) = [0, {horizon}), got {start!r}")
-    if start == 0:
+    stop = horizon if stop is None else stop
+    if not start < stop <= horizon:
+        raise ValueError(f"stop must be in (start, N] = ({start}, {horizon}], got {stop!r}")
+    if start == 0 and stop == horizon:
         return reference
     desired = reference.desired
+    window = slice(start, stop + 1)
     return replace(
         reference,
-        task=replace(reference.task, horizon=horizon - start),
-        states=reference.states[start:],
-        actions=reference.actions[start:],
-        poses=reference.poses[start:],
-        pose_velocities=reference.pose_velocities[start:],
-        times=reference.times[start:],
+        task=replace(reference.task, horizon=stop - start),
+        states=reference.states[window],
+        actions=reference.actions[start:stop],
+        poses=reference.poses[window],
+        pose_velocities=reference.pose_velocities[window],
+        times=reference.times[window],
         desired=MinimumJerkPath(
-            desired.positions[start:], desired.velocities[start:], desired.accelerations[start:]
+            desired.positions[window], desired.velocities[window], desired.accelerations[window]
         ),
     )
 
 
 @dataclass(frozen=True)
 class Plan:
-    """A DDP solution over steps ``start``..N of one reference.
+    """A DDP solution over steps ``start``..``stop`` of one reference (stop = N unless an
+    MPC window ends earlier).
 
-    ``X`` (N-start+1, 21), ``U`` (N-start, 7) and ``K`` (N-start, 7, 21) hold the states,
+    ``X`` (H+1, 21), ``U`` (H, 7) and ``K`` (H, 7, 21), H = stop - start, hold the states,
     torque rates and feedback gains of steps start, start+1, ...; ``cost`` is the solver's J
-    of the (tail) problem.
+    of the (tail or window) problem.
     """
 
     start: int
@@ -121,8 +140,13 @@ class Plan:
     cost: float
     status: DDPStatus
 
+    @property
+    def stop(self) -> int:
+        """The step the plan ends at (its last state's), start + H."""
+        return self.start + len(self.U)
+
     def torque_rate(self, i: int, x: np.ndarray, feedback: bool) -> np.ndarray:
-        """u_i = U_i (+ K_i (x - X_i) with ``feedback``), for start <= i < N."""
+        """u_i = U_i (+ K_i (x - X_i) with ``feedback``), for start <= i < stop."""
         j = i - self.start
         if feedback:
             return self.U[j] + self.K[j] @ (x - self.X[j])
@@ -136,7 +160,7 @@ class SolveRecord:
     step: int
     """The step i the plan starts at (0 for a nominal plan)."""
     horizon: int
-    """N - i, the plan's number of steps."""
+    """The plan's number of steps: N - i, or min(mpc_horizon, N - i) for a windowed re-plan."""
     iterations: int
     seconds: float
     cost: float
@@ -169,6 +193,10 @@ class DDPExpert:
         MPC: steps between re-plans (``"mpc"`` only).
     mpc_iterations : int
         MPC: maximum solver iterations of a re-plan (``"mpc"`` only).
+    mpc_horizon : int, optional
+        MPC: steps H of a re-plan's window i..min(i + H, N) (receding horizon, see the module
+        docstring); None (default) re-plans over the whole remaining horizon i..N. Must be at
+        least ``replan_every`` so that a plan lasts until the next re-plan.
     options : DDPOptions, optional
         Solver settings of the nominal plans (default: ``DDPOptions()``, the robust iLQR of
         :func:`optimizers.mybot_problem.plan`); MPC re-plans use them with
@@ -200,6 +228,7 @@ class DDPExpert:
         mode: ExpertMode = "closed_loop",
         replan_every: int = 10,
         mpc_iterations: int = 3,
+        mpc_horizon: int | None = None,
         options: DDPOptions | None = None,
         provider: DynamicsDerivativeProvider | None = None,
         env_kwargs: dict[str, Any] | None = None,
@@ -209,12 +238,20 @@ class DDPExpert:
         for name, value in (("replan_every", replan_every), ("mpc_iterations", mpc_iterations)):
             if not (isinstance(value, int | np.integer) and value >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if mpc_horizon is not None and not (
+            isinstance(mpc_horizon, int | np.integer) and mpc_horizon >= replan_every
+        ):
+            raise ValueError(
+                f"mpc_horizon must be None or an integer >= replan_every = {replan_every}, got "
+                f"{mpc_horizon!r}"
+            )
         if options is not None and not isinstance(options, DDPOptions):
             raise TypeError(f"options must be a DDPOptions, got {type(options).__name__}")
         unwrapped = self._unwrap(env, env_kwargs)
         self.mode: ExpertMode = mode
         self.replan_every = int(replan_every)
         self.mpc_iterations = int(mpc_iterations)
+        self.mpc_horizon = None if mpc_horizon is None else int(mpc_horizon)
         self.options = options if options is not None else DDPOptions()
         self.model = copy.deepcopy(unwrapped.model)
         self.task = unwrapped.task
@@ -321,7 +358,11 @@ class DDPExpert:
         }
         settings: dict[str, Any] = {"name": type(self).__name__, "mode": self.mode}
         if self.mode == "mpc":
-            settings |= {"replan_every": self.replan_every, "mpc_iterations": self.mpc_iterations}
+            settings |= {
+                "replan_every": self.replan_every,
+                "mpc_iterations": self.mpc_iterations,
+                "mpc_horizon": self.mpc_horizon,
+            }
         return settings | {"options": options, "provider": type(self.provider).__name__}
 
     # -------------------------------------------------------------------------- planning
@@ -339,9 +380,10 @@ class DDPExpert:
             or i == 0
             or i < track.last_step  # time went back: a reset
         ):
-            track = self._tracks[row] = _Track(key, self._replan(reference, nominal, i, x), i)
+            plan = self._replan(reference, nominal, nominal, i, x)
+            track = self._tracks[row] = _Track(key, plan, i)
         elif i - track.plan.start >= self.replan_every:
-            track.plan = self._replan(reference, track.plan, i, x)
+            track.plan = self._replan(reference, track.plan, nominal, i, x)
         track.last_step = i
         return track.plan.torque_rate(i, x, feedback=True)
 
@@ -379,20 +421,32 @@ class DDPExpert:
             ) from error
 
     def _replan(
-        self, reference: ReferenceTrajectory, previous: Plan, i: int, x: np.ndarray
+        self,
+        reference: ReferenceTrajectory,
+        previous: Plan,
+        nominal: Plan,
+        i: int,
+        x: np.ndarray,
     ) -> Plan:
-        """MPC: solve the tail problem i..N from x for at most ``mpc_iterations`` iterations.
+        """MPC: solve the tail problem i..N (or the window i..min(i + H, N)) from x for at most
+        ``mpc_iterations`` iterations.
 
         The warm start is the previous plan shifted to step i and run in closed loop from x
-        (u_j = U_j + K_j (x_j - X_j) along the model): the solver's first iterate is then what
-        the closed-loop expert would do from x, and its line search only accepts decreases, so
-        a re-plan never predicts a higher tail cost than closed loop from the same state.
+        (u_j = U_j + K_j (x_j - X_j) along the model), continued past the previous plan's end
+        (a window's) by the nominal plan in closed loop: the solver's first iterate is then
+        what the closed-loop expert would do from x, and its line search only accepts
+        decreases, so a re-plan never predicts a higher tail cost than closed loop from the
+        same state.
         """
-        problem = MyBotProblem(self.model, reference_tail(reference, i), provider=self.provider)
+        stop = self.horizon if self.mpc_horizon is None else min(i + self.mpc_horizon, self.horizon)
+        problem = MyBotProblem(
+            self.model, reference_tail(reference, i, stop), provider=self.provider
+        )
         warm_start = np.empty((problem.horizon, CONTROL_DIM))
         state = x
         for j in range(problem.horizon):
-            warm_start[j] = previous.torque_rate(i + j, state, feedback=True)
+            source = previous if i + j < previous.stop else nominal
+            warm_start[j] = source.torque_rate(i + j, state, feedback=True)
             state = problem.step(j, state, warm_start[j])
         return self._solve(problem, i, x, warm_start, nominal=False)
 

@@ -17,6 +17,14 @@ NOISE = 0.05
 MPC_MARGIN = 1e-9
 """Relative margin of MPC's J over closed loop's: MPC re-plans start from closed loop's
 trajectory and only accept decreases, so it is never worse beyond round-off."""
+WINDOW = 150
+"""Receding-horizon MPC window (steps) of the tests."""
+WINDOW_TOLERANCE = 1e-3
+"""Relative gap allowed between windowed MPC's J on the noiseless paper task and the DDP
+optimum's: its windows end with eq. 7's terminal form at step i + 150 instead of the rest of
+the motion, so each re-plan moves slightly toward a myopic plan (measured 1.6e-4 here,
+re-planning every 10 steps; 1.2e-4 every step; 4.4e-3 with a 100-step window, 0.19 with a
+50-step one)."""
 
 
 @pytest.fixture(scope="module")
@@ -103,10 +111,25 @@ def test_mpc_without_noise_keeps_the_ddp_cost(optimum):
     mpc.close()
 
 
+def test_windowed_mpc_replans_at_most_its_window_and_keeps_the_ddp_cost(optimum):
+    env = gym.make(PAPER)
+    mpc = DDPExpert(env, mode="mpc", replan_every=10, mpc_iterations=1, mpc_horizon=WINDOW)
+    cost, _ = _episode(env, mpc)
+    replans = [record for record in mpc.solves if not record.nominal]
+    assert [record.step for record in replans] == list(range(0, 200, 10))
+    assert [record.horizon for record in replans] == [
+        min(WINDOW, 200 - i) for i in range(0, 200, 10)
+    ]
+    assert cost == pytest.approx(optimum.cost, rel=WINDOW_TOLERANCE)
+    assert mpc.settings()["mpc_horizon"] == WINDOW
+    mpc.close()
+
+
 def test_the_tail_problem_costs_the_tail_of_eq_7(optimum):
     env = gym.make(PAPER)
     env.reset(seed=0)
-    rewards = [env.step(env.unwrapped.action_from_torque_rate(u))[1] for u in optimum.U]
+    steps = [env.step(env.unwrapped.action_from_torque_rate(u)) for u in optimum.U]
+    rewards, infos = [step[1] for step in steps], [step[4] for step in steps]
     reference = env.unwrapped.reference
     for start in (0, 1, 120, 199):
         problem = MyBotProblem(env.unwrapped.model, reference_tail(reference, start))
@@ -115,6 +138,15 @@ def test_the_tail_problem_costs_the_tail_of_eq_7(optimum):
         assert tail == pytest.approx(-sum(rewards[start:]), rel=1e-12)
     with pytest.raises(ValueError, match="start must be in"):
         reference_tail(reference, 200)
+    # A window 120..150 costs stages 120..149 of eq. 7 and, at step 150, its terminal form:
+    # l_150 without its torque-rate term.
+    problem = MyBotProblem(env.unwrapped.model, reference_tail(reference, 120, 150))
+    assert problem.horizon == 30
+    window = problem.cost(optimum.X[120:151], optimum.U[120:150])
+    terminal = -(infos[150]["reward_pose"] + infos[150]["reward_velocity"])
+    assert window == pytest.approx(-sum(rewards[120:150]) + terminal, rel=1e-12)
+    with pytest.raises(ValueError, match="stop must be in"):
+        reference_tail(reference, 120, 120)
 
 
 @pytest.mark.parametrize("mode", ["closed_loop", "mpc"])
@@ -181,5 +213,8 @@ def test_bad_inputs_raise_clear_errors(experts):
         DDPExpert(PAPER, mode="closed")
     with pytest.raises(ValueError, match="replan_every"):
         DDPExpert(PAPER, mode="mpc", replan_every=0)
+    for horizon in (0, 5, 2.5, "50"):
+        with pytest.raises(ValueError, match="mpc_horizon"):
+            DDPExpert(PAPER, mode="mpc", replan_every=10, mpc_horizon=horizon)
     with pytest.raises(TypeError, match="MyBot arm env"):
         DDPExpert(gym.make("CartPole-v1"))
