@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/bench_env_step.py [--episodes 10] [--repeats 7]``.
 
-Each repeat times, in turn and on the same model, whole episodes of N steps of:
+Each repeat times, on the same model, whole episodes of N steps of the candidates below, in
+turn episode by episode (so that a burst of load on the machine hits all of them alike):
 
 - ``mujoco.mj_step`` alone (the torque rate in ``ctrl``, MuJoCo's RK4 integrating ``act``);
 - :func:`mybot_env.dynamics.step` (the env's dynamics, eqs. 15-16);
@@ -31,18 +32,15 @@ from mybot_env.dynamics import set_state, step
 from mybot_env.envs import MyBotArmEnv
 
 
-def time_episodes(
-    reset: Callable[[], None], step_once: Callable[[np.ndarray], None], actions: np.ndarray
+def time_episode(
+    reset: Callable[[], None], step_once: Callable[[np.ndarray], None], episode: np.ndarray
 ) -> float:
-    """Seconds per step over episodes (rows of ``actions``), resets excluded."""
-    elapsed = 0.0
-    for episode in actions:
-        reset()
-        start = time.perf_counter()
-        for action in episode:
-            step_once(action)
-        elapsed += time.perf_counter() - start
-    return elapsed / actions[:, :, 0].size
+    """Seconds of one episode (the rows of ``episode`` its actions), the reset excluded."""
+    reset()
+    start = time.perf_counter()
+    for action in episode:
+        step_once(action)
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -105,8 +103,12 @@ def benchmark(wrapped: gym.Env, actions: np.ndarray, repeats: int) -> dict[str, 
     }
     samples: dict[str, list[float]] = {name: [] for name in candidates}
     for _ in range(repeats):
-        for name, (reset, step_once, inputs) in candidates.items():
-            samples[name].append(time_episodes(reset, step_once, inputs))
+        elapsed = dict.fromkeys(candidates, 0.0)
+        for episode in range(len(actions)):
+            for name, (reset, step_once, inputs) in candidates.items():
+                elapsed[name] += time_episode(reset, step_once, inputs[episode])
+        for name, seconds in elapsed.items():
+            samples[name].append(seconds / actions[:, :, 0].size)
     return {name: statistics.median(values) for name, values in samples.items()}
 
 

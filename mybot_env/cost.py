@@ -15,10 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.task import CostWeights
+
+_NO_CONTROL = np.empty(0)
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,35 @@ class CostTerms:
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
     """Map angles to (-pi, pi]."""
     return np.pi - np.mod(np.pi - angles, 2 * np.pi)
+
+
+@numba.njit(cache=True)
+def pose_error_into(error, pose, reference_pose):
+    """Compiled :meth:`TrackingCost.pose_errors` of one pose, into ``error`` (6,): the same
+    operations as :func:`wrap_angles`, so the same bits."""
+    for k in range(6):
+        error[k] = pose[k] - reference_pose[k]
+    for k in range(3, 6):
+        error[k] = np.pi - np.mod(np.pi - error[k], 2 * np.pi)
+
+
+@numba.njit(cache=True)
+def _half_ts(half_ts, vector, weight):
+    total = 0.0
+    for k in range(len(vector)):
+        total += vector[k] * vector[k] * weight[k]
+    return half_ts * total
+
+
+@numba.njit(cache=True)
+def stage_terms(half_ts, pose_error, velocity_error, torque_rate, w_pose, w_velocity, w_torque):
+    """Compiled eq. (7) terms (pose, velocity, torque rate) of l_i from its errors, with
+    ``half_ts`` = Ts / 2 and the diagonals of W1, W2, W3; an empty ``torque_rate`` gives l_N's."""
+    return (
+        _half_ts(half_ts, pose_error, w_pose),
+        _half_ts(half_ts, velocity_error, w_velocity),
+        _half_ts(half_ts, torque_rate, w_torque),
+    )
 
 
 class TrackingCost:
@@ -68,8 +100,21 @@ class TrackingCost:
         error[..., 3:] = wrap_angles(error[..., 3:])
         return error
 
-    def _half_ts(self, vector: np.ndarray, weight: np.ndarray) -> float:
-        return 0.5 * self.timestep * float(np.dot(vector * vector, weight))
+    def _terms(
+        self, pose_error: np.ndarray, velocity_error: np.ndarray, torque_rate: np.ndarray
+    ) -> CostTerms:
+        w = self.weights
+        return CostTerms(
+            *stage_terms(
+                0.5 * self.timestep,
+                np.asarray(pose_error, dtype=float),
+                np.asarray(velocity_error, dtype=float),
+                np.asarray(torque_rate, dtype=float),
+                w.pose,
+                w.velocity,
+                w.torque_rate,
+            )
+        )
 
     def stage(
         self, i: int, pose: np.ndarray, pose_velocity: np.ndarray, torque_rate: np.ndarray
@@ -87,20 +132,15 @@ class TrackingCost:
         """l_i from the errors e_i = p_i - p*_i (wrapped, :meth:`pose_errors`) and
         ev_i = pdot_i - pdot*_i, for callers that have them already (the environment observes
         them)."""
-        w = self.weights
-        return CostTerms(
-            pose=self._half_ts(pose_error, w.pose),
-            velocity=self._half_ts(velocity_error, w.velocity),
-            torque_rate=self._half_ts(torque_rate, w.torque_rate),
-        )
+        return self._terms(pose_error, velocity_error, torque_rate)
 
     def terminal(self, pose: np.ndarray, pose_velocity: np.ndarray) -> CostTerms:
         """l_N: the terminal cost (no torque-rate term)."""
-        w, n = self.weights, self.horizon
-        return CostTerms(
-            pose=self._half_ts(self.pose_errors(pose, n), w.pose),
-            velocity=self._half_ts(pose_velocity - self.reference_pose_velocities[n], w.velocity),
-            torque_rate=0.0,
+        n = self.horizon
+        return self._terms(
+            self.pose_errors(pose, n),
+            pose_velocity - self.reference_pose_velocities[n],
+            _NO_CONTROL,
         )
 
     def trajectory_terms(

@@ -32,11 +32,21 @@ def set_state(data: mujoco.MjData, state: np.ndarray) -> None:
     data.act[:] = state[2 * nq :]
 
 
-def step(model: mujoco.MjModel, data: mujoco.MjData, torque_rate: np.ndarray) -> None:
-    """Advance ``data`` by one step Ts = model.opt.timestep under torque rate u (eqs. 15-16)."""
-    data.ctrl[:] = 0.0
+def step(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    torque_rate: np.ndarray,
+    timestep: float | None = None,
+) -> None:
+    """Advance ``data`` by one step Ts = model.opt.timestep under torque rate u (eqs. 15-16).
+
+    ``timestep``, where given, must be ``model.opt.timestep``, read once by a caller that steps
+    many times (reading it costs about as much as the rest of this function around mj_step).
+    """
+    data.ctrl.fill(0.0)
     mujoco.mj_step(model, data)
-    data.act += torque_rate * model.opt.timestep
+    act = data.act  # a view: ``data.act +=`` would also copy it back through the setter
+    act += torque_rate * (model.opt.timestep if timestep is None else timestep)
 
 
 def rollout(
@@ -59,7 +69,8 @@ def rollout(
     set_state(data, initial_state)
     states = np.empty((len(torque_rates) + 1, STATE_DIM))
     states[0] = initial_state
+    timestep = model.opt.timestep
     for i, u in enumerate(torque_rates):
-        step(model, data, u)
+        step(model, data, u, timestep)
         states[i + 1] = get_state(data)
     return states

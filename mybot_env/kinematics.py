@@ -57,16 +57,27 @@ def rotation_to_euler(rotation: np.ndarray) -> np.ndarray:
 
     ``rotation`` (3, 3) gives (3,); a stack (..., 3, 3) gives (..., 3).
     """
-    if rotation.ndim == 2:  # the environment's hot path: scalars beat 3x3 array indexing
-        (r00, _, _), (r10, _, _), (r20, r21, r22) = rotation.tolist()
-        # numpy's own arctan2 and hypot, so that both paths agree to the last bit
-        theta = np.arctan2(-r20, np.hypot(r00, r10))
-        return np.array([np.arctan2(r10, r00), theta, np.arctan2(r21, r22)])
+    if rotation.ndim == 2:  # the environment's hot path: one compiled call, one arctan2
+        # numpy's own arctan2 (numba's differs in the last bit) and libm's hypot (numpy's and
+        # numba's alike), so that both paths agree to the last bit
+        arguments = _euler_arguments(rotation)
+        return np.arctan2(arguments[0], arguments[1])
     psi = np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
     theta = np.arctan2(-rotation[..., 2, 0], np.hypot(rotation[..., 0, 0], rotation[..., 1, 0]))
     phi = np.arctan2(rotation[..., 2, 1], rotation[..., 2, 2])
     angles = np.array([psi, theta, phi])
     return angles if angles.ndim == 1 else np.moveaxis(angles, 0, -1)
+
+
+@numba.njit(cache=True)
+def _euler_arguments(rotation):
+    """The rows y, x (2, 3) of arctan2 for [psi, theta, phi] of one rotation matrix (3, 3)."""
+    r00, r10 = rotation[0, 0], rotation[1, 0]
+    arguments = np.empty((2, 3))
+    arguments[0, 0], arguments[0, 1], arguments[0, 2] = r10, -rotation[2, 0], rotation[2, 1]
+    arguments[1, 0], arguments[1, 1] = r00, np.hypot(r00, r10)
+    arguments[1, 2] = rotation[2, 2]
+    return arguments
 
 
 def euler_rate_matrix(angles: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 import mujoco
+import numba
 import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
@@ -21,9 +22,9 @@ from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike
 
 from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
-from mybot_env.cost import TrackingCost
+from mybot_env.cost import TrackingCost, pose_error_into, stage_terms
 from mybot_env.dynamics import get_state, set_state, step
-from mybot_env.kinematics import ArmKinematics, rotation_to_euler
+from mybot_env.kinematics import ArmKinematics, _fill_jacobian_columns, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
@@ -52,8 +53,9 @@ OBSERVATION_LAYOUT: dict[str, slice] = {
 """Where each part of the observation lies (see :class:`MyBotArmEnv`)."""
 OBSERVATION_DIM = 46
 
-_QPOS, _QVEL, _TORQUE, _POSE_ERROR, _VELOCITY_ERROR, _PHASE, _START, _TARGET = (
-    OBSERVATION_LAYOUT.values()
+_POSE_ERROR, _VELOCITY_ERROR, _START, _TARGET = (
+    OBSERVATION_LAYOUT[name]
+    for name in ("pose_error", "pose_velocity_error", "start_pose", "target_pose")
 )
 
 
@@ -80,6 +82,90 @@ def _diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
         return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
+
+
+@numba.njit(cache=True)
+def _observe(
+    obs, frame, qpos, qvel, act, site_xpos, xaxis, xanchor, poses, velocities, horizon, i, angles
+):
+    """Fill ``frame`` with the pose [site_xpos, angles] and pose velocity J qdot (eq. 1, the
+    batched kinematics' own loop on MuJoCo's joint axes and anchors) and ``obs`` with the state
+    and its errors to the reference at step i (the cost's compiled pose error); returns the
+    position error's norm."""
+    n = len(qvel)
+    pose, pose_velocity = frame[:6], frame[6:]
+    pose[:3] = site_xpos
+    pose[3:] = angles
+    none = np.empty((0, 6, 0))
+    _fill_jacobian_columns(
+        qvel.reshape((1, n)),
+        site_xpos.reshape((1, 3)),
+        xaxis.reshape((n, 1, 3)),
+        xanchor.reshape((n, 1, 3)),
+        angles.reshape((1, 3)),
+        pose_velocity.reshape((1, 6)),
+        none,
+        none,
+        none,
+    )
+    obs[0:7] = qpos
+    obs[7:14] = qvel
+    obs[14:21] = act
+    pose_error_into(obs[21:27], pose, poses[i])
+    for k in range(6):
+        obs[27 + k] = pose_velocity[k] - velocities[i, k]
+    obs[33] = i / horizon
+    return np.hypot(np.hypot(obs[21], obs[22]), obs[23])
+
+
+@numba.njit(cache=True)
+def _advance(
+    obs,
+    frame,
+    qpos,
+    qvel,
+    act,
+    site_xpos,
+    xaxis,
+    xanchor,
+    poses,
+    velocities,
+    horizon,
+    i,
+    angles,
+    half_ts,
+    w_pose,
+    w_velocity,
+    w_torque,
+    torque_rate,
+):
+    """The eq.-(7) terms of l_{i-1} from the errors ``obs`` holds and ``torque_rate``, then
+    :func:`_observe` of step i, with l_N's terms added where i = N; and the position error."""
+    pose, velocity, torque = stage_terms(
+        half_ts, obs[21:27], obs[27:33], torque_rate, w_pose, w_velocity, w_torque
+    )
+    position_error = _observe(
+        obs,
+        frame,
+        qpos,
+        qvel,
+        act,
+        site_xpos,
+        xaxis,
+        xanchor,
+        poses,
+        velocities,
+        horizon,
+        i,
+        angles,
+    )
+    if i == horizon:
+        terminal_pose, terminal_velocity, _ = stage_terms(
+            half_ts, obs[21:27], obs[27:33], torque_rate[:0], w_pose, w_velocity, w_torque
+        )
+        pose += terminal_pose
+        velocity += terminal_velocity
+    return pose, velocity, torque, position_error
 
 
 class MyBotArmEnv(MujocoEnv, utils.EzPickle):
@@ -261,7 +347,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         ):
             os.environ["MUJOCO_GL"] = "egl"  # headless: GLFW would fail, EGL renders offscreen
 
-        self._timestep = task.timestep  # read by _initialize_simulation, called by MujocoEnv
+        self._timestep = task.timestep  # read by _initialize_simulation (MujocoEnv) and step
         self.metadata = {**self.metadata, "render_fps": round(1.0 / task.timestep)}
         MujocoEnv.__init__(
             self,
@@ -279,10 +365,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._qpos, self._qvel, self._act = self.data.qpos, self.data.qvel, self.data.act
         self._site_position = self.data.site_xpos[site_id]
         self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
-        self._site_id = site_id
-        self._jacobian = np.zeros((6, self.model.nv))
-        self._pose = np.zeros(6)
-        self._pose_velocity = np.zeros(6)
+        self._frame = np.zeros(12)  # pose and pose velocity of the current state
+        self._pose, self._pose_velocity = self._frame[:6], self._frame[6:]
         self._obs = np.zeros(OBSERVATION_DIM)
         self._needs_reset = True
         self.step_index = 0
@@ -341,6 +425,22 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         )
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
+        data, cost, weights = self.data, self.cost, self.task.weights
+        # The compiled kernels' arguments that stay put over an episode.
+        self._observe_args = (
+            self._obs,
+            self._frame,
+            self._qpos,
+            self._qvel,
+            self._act,
+            self._site_position,
+            data.xaxis,
+            data.xanchor,
+            cost.reference_poses,
+            cost.reference_pose_velocities,
+            cost.horizon,
+        )
+        self._cost_args = (0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate)
 
     # ------------------------------------------------------------------------ public API
     @property
@@ -383,11 +483,10 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self.step_index = 0
         self._needs_reset = False
         self._update_kinematics()
-        self._update_observation()
+        position_error = self._update_observation()
         if self.render_mode == "human":
             self.render()
-        error = self._obs[_POSE_ERROR]
-        return self._obs.copy(), {"position_error": math.hypot(error[0], error[1], error[2])}
+        return self._obs.copy(), {"position_error": position_error}
 
     def _episode_reference(self, options: dict[str, Any]) -> ReferenceTrajectory:
         """The reference of the next episode: the paper task's, fixed."""
@@ -403,30 +502,33 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
         torque_rate, clipped = self._torque_rate(action)
         i = self.step_index
-        # l_i at x_i, whose errors to the reference the previous step (or reset) observed.
-        stage = self.cost.stage_from_errors(
-            self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate
-        )
-        step(self.model, self.data, torque_rate)  # eqs. (15)-(16)
+        step(self.model, self.data, torque_rate, self._timestep)  # eqs. (15)-(16)
         # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
         diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
-        pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
-        if not diverged:
+        if diverged:  # l_i at x_i, whose errors to the reference the last observation holds
+            stage = self.cost.stage_from_errors(
+                self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate
+            )
+            pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
+            error = self._obs[_POSE_ERROR]
+            position_error = np.hypot(np.hypot(error[0], error[1]), error[2])
+        else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            self._update_observation()
-            if i == self.cost.horizon:
-                terminal = self.cost.terminal(self._pose, self._pose_velocity)  # l_N
-                pose += terminal.pose
-                velocity += terminal.velocity
+            pose, velocity, torque, position_error = _advance(
+                *self._observe_args,
+                i,
+                rotation_to_euler(self._site_rotation),
+                *self._cost_args,
+                torque_rate,
+            )
         truncated = not diverged and i == self.cost.horizon
         self._needs_reset = diverged or truncated
-        error = self._obs[_POSE_ERROR]
         info = {
             "reward_pose": -pose,
             "reward_velocity": -velocity,
             "reward_torque_rate": -torque,
-            "position_error": math.hypot(error[0], error[1], error[2]),
+            "position_error": float(position_error),
             "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
             "torque_rate": torque_rate,
             "action_clipped": clipped,
@@ -466,25 +568,15 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         return action * self.action_scale, clipped
 
     def _update_kinematics(self) -> None:
-        """Pose and pose velocity (eq. 1) of the current state, on the env's own data."""
-        model, data = self.model, self.data
-        mujoco.mj_kinematics(model, data)
-        mujoco.mj_comPos(model, data)
-        mujoco.mj_jacSite(model, data, self._jacobian[:3], self._jacobian[3:], self._site_id)
-        self._pose[:3] = self._site_position
-        self._pose[3:] = rotation_to_euler(self._site_rotation)
-        np.dot(self._jacobian, self._qvel, out=self._pose_velocity)
+        """Forward kinematics of the current state (site frame, joint axes and anchors)."""
+        mujoco.mj_kinematics(self.model, self.data)
 
-    def _update_observation(self) -> None:
-        obs, i = self._obs, self.step_index
-        obs[_QPOS] = self._qpos
-        obs[_QVEL] = self._qvel
-        obs[_TORQUE] = self._act
-        obs[_POSE_ERROR] = self.cost.pose_errors(self._pose, i)
-        np.subtract(
-            self._pose_velocity, self.cost.reference_pose_velocities[i], out=obs[_VELOCITY_ERROR]
+    def _update_observation(self) -> float:
+        """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
+        position error's norm."""
+        return _observe(
+            *self._observe_args, self.step_index, rotation_to_euler(self._site_rotation)
         )
-        obs[_PHASE] = i / self.cost.horizon
 
     # -------------------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:
