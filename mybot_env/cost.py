@@ -100,22 +100,6 @@ class TrackingCost:
         error[..., 3:] = wrap_angles(error[..., 3:])
         return error
 
-    def _terms(
-        self, pose_error: np.ndarray, velocity_error: np.ndarray, torque_rate: np.ndarray
-    ) -> CostTerms:
-        w = self.weights
-        return CostTerms(
-            *stage_terms(
-                0.5 * self.timestep,
-                np.asarray(pose_error, dtype=float),
-                np.asarray(velocity_error, dtype=float),
-                np.asarray(torque_rate, dtype=float),
-                w.pose,
-                w.velocity,
-                w.torque_rate,
-            )
-        )
-
     def stage(
         self, i: int, pose: np.ndarray, pose_velocity: np.ndarray, torque_rate: np.ndarray
     ) -> CostTerms:
@@ -132,12 +116,23 @@ class TrackingCost:
         """l_i from the errors e_i = p_i - p*_i (wrapped, :meth:`pose_errors`) and
         ev_i = pdot_i - pdot*_i, for callers that have them already (the environment observes
         them)."""
-        return self._terms(pose_error, velocity_error, torque_rate)
+        w = self.weights
+        return CostTerms(
+            *stage_terms(
+                0.5 * self.timestep,
+                np.asarray(pose_error, dtype=float),
+                np.asarray(velocity_error, dtype=float),
+                np.asarray(torque_rate, dtype=float),
+                w.pose,
+                w.velocity,
+                w.torque_rate,
+            )
+        )
 
     def terminal(self, pose: np.ndarray, pose_velocity: np.ndarray) -> CostTerms:
         """l_N: the terminal cost (no torque-rate term)."""
         n = self.horizon
-        return self._terms(
+        return self.stage_from_errors(
             self.pose_errors(pose, n),
             pose_velocity - self.reference_pose_velocities[n],
             _NO_CONTROL,

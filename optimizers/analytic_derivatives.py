@@ -99,6 +99,7 @@ except ImportError as error:  # pragma: no cover - exercised only without the op
     ) from error
 
 from mybot_env.model import CONTROL_DIM, STATE_DIM
+from optimizers.derivatives import check_finite, check_trajectory
 
 NV = STATE_DIM // 3
 """Joints of the arm: x = [q, qdot, tau] has 3 NV components."""
@@ -203,7 +204,7 @@ class AnalyticRK4Provider:
             If a shape is wrong or a value is not finite, or (``on_limit="raise"``) if a step
             has a joint outside its range.
         """
-        states = _check_trajectory(X, U)
+        states = check_trajectory(X, U)
         _, moving_jacobian, outside = self._rk4(states, derivatives=True)
         self._record_limits(outside)
         count, moving = len(states), 2 * NV
@@ -228,7 +229,7 @@ class AnalyticRK4Provider:
         ValueError
             As :meth:`jacobians`.
         """
-        states = _check_trajectory(X, U)
+        states = check_trajectory(X, U)
         count, nx, moving = len(states), STATE_DIM, 2 * NV
         h = self.second_order_step_size
         eye = h * np.eye(nx)
@@ -264,7 +265,7 @@ class AnalyticRK4Provider:
             raise ValueError(
                 f"controls has shape {controls.shape}, expected {(len(states), CONTROL_DIM)}"
             )
-        _check_finite(states=states, controls=controls)
+        check_finite(states=states, controls=controls)
         moving_state, _, outside = self._rk4(states, derivatives=False)
         self.last_limit_steps = np.flatnonzero(outside)
         torque = states[:, 2 * NV :] + controls * self.model.opt.timestep
@@ -457,25 +458,3 @@ def _check_forward_dynamics(
                 "(joint damping, springs, friction loss, actuator gear or bias, gravity "
                 "compensation, fluid forces, ...); use FiniteDifferenceProvider"
             )
-
-
-def _check_finite(**arrays: np.ndarray) -> None:
-    """Raise ``ValueError`` naming the first non-finite entry of the named arrays."""
-    for name, value in arrays.items():
-        if not np.all(np.isfinite(value)):
-            first = [int(j) for j in np.argwhere(~np.isfinite(value))[0]]
-            raise ValueError(f"{name} is not finite, first at {name}{first}")
-
-
-def _check_trajectory(X: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """Validate ``X`` (N+1, 21) and ``U`` (N, 7); return the N states x_0..x_{N-1}."""
-    X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
-    if U.ndim != 2 or U.shape[1] != CONTROL_DIM or len(U) < 1:
-        raise ValueError(f"U has shape {U.shape}, expected (N, {CONTROL_DIM}) with N >= 1")
-    if X.shape != (len(U) + 1, STATE_DIM):
-        raise ValueError(
-            f"X has shape {X.shape}, expected (N+1, {STATE_DIM}) = {(len(U) + 1, STATE_DIM)} "
-            f"for U of shape {U.shape}"
-        )
-    _check_finite(X=X, U=U)
-    return X[:-1]

@@ -161,7 +161,7 @@ class FiniteDifferenceProvider:
         ValueError
             If a shape is wrong or a value is not finite.
         """
-        states = self._check(X, U)
+        states = check_trajectory(X, U)
         count, nx, moving = len(states), STATE_DIM, 2 * self.model.nv
         eye = self.step_size * np.eye(nx)
         if self.central:
@@ -204,7 +204,7 @@ class FiniteDifferenceProvider:
         ValueError
             If a shape is wrong or a value is not finite.
         """
-        states = self._check(X, U)
+        states = check_trajectory(X, U)
         count, nx, moving = len(states), STATE_DIM, 2 * self.model.nv
         h = self.second_order_step_size
         rows, cols = np.triu_indices(nx, k=1)
@@ -236,22 +236,6 @@ class FiniteDifferenceProvider:
         fxx[:, :moving] = np.moveaxis(hessian, 3, 1)
         return fxx, None, None
 
-    def _check(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """Validate ``X`` (N+1, 21) and ``U`` (N, 7); return the N states x_0..x_{N-1}."""
-        X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
-        if U.ndim != 2 or U.shape[1] != CONTROL_DIM or len(U) < 1:
-            raise ValueError(f"U has shape {U.shape}, expected (N, {CONTROL_DIM}) with N >= 1")
-        if X.shape != (len(U) + 1, STATE_DIM):
-            raise ValueError(
-                f"X has shape {X.shape}, expected (N+1, {STATE_DIM}) = {(len(U) + 1, STATE_DIM)} "
-                f"for U of shape {U.shape}"
-            )
-        for name, value in (("X", X), ("U", U)):
-            if not np.all(np.isfinite(value)):
-                first = tuple(int(j) for j in np.argwhere(~np.isfinite(value))[0])
-                raise ValueError(f"{name} is not finite, first at {name}{list(first)}")
-        return X[:-1]
-
     def _step_q_qdot(self, states: np.ndarray) -> np.ndarray:
         """(q, qdot) after one held-torque step from each of ``states`` (B, 21): one rollout."""
         initial = np.tile(self._template, (len(states), 1))
@@ -265,3 +249,26 @@ class FiniteDifferenceProvider:
             initial_warmstart=self._zero_warmstart,
         )
         return reached[:, 0, self._offset : self._offset + 2 * self.model.nv]
+
+
+def check_finite(**arrays: np.ndarray) -> None:
+    """Raise ``ValueError`` naming the first non-finite entry of the named arrays."""
+    for name, value in arrays.items():
+        if not np.all(np.isfinite(value)):
+            first = [int(j) for j in np.argwhere(~np.isfinite(value))[0]]
+            raise ValueError(f"{name} is not finite, first at {name}{first}")
+
+
+def check_trajectory(X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """Validate ``X`` (N+1, 21) and ``U`` (N, 7) for a provider; return the N states
+    x_0..x_{N-1} whose steps are differentiated."""
+    X, U = np.asarray(X, dtype=float), np.asarray(U, dtype=float)
+    if U.ndim != 2 or U.shape[1] != CONTROL_DIM or len(U) < 1:
+        raise ValueError(f"U has shape {U.shape}, expected (N, {CONTROL_DIM}) with N >= 1")
+    if X.shape != (len(U) + 1, STATE_DIM):
+        raise ValueError(
+            f"X has shape {X.shape}, expected (N+1, {STATE_DIM}) = {(len(U) + 1, STATE_DIM)} "
+            f"for U of shape {U.shape}"
+        )
+    check_finite(X=X, U=U)
+    return X[:-1]

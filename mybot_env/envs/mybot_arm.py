@@ -366,7 +366,6 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._site_position = self.data.site_xpos[site_id]
         self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
         self._frame = np.zeros(12)  # pose and pose velocity of the current state
-        self._pose, self._pose_velocity = self._frame[:6], self._frame[6:]
         self._obs = np.zeros(OBSERVATION_DIM)
         self._needs_reset = True
         self.step_index = 0
