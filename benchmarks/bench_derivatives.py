@@ -1,9 +1,11 @@
 """Time one N = 200 set of step Jacobians F_x, F_u (eq. 13) from each derivative provider.
 
 Along the paper's reference trajectory (Task.paper(), Table II), the finite-difference provider
-(MuJoCo rollouts, if ``optimizers.derivatives`` is present) and the analytic one (Pinocchio,
-if installed) run in the same process, side by side; the script prints the best and median
-wall time of each, their ratio, and the largest relative difference of their F_x, per step
+(MuJoCo rollouts on ``--nthread`` threads) and the analytic one (compiled rigid-body
+derivatives through RK4, on all of numba's threads and on one) run in the same process, side by
+side, interleaved call by call so that they see the same machine load; the script prints the
+best and median wall time of each, the ratios, and the largest relative difference of F_x, per
+step
 max |F_x^FD - F_x^an| / max |F_x^FD|. That maximum is given over all steps and over the steps
 whose finite-difference stencil stays off the joint limits: x_0 of the paper sits exactly on
 ELY's upper limit, a kink of MuJoCo's step that a central difference averages across.
@@ -17,22 +19,44 @@ import argparse
 import time
 from collections.abc import Callable
 
+import numba
 import numpy as np
 
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
+from optimizers.analytic_derivatives import AnalyticRK4Provider
+from optimizers.derivatives import FiniteDifferenceProvider
 
 
-def wall_times(function: Callable[[], object], repeats: int) -> np.ndarray:
-    """Seconds of ``repeats`` calls of ``function`` after one warm-up call."""
-    function()
-    times = np.empty(repeats)
-    for k in range(repeats):
-        start = time.perf_counter()
+def interleaved_wall_times(
+    functions: dict[str, Callable[[], object]], repeats: int
+) -> dict[str, np.ndarray]:
+    """Seconds of ``repeats`` calls of each function, one call of each in turn, after a warm-up
+    call of each."""
+    for function in functions.values():
         function()
-        times[k] = time.perf_counter() - start
+    times = {name: np.empty(repeats) for name in functions}
+    for k in range(repeats):
+        for name, function in functions.items():
+            start = time.perf_counter()
+            function()
+            times[name][k] = time.perf_counter() - start
     return times
+
+
+def on_threads(threads: int, function: Callable[[], object]) -> Callable[[], object]:
+    """``function`` run with numba's thread count set to ``threads`` (restored afterwards)."""
+
+    def run() -> object:
+        previous = numba.get_num_threads()
+        numba.set_num_threads(threads)
+        try:
+            return function()
+        finally:
+            numba.set_num_threads(previous)
+
+    return run
 
 
 def main() -> None:
@@ -45,37 +69,33 @@ def main() -> None:
     model = load_model(task.timestep)
     reference = compute_reference(model, task)
     X, U = reference.states, reference.actions
-    providers = {}
-    try:
-        from optimizers.derivatives import FiniteDifferenceProvider
-    except ImportError as error:
-        print(f"finite differences: not available ({error})")
-    else:
-        providers["finite differences"] = FiniteDifferenceProvider(model, nthread=args.nthread)
-    try:
-        from optimizers.analytic_derivatives import AnalyticRK4Provider
-    except ImportError as error:
-        print(f"analytic: not available ({error})")
-    else:
-        providers["analytic"] = AnalyticRK4Provider(model)
-
-    print(f"N = {len(U)} steps, {args.repeats} timed calls each")
-    results = {}
-    for name, provider in providers.items():
-        times = wall_times(lambda provider=provider: provider.jacobians(X, U), args.repeats)
-        results[name] = provider.jacobians(X, U)[0], times
+    fd = FiniteDifferenceProvider(model, nthread=args.nthread)
+    analytic = AnalyticRK4Provider(model)
+    threads = numba.get_num_threads()
+    functions = {
+        f"finite differences ({args.nthread} threads)": lambda: fd.jacobians(X, U),
+        f"analytic ({threads} threads)": lambda: analytic.jacobians(X, U),
+        "analytic (1 thread)": on_threads(1, lambda: analytic.jacobians(X, U)),
+    }
+    print(f"N = {len(U)} steps, {args.repeats} timed calls each, interleaved")
+    times = interleaved_wall_times(functions, args.repeats)
+    for name, seconds in times.items():
         print(
-            f"{name:>20}: {1e3 * times.min():8.2f} ms best, {1e3 * np.median(times):8.2f} ms median"
+            f"{name:>30}: {1e3 * seconds.min():8.2f} ms best, "
+            f"{1e3 * np.median(seconds):8.2f} ms median"
         )
-    if len(results) < 2:
-        return
-    (fd, fd_times), (analytic, analytic_times) = results.values()
-    print(
-        f"{'ratio FD / analytic':>20}: {fd_times.min() / analytic_times.min():8.1f} x best, "
-        f"{np.median(fd_times) / np.median(analytic_times):8.1f} x median"
+    fd_times = next(iter(times.values()))
+    for name, seconds in list(times.items())[1:]:
+        print(
+            f"{'ratio FD / ' + name:>30}: {fd_times.min() / seconds.min():8.1f} x best, "
+            f"{np.median(fd_times) / np.median(seconds):8.1f} x median"
+        )
+    fd_jacobian, analytic_jacobian = fd.jacobians(X, U)[0], analytic.jacobians(X, U)[0]
+    fd.close()
+    errors = np.abs(fd_jacobian - analytic_jacobian).max(axis=(1, 2)) / np.abs(fd_jacobian).max(
+        axis=(1, 2)
     )
-    errors = np.abs(fd - analytic).max(axis=(1, 2)) / np.abs(fd).max(axis=(1, 2))
-    margin = providers["finite differences"].step_size
+    margin = fd.step_size
     distance = np.abs(X[:-1, : model.nv, None] - model.jnt_range[None])  # (N, joint, side)
     near_limit = np.any(distance <= margin, axis=(1, 2))
     print(f"max relative difference of F_x: {errors.max():.2e} (step {errors.argmax()}) over all")

@@ -3,8 +3,8 @@
 One run solves the paper task (Task.paper(): N = 200, Ts = 0.01 s, eq. 17 weights) with the
 robust default iLQR (:class:`optimizers.ddp.DDPOptions`) from the reference's controls (eq. 9),
 with :class:`~optimizers.derivatives.FiniteDifferenceProvider` (batched MuJoCo rollouts,
-eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (Pinocchio's ABA
-derivatives through RK4), alternating the two ``--repeats`` times so that both see the same
+eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled rigid-body
+derivatives through RK4, on all of numba's threads), alternating the two ``--repeats`` times so that both see the same
 machine load (with a pause before each solve: the rollout threads of the finite differences
 keep a core busy for a moment after their work and would slow the next solve). It prints, as
 medians over the repeats:
@@ -83,7 +83,7 @@ def main() -> None:
     fd = FiniteDifferenceProvider(model, nthread=args.nthread)
     providers: dict[str, DynamicsDerivativeProvider] = {
         "finite differences": fd,
-        "analytic (Pinocchio)": AnalyticRK4Provider(model),
+        "analytic (compiled)": AnalyticRK4Provider(model),
     }
     problems = {
         name: MyBotProblem(model, reference, provider=provider)

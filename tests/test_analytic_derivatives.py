@@ -1,22 +1,20 @@
-"""AnalyticRK4Provider against MuJoCo: model, forward dynamics, step, Jacobians, limit detection.
+"""AnalyticRK4Provider against MuJoCo and Pinocchio: model, forward dynamics and its
+derivatives, step, Jacobians, limit detection.
 
-Every reference value comes from MuJoCo through :func:`mybot_env.dynamics.step`; the finite
-differences are this file's own central-difference loops (eq. 13), independent of both providers.
+Every reference value comes from MuJoCo through :func:`mybot_env.dynamics.step`, or from
+Pinocchio's ``aba``/``computeABADerivatives`` of the arm rebuilt here (an independent
+implementation of the rigid-body derivatives); the finite differences are this file's own
+central-difference loops (eq. 13), independent of both providers.
 """
 
 import mujoco
 import numpy as np
 import pytest
 
-pin = pytest.importorskip("pinocchio")
-
-from mybot_env.dynamics import get_state, rollout, set_state, step  # noqa: E402
-from mybot_env.model import load_model, model_path  # noqa: E402
-from optimizers.analytic_derivatives import (  # noqa: E402
-    AnalyticRK4Provider,
-    JointLimitWarning,
-    build_pinocchio_model,
-)
+from mybot_env.dynamics import get_state, rollout, set_state, step
+from mybot_env.model import load_model, model_path
+from optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
+from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
 
 FD_STEP = 1e-5
 """alpha of eq. (13) (Table II)."""
@@ -77,51 +75,136 @@ def random_trajectory(paper_reference, model):
     return rollout(model, x0, U), U
 
 
+def build_pinocchio_model(model: mujoco.MjModel):
+    """The MuJoCo arm as a Pinocchio model: same bodies, hinges, inertias and gravity."""
+    pin = pytest.importorskip("pinocchio")
+    pinocchio_model = pin.Model()
+    basis = {0: pin.JointModelRX, 1: pin.JointModelRY, 2: pin.JointModelRZ}
+    for joint in range(model.njnt):
+        body = int(model.jnt_bodyid[joint])
+        axis = int(np.flatnonzero(model.jnt_axis[joint])[0])
+        np.testing.assert_array_equal(model.jnt_axis[joint], np.eye(3)[axis])
+        placement = pin.SE3(quaternion_matrix(model.body_quat[body]), model.body_pos[body].copy())
+        index = pinocchio_model.addJoint(
+            joint, basis[axis](), placement, model.joint(joint).name
+        )  # parent joint = the previous one: a serial chain
+        principal = quaternion_matrix(model.body_iquat[body])
+        tensor = principal @ np.diag(model.body_inertia[body]) @ principal.T
+        inertia = pin.Inertia(float(model.body_mass[body]), model.body_ipos[body].copy(), tensor)
+        pinocchio_model.appendBodyToJoint(index, inertia, pin.SE3.Identity())
+    pinocchio_model.armature = model.dof_armature.copy()
+    pinocchio_model.gravity = pin.Motion(np.concatenate([model.opt.gravity, np.zeros(3)]))
+    return pinocchio_model
+
+
+def quaternion_matrix(quaternion: np.ndarray) -> np.ndarray:
+    matrix = np.empty(9)
+    mujoco.mju_quat2Mat(matrix, quaternion)
+    return matrix.reshape(3, 3)
+
+
 def test_pinocchio_model_is_the_mujoco_arm(model):
+    pin = pytest.importorskip("pinocchio")
     ours = build_pinocchio_model(model)
     parsed = pin.buildModelFromMJCF(str(model_path()))
     assert ours.nq == ours.nv == parsed.nv == model.nv
-    np.testing.assert_allclose(ours.gravity.linear, [0.0, 0.0, -9.81], rtol=0, atol=1e-15)
     np.testing.assert_allclose(parsed.gravity.linear, ours.gravity.linear, rtol=0, atol=1e-15)
-    axis_letter = {0: "X", 1: "Y", 2: "Z"}
     for joint in range(model.njnt):
         index = joint + 1
-        body = model.jnt_bodyid[joint]
         inertia, reference = ours.inertias[index], parsed.inertias[index]
         assert ours.names[index] == parsed.names[index] == model.joint(joint).name
-        assert inertia.mass == pytest.approx(model.body_mass[body], abs=1e-12)
-        np.testing.assert_allclose(inertia.lever, model.body_ipos[body], atol=1e-12)
-        # MuJoCo's principal moments and axes rebuild the MJCF's full tensor (Pinocchio's
-        # parser reads that tensor as written).
-        rotation = np.empty(9)
-        mujoco.mju_quat2Mat(rotation, model.body_iquat[body])
-        rotation = rotation.reshape(3, 3)
-        tensor = rotation @ np.diag(model.body_inertia[body]) @ rotation.T
-        np.testing.assert_allclose(inertia.inertia, tensor, atol=1e-10)
         np.testing.assert_allclose(inertia.inertia, reference.inertia, atol=1e-9)
         assert inertia.mass == pytest.approx(reference.mass, abs=1e-12)
         np.testing.assert_allclose(inertia.lever, reference.lever, atol=1e-12)
         placement, parsed_placement = ours.jointPlacements[index], parsed.jointPlacements[index]
-        np.testing.assert_allclose(placement.translation, model.body_pos[body], atol=1e-15)
         np.testing.assert_allclose(placement.homogeneous, parsed_placement.homogeneous, atol=1e-12)
-        axis = int(np.flatnonzero(model.jnt_axis[joint])[0])
-        np.testing.assert_array_equal(model.jnt_axis[joint], np.eye(3)[axis])
-        assert ours.joints[index].shortname() == f"JointModelR{axis_letter[axis]}"
         assert parsed.joints[index].shortname() == ours.joints[index].shortname()
 
 
-def test_forward_dynamics_equal_mujoco_qacc(model, provider):
+def test_rigid_body_derivatives_equal_pinocchio(model):
+    """qdd, d qdd/dq, d qdd/dqdot and M^-1 of the compiled kernel against Pinocchio's
+    computeABADerivatives, at random states over (and beyond) the joint ranges."""
+    pin = pytest.importorskip("pinocchio")
+    pinocchio_model = build_pinocchio_model(model)
+    data = pinocchio_model.createData()
+    chain = ChainModel.from_mujoco(model)
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        q = rng.uniform(-3.0, 3.0, 7)
+        qdot, tau = rng.normal(0.0, 2.0, 7), rng.normal(0.0, 5.0, 7)
+        acceleration, jacobian = forward_dynamics(chain, q, qdot, tau)
+        pin.computeABADerivatives(pinocchio_model, data, q, qdot, tau)
+        expected = np.hstack([data.ddq_dq, data.ddq_dv, data.Minv])
+        np.testing.assert_allclose(
+            acceleration, data.ddq, rtol=0, atol=1e-12 * np.abs(data.ddq).max()
+        )
+        for block in range(3):
+            columns = slice(7 * block, 7 * block + 7)
+            scale = np.abs(expected[:, columns]).max()
+            assert np.abs(jacobian[:, columns] - expected[:, columns]).max() < 1e-12 * scale
+
+
+def test_rigid_body_derivatives_equal_finite_differences(model):
+    """The same derivatives against central differences of the compiled qdd (no Pinocchio)."""
+    chain = ChainModel.from_mujoco(model)
+    rng = np.random.default_rng(4)
+    h = 1e-6
+    for _ in range(5):
+        z = np.concatenate([rng.uniform(-2, 2, 7), rng.normal(0, 2, 7), rng.normal(0, 5, 7)])
+        _, jacobian = forward_dynamics(chain, z[:7], z[7:14], z[14:])
+        expected = np.empty((7, 21))
+        for a in range(21):
+            plus, minus = z.copy(), z.copy()
+            plus[a] += h
+            minus[a] -= h
+            expected[:, a] = (
+                forward_dynamics(chain, plus[:7], plus[7:14], plus[14:])[0]
+                - forward_dynamics(chain, minus[:7], minus[7:14], minus[14:])[0]
+            ) / (2 * h)
+        assert np.abs(jacobian - expected).max() < 1e-7 * np.abs(expected).max()
+
+
+def test_forward_dynamics_equal_mujoco_qacc(model):
     rng = np.random.default_rng(1)
     low, high = model.jnt_range[:, 0], model.jnt_range[:, 1]
-    data, pinocchio_data = mujoco.MjData(model), provider.pinocchio_model.createData()
+    data, chain = mujoco.MjData(model), ChainModel.from_mujoco(model)
     for _ in range(20):
         q = low + (high - low) * rng.uniform(0.05, 0.95, model.nv)
         qdot, tau = rng.normal(0.0, 1.0, model.nv), rng.normal(0.0, 2.0, model.nv)
         data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = q, qdot, tau, 0.0
         mujoco.mj_forward(model, data)
-        acceleration = pin.aba(provider.pinocchio_model, pinocchio_data, q, qdot, tau)
+        acceleration, _ = forward_dynamics(chain, q, qdot, tau)
         scale = max(1.0, np.abs(data.qacc).max())
         assert np.abs(acceleration - data.qacc).max() / scale < 1e-10
+
+
+def test_rk4_step_is_thread_count_independent(model, paper_reference):
+    """The batch is split over numba's threads: one thread and all give the same bits."""
+    import numba
+
+    chain, states = ChainModel.from_mujoco(model), paper_reference.states
+    bounds = np.full(7, -np.inf), np.full(7, np.inf)
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        serial = rk4_step(chain, states, model.opt.timestep, *bounds, True)
+    finally:
+        numba.set_num_threads(threads)
+    parallel = rk4_step(chain, states, model.opt.timestep, *bounds, True)
+    for one, many in zip(serial, parallel, strict=True):
+        np.testing.assert_array_equal(one, many)
+
+
+def test_chain_model_rejects_a_tree():
+    tree = mujoco.MjModel.from_xml_string(
+        """<mujoco><worldbody>
+        <body name="a"><joint name="j1" type="hinge"/><geom size=".1" mass="1"/>
+          <body name="b"><joint name="j2" type="hinge"/><geom size=".1" mass="1"/></body>
+          <body name="c"><joint name="j3" type="hinge"/><geom size=".1" mass="1"/></body>
+        </body></worldbody></mujoco>"""
+    )
+    with pytest.raises(ValueError, match="serial chain"):
+        ChainModel.from_mujoco(tree)
 
 
 def test_step_equals_mujoco_step(model, provider, paper_reference, random_trajectory):
