@@ -30,17 +30,19 @@ Where this differs from MuJoCo's step
   back fast enough). The provider models the arm without it. Every call checks the stage states
   it computes and records in :attr:`last_limit_steps` the steps where MuJoCo's limit is active
   (the provider's stage states are MuJoCo's up to the first such stage, so no such step is
-  missed): there the Jacobian is the unconstrained arm's and may not be MuJoCo's. ``on_limit``
-  chooses to warn (:class:`JointLimitWarning`), raise or ignore;
-  :class:`optimizers.derivatives.FiniteDifferenceProvider` differentiates MuJoCo's step there.
+  missed): there the unconstrained arm's Jacobian may not be MuJoCo's. ``on_limit`` chooses
+  what happens at those steps: by default (``"finite_differences"``) their derivatives come
+  from :class:`optimizers.derivatives.FiniteDifferenceProvider`, which differentiates MuJoCo's
+  constrained step, so the provider gives MuJoCo's derivatives everywhere; or keep the
+  unconstrained ones and warn (:class:`JointLimitWarning`), raise or ignore.
 - **A state on a limit.** Exactly on the boundary, or past it by round-off only (less than
-  :data:`LIMIT_ROUND_OFF` at every stage; the paper's start x_0 has q4 = 0, ELY's upper limit, at
-  rest, where the compiled qdd is about 1e-16 and MuJoCo's exactly 0) MuJoCo's step has a kink: the provider gives the derivative of the
-  unconstrained branch, which is MuJoCo's for perturbations that keep the arm inside, whereas a
-  central difference averages the two sides (FiniteDifferenceProvider's F_x at step 0 of the
-  paper's reference differs from it by 0.97 max |F_x|). Such a step is not flagged. At x_0 this
-  is harmless in DDP: x_0 is fixed, and F_x^0 enters only the gain K_0, which multiplies
-  x_0,new - x_0 = 0.
+  :data:`LIMIT_ROUND_OFF` at every stage; the paper's start x_0 has q4 = 0, ELY's upper limit,
+  at rest, where the compiled qdd is about 1e-16 and MuJoCo's exactly 0), MuJoCo's step has a
+  kink: the provider gives the derivative of the unconstrained branch, which is MuJoCo's for
+  perturbations that keep the arm inside, whereas a central difference averages the two sides
+  (FiniteDifferenceProvider's F_x at step 0 of the paper's reference differs from it by 0.97
+  max |F_x|). Such a step is not flagged. At x_0 this is harmless in DDP: x_0 is fixed, and
+  F_x^0 enters only the gain K_0, which multiplies x_0,new - x_0 = 0.
 - **Divergence reset.** MuJoCo resets the simulation when an acceleration becomes non-finite or
   huge (``mjWARN_BADQACC``); the provider's values there are those of the smooth dynamics.
 - Otherwise the step is MuJoCo's to round-off (within 1e-15 along the paper's reference): the
@@ -73,10 +75,11 @@ import numpy as np
 
 from mybot_env.model import CONTROL_DIM, STATE_DIM
 from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
-from optimizers.derivatives import check_finite, check_trajectory
+from optimizers.derivatives import FiniteDifferenceProvider, check_finite, check_trajectory
 
 NV = STATE_DIM // 3
 """Joints of the arm: x = [q, qdot, tau] has 3 NV components."""
+_ON_LIMIT = ("finite_differences", "warn", "raise", "ignore")
 LIMIT_ROUND_OFF = 1e-12
 """rad: a stage state past a joint limit by less than this is on the limit, not outside it (the
 compiled and MuJoCo's accelerations differ by round-off, about 1e-16, in sign too)."""
@@ -99,11 +102,14 @@ class AnalyticRK4Provider:
         (x = [qpos, qvel, act], nq = nv = na = nu = 7), a serial chain, and the RK4
         integrator; its
         ``opt.timestep`` is Ts, read at every call.
-    on_limit : {"warn", "raise", "ignore"}
-        What to do when a step of the trajectory has a joint outside its range, where MuJoCo's
-        limit constraint is active and this provider's Jacobian may not be MuJoCo's: warn
-        with a :class:`JointLimitWarning`, raise ``ValueError``, or only record the steps in
-        :attr:`last_limit_steps`.
+    on_limit : {"finite_differences", "warn", "raise", "ignore"}
+        What to do at the steps of a trajectory where a joint leaves its range at an RK4 stage,
+        so that MuJoCo's limit constraint is active and the unconstrained arm's derivatives may
+        not be MuJoCo's: take MuJoCo's finite differences there (a
+        :class:`~optimizers.derivatives.FiniteDifferenceProvider` with its defaults, made on
+        first need; release its threads with :meth:`close`), or keep the unconstrained
+        derivatives and warn with a :class:`JointLimitWarning`, raise ``ValueError``, or only
+        record the steps in :attr:`last_limit_steps`.
     second_order_step_size : float
         Perturbation h of the central differences of the Jacobians in :meth:`second_order`.
 
@@ -118,18 +124,18 @@ class AnalyticRK4Provider:
     Raises
     ------
     ValueError
-        If the model is not such an arm, or Pinocchio's forward dynamics of it differ from
+        If the model is not such an arm, or the compiled forward dynamics of it differ from
         MuJoCo's.
     """
 
     def __init__(
         self,
         model: mujoco.MjModel,
-        on_limit: Literal["warn", "raise", "ignore"] = "warn",
+        on_limit: Literal["finite_differences", "warn", "raise", "ignore"] = "finite_differences",
         second_order_step_size: float = 1e-5,
     ) -> None:
-        if on_limit not in ("warn", "raise", "ignore"):
-            raise ValueError(f"on_limit must be 'warn', 'raise' or 'ignore', got {on_limit!r}")
+        if on_limit not in _ON_LIMIT:
+            raise ValueError(f"on_limit must be one of {_ON_LIMIT}, got {on_limit!r}")
         if not (np.isfinite(second_order_step_size) and second_order_step_size > 0):
             raise ValueError(
                 f"second_order_step_size must be a positive finite number, "
@@ -149,6 +155,7 @@ class AnalyticRK4Provider:
         self._lower = np.where(limited, lower, -np.inf)
         self._upper = np.where(limited, upper, np.inf)
         self.last_limit_steps = np.empty(0, dtype=int)
+        self._finite_differences: FiniteDifferenceProvider | None = None
         _check_forward_dynamics(model, self.chain, self._lower, self._upper)
 
     def jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -164,8 +171,9 @@ class AnalyticRK4Provider:
         Returns
         -------
         fx, fu : ndarray
-            The RK4 chain rule in the (q, qdot) rows of ``fx``, its tau rows [0, 0, I] and
-            ``fu = [[0], [Ts I]]``.
+            The RK4 chain rule in the (q, qdot) rows of ``fx`` (MuJoCo's finite differences at
+            the steps of :attr:`last_limit_steps` with ``on_limit="finite_differences"``), its
+            tau rows [0, 0, I] and ``fu = [[0], [Ts I]]``.
 
         Raises
         ------
@@ -182,7 +190,16 @@ class AnalyticRK4Provider:
         fx[:, moving:, moving:] = np.eye(NV)
         fu = np.zeros((count, STATE_DIM, CONTROL_DIM))
         fu[:, moving:] = self.model.opt.timestep * np.eye(CONTROL_DIM)
+        if self.on_limit == "finite_differences" and len(self.last_limit_steps):
+            steps = self.last_limit_steps
+            fx[steps] = self._fallback().jacobians(*_steps_of(states, U, steps))[0]
         return fx, fu
+
+    def close(self) -> None:
+        """Release the threads of the finite-difference fallback, if one was made."""
+        if self._finite_differences is not None:
+            self._finite_differences.close()
+            self._finite_differences = None
 
     def second_order(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, None, None]:
         """F_xx (N, 21, 21, 21) [i, output, input, input]; F_ux = F_uu = 0 (returned as None).
@@ -211,10 +228,13 @@ class AnalyticRK4Provider:
         hessian = np.moveaxis(hessian, 1, 3)  # [i, output, a, b]
         fxx = np.zeros((count, nx, nx, nx))
         fxx[:, :moving] = 0.5 * (hessian + np.swapaxes(hessian, 2, 3))
+        if self.on_limit == "finite_differences" and len(self.last_limit_steps):
+            steps = self.last_limit_steps
+            fxx[steps] = self._fallback().second_order(*_steps_of(states, U, steps))[0]
         return fxx, None, None
 
     def step(self, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """Next states (B, 21) of ``states`` (B, 21) under ``controls`` (B, 7), by Pinocchio.
+        """Next states (B, 21) of ``states`` (B, 21) under ``controls`` (B, 7), compiled.
 
         The same held-torque RK4 step as :func:`mybot_env.dynamics.step` (eqs. 6, 15, 16) for
         B independent states at once, without joint-limit forces: the rows where MuJoCo's limit
@@ -240,10 +260,15 @@ class AnalyticRK4Provider:
         torque = states[:, 2 * NV :] + controls * self.model.opt.timestep
         return np.concatenate([moving_state, torque], axis=1)
 
+    def _fallback(self) -> FiniteDifferenceProvider:
+        if self._finite_differences is None:
+            self._finite_differences = FiniteDifferenceProvider(self.model)
+        return self._finite_differences
+
     def _record_limits(self, outside: np.ndarray) -> None:
         """Store the steps with an active limit constraint and apply ``on_limit`` to them."""
         self.last_limit_steps = np.flatnonzero(outside)
-        if self.on_limit == "ignore" or len(self.last_limit_steps) == 0:
+        if self.on_limit in ("ignore", "finite_differences") or len(self.last_limit_steps) == 0:
             return
         message = (
             f"{len(self.last_limit_steps)} of {len(outside)} steps (first: "
@@ -265,6 +290,14 @@ class AnalyticRK4Provider:
         return rk4_step(
             self.chain, states, self.model.opt.timestep, self._lower, self._upper, derivatives
         )
+
+
+def _steps_of(
+    states: np.ndarray, U: np.ndarray, steps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs (x_i, u_i), i in ``steps``, as a trajectory (X, U) of len(steps) steps (its
+    last state, which no step uses, repeats the last x_i)."""
+    return states[np.append(steps, steps[-1])], np.asarray(U, dtype=float)[steps]
 
 
 def _chain_model(model: mujoco.MjModel) -> ChainModel:

@@ -15,6 +15,7 @@ from mybot_env.dynamics import get_state, rollout, set_state, step
 from mybot_env.model import load_model, model_path
 from optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
 from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
+from optimizers.derivatives import FiniteDifferenceProvider
 
 FD_STEP = 1e-5
 """alpha of eq. (13) (Table II)."""
@@ -284,9 +285,35 @@ def test_limit_detection(model, paper_reference):
     provider.step(X[[4, 5, 15]], U[[4, 5, 15]])
     assert provider.last_limit_steps.tolist() == [1, 2]
     with pytest.warns(JointLimitWarning, match=r"3 of 20 steps \(first: \[5, 10, 15\]\)"):
-        AnalyticRK4Provider(model).jacobians(X, U)
+        AnalyticRK4Provider(model, on_limit="warn").jacobians(X, U)
     with pytest.raises(ValueError, match="outside its range"):
         AnalyticRK4Provider(model, on_limit="raise").jacobians(X, U)
+
+
+def test_limit_steps_take_mujocos_finite_differences(model, paper_reference):
+    """The default on_limit="finite_differences": MuJoCo's constrained derivatives at the limit
+    steps (FiniteDifferenceProvider's, eq. 13), the analytic ones elsewhere."""
+    X, U = paper_reference.states[:21].copy(), paper_reference.actions[:20]
+    X[5, 3] = 0.05  # ELY above its upper limit 0
+    X[10, 0] = model.jnt_range[0, 0] - 0.01
+    provider = AnalyticRK4Provider(model)
+    finite_differences = FiniteDifferenceProvider(model)
+    try:
+        fx, fu = provider.jacobians(X, U)
+        fxx = provider.second_order(X, U)[0]
+        assert provider.last_limit_steps.tolist() == [5, 10]
+        expected_fx = finite_differences.jacobians(X, U)[0]
+        expected_fxx = finite_differences.second_order(X, U)[0]
+    finally:
+        provider.close()
+        finite_differences.close()
+    np.testing.assert_array_equal(fx[[5, 10]], expected_fx[[5, 10]])
+    np.testing.assert_array_equal(fxx[[5, 10]], expected_fxx[[5, 10]])
+    unconstrained = AnalyticRK4Provider(model, on_limit="ignore").jacobians(X, U)[0]
+    assert np.abs(unconstrained[5] - fx[5]).max() > 1e-3 * np.abs(fx[5]).max()
+    others = np.setdiff1d(np.arange(1, 20), [5, 10])  # step 0: x_0 sits on ELY's limit
+    np.testing.assert_array_equal(fx[others], unconstrained[others])
+    assert relative_errors(fx[others], expected_fx[others]).max() < 1e-8
 
 
 def test_rejects_what_it_does_not_model():
