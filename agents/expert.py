@@ -33,9 +33,32 @@ Modes
     ``stop=M``), so its time no longer grows with the remaining horizon. The window's cost
     is l_i + ... + l_{M-1} + l_M, where l_M is eq. 7's terminal form at step M (the pose and
     pose-velocity terms of the stage cost l_M, without its torque-rate term: nothing acts at
-    M inside the window); at M = N that is the real l_N. This truncation is myopic about
-    steps beyond M, so the guarantee above no longer holds exactly; the plan beyond the
-    previous window's end is warm-started from the nominal plan in closed loop.
+    M inside the window); at M = N that is the real l_N. For M < N, ``window_terminal``
+    says what stands for the steps beyond M:
+
+    ``"value"`` (default)
+        The nominal plan's cost-to-go. Its last backward pass (eqs. 10-12) gives the
+        quadratic model V_M(x) ~ V_M + V_x,M dx + 0.5 dx' V_xx,M dx, dx = x - X_M, of
+        l_M + ... + l_N from x at step M (:attr:`optimizers.ddp.DDPResult.value_gradient`,
+        ``value_hessian``, around its ``expansion_X``). V_M already contains l_M's pose and
+        pose-velocity terms, which the window keeps exactly, so the window adds only the
+        rest, the cost-to-go beyond them: the quadratic term with gradient V_x,M - l_x,M and
+        Hessian V_xx,M - l_xx,M, l_M's derivatives taken at the same X_M with the solver's
+        own l_xx (Gauss-Newton for iLQR, full for DDP) (:class:`CostToGo`,
+        :class:`optimizers.problem.QuadraticTerminalCost`). The window's terminal cost then
+        has V_M's gradient and Hessian at X_M: no term is counted twice, and a window from
+        the nominal trajectory is stationary at the nominal plan, which MPC then replays.
+        Under reset noise 0.05 windows of 20 to 50 steps cost within 5e-4 of full-horizon
+        MPC (the model is quadratic around the nominal trajectory, so the gap shrinks with
+        the window: 1e-4 at 80 steps).
+    ``"stage"``
+        Nothing: the window is myopic about the steps beyond M (it costs 2-18 % more than
+        full-horizon MPC with H = 50 to 80, ``benchmarks/bench_mpc.py``).
+
+    Either way a window's J (:attr:`Plan.cost`, :attr:`SolveRecord.cost`) is what its solver
+    minimized, terminal term included; the environment's reward is eq. (7) alone. Windows
+    lose the guarantee above; the plan beyond the previous window's end is warm-started
+    from the nominal plan in closed loop.
 
 The DDP's controls are torque rates u; the expert returns env actions a = u / action_scale
 (float64, exact for the default power-of-two scale). An action outside [-1, 1] (a plan or a
@@ -62,12 +85,15 @@ from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotA
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM, STATE_DIM
 from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
-from optimizers.ddp import DDPOptions, DDPStatus, solve
+from optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
 from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
 from optimizers.mybot_problem import MyBotProblem
+from optimizers.problem import QuadraticTerminalCost
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
+WindowTerminal = Literal["value", "stage"]
+WINDOW_TERMINALS: tuple[str, ...] = ("value", "stage")
 
 PLAN_CACHE_SIZE = 16
 """Nominal plans kept (one per reference, least recently used dropped first)."""
@@ -130,7 +156,7 @@ class Plan:
 
     ``X`` (H+1, 21), ``U`` (H, 7) and ``K`` (H, 7, 21), H = stop - start, hold the states,
     torque rates and feedback gains of steps start, start+1, ...; ``cost`` is the solver's J
-    of the (tail or window) problem.
+    of the (tail or window) problem, a window's terminal cost included.
     """
 
     start: int
@@ -139,6 +165,11 @@ class Plan:
     K: np.ndarray
     cost: float
     status: DDPStatus
+
+    @classmethod
+    def from_result(cls, start: int, result: DDPResult) -> Plan:
+        """The plan of a solver result for the problem that starts at step ``start``."""
+        return cls(start, result.X, result.U, result.K, result.cost, result.status)
 
     @property
     def stop(self) -> int:
@@ -151,6 +182,43 @@ class Plan:
         if feedback:
             return self.U[j] + self.K[j] @ (x - self.X[j])
         return self.U[j]
+
+
+@dataclass(frozen=True)
+class CostToGo:
+    """The nominal plan's cost-to-go beyond the stage cost of each step, as quadratic models.
+
+    Row j is the model V_j - l_j of eqs. (10)-(12) around ``states[j]`` (the expansion_X of
+    the nominal plan's last backward pass): ``gradient[j]`` = V_x,j - l_x,j and
+    ``hessian[j]`` = V_xx,j - l_xx,j, where l_j is eq. 7's stage cost at step j (its state
+    part: pose and pose-velocity terms). Row N is zero (V_N = l_N).
+    """
+
+    states: np.ndarray
+    gradient: np.ndarray
+    hessian: np.ndarray
+
+    @classmethod
+    def of_plan(cls, problem: MyBotProblem, result: DDPResult, second_order: bool) -> CostToGo:
+        """From the nominal ``result`` of ``problem``, with ``problem``'s l_xx as the solver
+        used it (full if ``second_order``, Gauss-Newton otherwise)."""
+        states = result.expansion_X
+        cost = problem.cost_derivatives(states, result.U, second_order)  # l_x, l_xx: x only
+        return cls(states, result.value_gradient - cost["lx"], result.value_hessian - cost["lxx"])
+
+    def terminal_cost(self, step: int) -> QuadraticTerminalCost:
+        """The cost-to-go beyond l_step, as the terminal cost of a window ending at ``step``."""
+        return QuadraticTerminalCost(self.states[step], self.gradient[step], self.hessian[step])
+
+
+@dataclass(frozen=True)
+class _Nominal:
+    """A cached nominal plan: its reference, plan and (for value-terminal windows) its
+    cost-to-go."""
+
+    reference: ReferenceTrajectory
+    plan: Plan
+    cost_to_go: CostToGo | None
 
 
 @dataclass(frozen=True)
@@ -197,6 +265,10 @@ class DDPExpert:
         MPC: steps H of a re-plan's window i..min(i + H, N) (receding horizon, see the module
         docstring); None (default) re-plans over the whole remaining horizon i..N. Must be at
         least ``replan_every`` so that a plan lasts until the next re-plan.
+    window_terminal : {"value", "stage"}
+        MPC with ``mpc_horizon``: the terminal cost of a window that ends before N, the
+        nominal plan's cost-to-go (``"value"``, default) or none beyond eq. 7's terminal form
+        (``"stage"``, myopic); see the module docstring.
     options : DDPOptions, optional
         Solver settings of the nominal plans (default: ``DDPOptions()``, the robust iLQR of
         :func:`optimizers.mybot_problem.plan`); MPC re-plans use them with
@@ -229,6 +301,7 @@ class DDPExpert:
         replan_every: int = 10,
         mpc_iterations: int = 3,
         mpc_horizon: int | None = None,
+        window_terminal: WindowTerminal = "value",
         options: DDPOptions | None = None,
         provider: DynamicsDerivativeProvider | None = None,
         env_kwargs: dict[str, Any] | None = None,
@@ -245,6 +318,10 @@ class DDPExpert:
                 f"mpc_horizon must be None or an integer >= replan_every = {replan_every}, got "
                 f"{mpc_horizon!r}"
             )
+        if window_terminal not in WINDOW_TERMINALS:
+            raise ValueError(
+                f"window_terminal must be one of {WINDOW_TERMINALS}, got {window_terminal!r}"
+            )
         if options is not None and not isinstance(options, DDPOptions):
             raise TypeError(f"options must be a DDPOptions, got {type(options).__name__}")
         unwrapped = self._unwrap(env, env_kwargs)
@@ -252,6 +329,7 @@ class DDPExpert:
         self.replan_every = int(replan_every)
         self.mpc_iterations = int(mpc_iterations)
         self.mpc_horizon = None if mpc_horizon is None else int(mpc_horizon)
+        self.window_terminal: WindowTerminal = window_terminal
         self.options = options if options is not None else DDPOptions()
         self.model = copy.deepcopy(unwrapped.model)
         self.task = unwrapped.task
@@ -262,7 +340,7 @@ class DDPExpert:
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}
-        self._plans: OrderedDict[bytes, tuple[ReferenceTrajectory, Plan]] = OrderedDict()
+        self._plans: OrderedDict[bytes, _Nominal] = OrderedDict()
         self._tracks: dict[int, _Track] = {}
         if isinstance(env, str):
             unwrapped.close()
@@ -341,7 +419,7 @@ class DDPExpert:
         batch, single = self._check_observation(observation)
         if not single:
             raise ValueError(f"nominal_plan takes one observation (46,), got {batch.shape}")
-        return self._nominal(batch[0])[1]
+        return self._nominal(batch[0]).plan
 
     def close(self) -> None:
         """Release the threads of the expert's own derivative provider (not a given one); the
@@ -362,15 +440,23 @@ class DDPExpert:
                 "replan_every": self.replan_every,
                 "mpc_iterations": self.mpc_iterations,
                 "mpc_horizon": self.mpc_horizon,
+                "window_terminal": self.window_terminal,
             }
         return settings | {"options": options, "provider": type(self.provider).__name__}
 
     # -------------------------------------------------------------------------- planning
+    @property
+    def _uses_cost_to_go(self) -> bool:
+        """Whether MPC windows end with the nominal plan's cost-to-go."""
+        return (
+            self.mode == "mpc" and self.mpc_horizon is not None and self.window_terminal == "value"
+        )
+
     def _torque_rate(self, row: int, obs: np.ndarray, i: int, episode_start: bool) -> np.ndarray:
-        reference, nominal = self._nominal(obs)
+        nominal = self._nominal(obs)
         x = obs[_STATE]
         if self.mode != "mpc":
-            return nominal.torque_rate(i, x, feedback=self.mode == "closed_loop")
+            return nominal.plan.torque_rate(i, x, feedback=self.mode == "closed_loop")
         key = obs[_POSES].tobytes()
         track = self._tracks.get(row)
         if (
@@ -380,14 +466,14 @@ class DDPExpert:
             or i == 0
             or i < track.last_step  # time went back: a reset
         ):
-            plan = self._replan(reference, nominal, nominal, i, x)
+            plan = self._replan(nominal, nominal.plan, i, x)
             track = self._tracks[row] = _Track(key, plan, i)
         elif i - track.plan.start >= self.replan_every:
-            track.plan = self._replan(reference, track.plan, nominal, i, x)
+            track.plan = self._replan(nominal, track.plan, i, x)
         track.last_step = i
         return track.plan.torque_rate(i, x, feedback=True)
 
-    def _nominal(self, obs: np.ndarray) -> tuple[ReferenceTrajectory, Plan]:
+    def _nominal(self, obs: np.ndarray) -> _Nominal:
         key = obs[_POSES].tobytes()
         if key in self._plans:
             self._plans.move_to_end(key)
@@ -396,7 +482,8 @@ class DDPExpert:
         if reference is None:
             reference = self._reference_for(obs)
         problem = MyBotProblem(self.model, reference, provider=self.provider)
-        plan = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
+        result = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
+        plan = Plan.from_result(0, result)
         if plan.status in _FAILED:
             warnings.warn(
                 f"the nominal DDP plan stopped with status {plan.status.value!r} (cost "
@@ -404,10 +491,13 @@ class DDPExpert:
                 RuntimeWarning,
                 stacklevel=3,
             )
-        self._plans[key] = (reference, plan)
+        cost_to_go = None
+        if self._uses_cost_to_go:
+            cost_to_go = CostToGo.of_plan(problem, result, self.options.method == "ddp")
+        nominal = self._plans[key] = _Nominal(reference, plan, cost_to_go)
         if len(self._plans) > PLAN_CACHE_SIZE:
             self._plans.popitem(last=False)
-        return reference, plan
+        return nominal
 
     def _reference_for(self, obs: np.ndarray) -> ReferenceTrajectory:
         poses = obs[_POSES]
@@ -420,16 +510,10 @@ class DDPExpert:
                 f"{poses[6:].tolist()} have no reference: {error}"
             ) from error
 
-    def _replan(
-        self,
-        reference: ReferenceTrajectory,
-        previous: Plan,
-        nominal: Plan,
-        i: int,
-        x: np.ndarray,
-    ) -> Plan:
-        """MPC: solve the tail problem i..N (or the window i..min(i + H, N)) from x for at most
-        ``mpc_iterations`` iterations.
+    def _replan(self, nominal: _Nominal, previous: Plan, i: int, x: np.ndarray) -> Plan:
+        """MPC: solve the tail problem i..N (or the window i..M, M = min(i + H, N), ending
+        with the nominal plan's cost-to-go beyond l_M if ``window_terminal="value"`` and
+        M < N) from x for at most ``mpc_iterations`` iterations.
 
         The warm start is the previous plan shifted to step i and run in closed loop from x
         (u_j = U_j + K_j (x_j - X_j) along the model), continued past the previous plan's end
@@ -439,20 +523,26 @@ class DDPExpert:
         same state.
         """
         stop = self.horizon if self.mpc_horizon is None else min(i + self.mpc_horizon, self.horizon)
+        terminal_cost = None
+        if nominal.cost_to_go is not None and stop < self.horizon:
+            terminal_cost = nominal.cost_to_go.terminal_cost(stop)
         problem = MyBotProblem(
-            self.model, reference_tail(reference, i, stop), provider=self.provider
+            self.model,
+            reference_tail(nominal.reference, i, stop),
+            provider=self.provider,
+            terminal_cost=terminal_cost,
         )
         warm_start = np.empty((problem.horizon, CONTROL_DIM))
         state = x
         for j in range(problem.horizon):
-            source = previous if i + j < previous.stop else nominal
+            source = previous if i + j < previous.stop else nominal.plan
             warm_start[j] = source.torque_rate(i + j, state, feedback=True)
             state = problem.step(j, state, warm_start[j])
-        return self._solve(problem, i, x, warm_start, nominal=False)
+        return Plan.from_result(i, self._solve(problem, i, x, warm_start, nominal=False))
 
     def _solve(
         self, problem: MyBotProblem, start: int, x0: np.ndarray, U0: np.ndarray, nominal: bool
-    ) -> Plan:
+    ) -> DDPResult:
         """Run the solver (nominal settings, or at most ``mpc_iterations``) and log the call."""
         options = self.options
         if not nominal:
@@ -471,7 +561,7 @@ class DDPExpert:
                 nominal=nominal,
             )
         )
-        return Plan(start, result.X, result.U, result.K, result.cost, result.status)
+        return result
 
     # ------------------------------------------------------------------------ validation
     @staticmethod

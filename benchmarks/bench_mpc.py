@@ -8,8 +8,11 @@ for every mode) of
 
 - ``closed_loop``: the nominal DDP plan with its feedback gains;
 - ``mpc full``: MPC re-planning every step over the whole remaining horizon i..N;
-- ``mpc H=...``: MPC re-planning every step over the window i..min(i + H, N) for each H of
-  ``--horizons`` (:class:`agents.expert.DDPExpert`, ``mpc_horizon``),
+- ``mpc H=... stage`` and ``mpc H=... value``: MPC re-planning every step over the window
+  i..min(i + H, N) for each H of ``--horizons`` (:class:`agents.expert.DDPExpert`,
+  ``mpc_horizon``), the window ending with eq. 7's terminal form alone (``stage``, myopic) or
+  with the nominal plan's cost-to-go beyond it as well (``value``, the default;
+  ``window_terminal``), for each of ``--window-terminals``,
 
 all MPC with one warm-started iteration per re-plan (``replan_every=1``, ``mpc_iterations=1``)
 and the analytic RK4 Jacobians (:class:`optimizers.analytic_derivatives.AnalyticRK4Provider`;
@@ -32,7 +35,8 @@ l_{push-step}'s velocity term is evaluated before the push; that affects every m
 
 Run it on one core, single-threaded, from the repository root:
 ``NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0
-python benchmarks/bench_mpc.py [--seeds 5] [--horizons 50 60 80]``.
+python benchmarks/bench_mpc.py [--seeds 5] [--horizons 30 50 80] [--window-terminals stage
+value]``.
 """
 
 from __future__ import annotations
@@ -46,7 +50,7 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from agents.expert import DDPExpert
+from agents.expert import WINDOW_TERMINALS, DDPExpert
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
 from optimizers.derivatives import DynamicsDerivativeProvider
 
@@ -107,30 +111,44 @@ def percentiles(values: list[float]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5, help="episodes per scenario and mode")
-    parser.add_argument("--horizons", type=int, nargs="+", default=[50, 60, 80], help="MPC windows")
+    parser.add_argument("--horizons", type=int, nargs="+", default=[30, 50, 80], help="MPC windows")
+    parser.add_argument(
+        "--window-terminals",
+        nargs="+",
+        choices=WINDOW_TERMINALS,
+        default=["stage", "value"],
+        help="terminal costs of the MPC windows",
+    )
     parser.add_argument("--push", type=float, default=0.5, help="joint-velocity push (rad/s)")
     parser.add_argument("--push-step", type=int, default=100, help="step of the push")
     args = parser.parse_args()
 
     scenarios = {"noise 0.01": (0.01, 0.0), "noise 0.05": (0.05, 0.0), "push": (0.01, args.push)}
-    modes: dict[str, tuple[str, int | None]] = {"closed_loop": ("closed_loop", None)}
-    modes["mpc full"] = ("mpc", None)
-    modes |= {f"mpc H={horizon}": ("mpc", horizon) for horizon in args.horizons}
-    timings = {label: Timings() for label, (mode, _) in modes.items() if mode == "mpc"}
+    modes: dict[str, tuple[str, int | None, str]] = {
+        "closed_loop": ("closed_loop", None, "value"),
+        "mpc full": ("mpc", None, "value"),
+    }
+    modes |= {
+        f"mpc H={horizon} {terminal}": ("mpc", horizon, terminal)
+        for horizon in args.horizons
+        for terminal in args.window_terminals
+    }
+    timings = {label: Timings() for label, (mode, *_) in modes.items() if mode == "mpc"}
     provider_name = "finite differences"
-    print(f"{'scenario':<11} {'mode':<12} {'seeds':>5} {'mean J':>12} {'std J':>10}")
+    print(f"{'scenario':<11} {'mode':<16} {'seeds':>5} {'mean J':>12} {'std J':>10}")
     for scenario, (noise, push) in scenarios.items():
         env = gym.make(ENV_ID, reset_noise_scale=noise)
         provider = analytic_provider(env.unwrapped.model)
         if provider is not None:
             provider_name = type(provider).__name__
-        for label, (mode, horizon) in modes.items():
+        for label, (mode, horizon, terminal) in modes.items():
             expert = DDPExpert(
                 env,
                 mode=mode,
                 replan_every=1,
                 mpc_iterations=1,
                 mpc_horizon=horizon,
+                window_terminal=terminal,
                 provider=provider,
             )
             steps: list[float] = []
@@ -144,7 +162,7 @@ def main() -> None:
                 timings[label].solves += [r.seconds for r in expert.solves if r.step > 0]
             std = statistics.stdev(costs) if len(costs) > 1 else 0.0
             print(
-                f"{scenario:<11} {label:<12} {len(costs):>5} {statistics.mean(costs):>12.6g} "
+                f"{scenario:<11} {label:<16} {len(costs):>5} {statistics.mean(costs):>12.6g} "
                 f"{std:>10.3g}"
             )
         env.close()
@@ -152,11 +170,11 @@ def main() -> None:
         f"\nMPC re-plan wall times, steps 1..N-1 of all episodes (replan_every=1, 1 iteration, "
         f"{provider_name}); budget Ts = {CONTROL_PERIOD * 1e3:g} ms"
     )
-    print(f"{'mode':<12} {'part':<8} {'count':>6} {'median':>7} {'p90':>7} {'p99':>7} ", end="")
+    print(f"{'mode':<16} {'part':<8} {'count':>6} {'median':>7} {'p90':>7} {'p99':>7} ", end="")
     print(f"{'max':>7} {'> Ts':>8}")
     for label, record in timings.items():
         for part, values in (("predict", record.steps), ("solve", record.solves)):
-            print(f"{label:<12} {part:<8} {len(values):>6} {percentiles(values)}")
+            print(f"{label:<16} {part:<8} {len(values):>6} {percentiles(values)}")
 
 
 if __name__ == "__main__":

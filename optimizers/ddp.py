@@ -19,7 +19,9 @@ for any :class:`~optimizers.problem.TrajectoryProblem`. Each iteration
 
    or, with control limits, solves the box-constrained QP for ``k`` with :func:`boxqp` and
    zeroes the rows of ``K`` of clamped controls (Tassa, Mansard and Todorov, "Control-limited
-   differential dynamic programming", ICRA 2014),
+   differential dynamic programming", ICRA 2014); the paper's eqs. (10)-(12) are this
+   recursion. ``V_x``, ``V_xx`` of every step, from ``V_N = l_N`` down to ``V_0``, are kept
+   (:attr:`DDPResult.value_gradient`, :attr:`DDPResult.value_hessian`),
 3. runs the forward pass ``u_i = clip(U_i + alpha k_i + K_i (x_i - X_i))`` with a backtracking
    line search on ``alpha`` (or a fixed ``alpha``).
 
@@ -40,7 +42,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numba
 import numpy as np
@@ -222,7 +224,21 @@ class DDPResult:
         accepted one. Always finite.
     k, K : ndarray, shapes (N, nu) and (N, nu, nx)
         Feedforward and feedback gains of the last successful backward pass (computed around
-        the trajectory of that iteration; around ``X, U`` when converged). Zero if none
+        the trajectory of that iteration, :attr:`expansion_X`; around ``X, U`` when
+        converged). Zero if none succeeded.
+    value_gradient, value_hessian : ndarray, shapes (N+1, nx) and (N+1, nx, nx)
+        ``V_x`` and ``V_xx`` of the same backward pass at steps 0..N (row N: ``l_x``, ``l_xx``
+        of the terminal cost l_N), eq. (11) of Tassa 2012: with ``dx = x - expansion_X[i]``,
+        ``V_x . dx + 0.5 dx' V_xx dx`` is the pass's quadratic model of how the optimal
+        cost-to-go ``l_i + ... + l_N`` from state x at step i differs from its value at
+        ``expansion_X[i]``. At a converged solution ``expansion_X`` is ``X`` and ``V_x[0]`` is
+        the gradient of the optimal cost with respect to ``x0``. For ``method="ilqr"`` the
+        curvature is Gauss-Newton (the problem's ``l_xx``, no ``V_x . f_xx`` terms). Zero if
+        no pass succeeded.
+    expansion_X : ndarray, shape (N+1, nx)
+        States of the trajectory that pass expanded around: ``X`` itself when the solver
+        converged or no step was accepted after the pass, else the trajectory before the last
+        accepted step (always so with ``fixed_step``); the initial rollout if no pass
         succeeded.
     cost : float
         Cost of ``X, U``.
@@ -240,6 +256,9 @@ class DDPResult:
     U: np.ndarray
     k: np.ndarray
     K: np.ndarray
+    value_gradient: np.ndarray
+    value_hessian: np.ndarray
+    expansion_X: np.ndarray
     cost: float
     cost_history: list[float]
     log: list[IterationLog]
@@ -311,14 +330,27 @@ def _box_gains(
     return kK
 
 
+class _BackwardPass(NamedTuple):
+    """Output of :func:`_backward_pass`."""
+
+    k: np.ndarray  # (N, nu)
+    K: np.ndarray  # (N, nu, nx)
+    dV1: float
+    dV2: float
+    Vx: np.ndarray  # (N+1, nx)
+    Vxx: np.ndarray  # (N+1, nx, nx)
+
+
 def _backward_pass(
     e: _Expansion, reg: float, lower: np.ndarray | None, upper: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray, float, float] | None:
-    """Riccati-like sweep; return ``(k, K, dV1, dV2)`` or ``None`` if ``Q_uu + reg I`` is not
-    positive definite (or the gains are not finite) at some step.
+) -> _BackwardPass | None:
+    """Riccati-like sweep; return the gains, expected reduction and value function, or
+    ``None`` if ``Q_uu + reg I`` is not positive definite (or the gains are not finite) at
+    some step.
 
     ``lower``/``upper`` (N, nu) bound ``du = u - U``; ``None`` means unconstrained. The expected
-    reduction for step ``alpha`` is ``-(alpha dV1 + alpha**2 dV2)``.
+    reduction for step ``alpha`` is ``-(alpha dV1 + alpha**2 dV2)``. ``Vx``, ``Vxx`` are the
+    value function's gradient and Hessian at steps 0..N (step N: ``l_x``, ``l_xx`` of l_N).
 
     The recursion runs compiled (:func:`_sweep`); it hands a step back only where the box QP
     is needed (limits violated by the unconstrained gains, or ``Q_uu + reg I`` indefinite under
@@ -331,12 +363,16 @@ def _backward_pass(
     Q, V = np.empty((m, m)), np.zeros((s, s))
     V[1:, 0] = V[0, 1:] = e.lx[n]
     V[1:, 1:] = e.lxx[n]
+    Vx, Vxx = np.empty((n + 1, nx)), np.empty((n + 1, nx, nx))
+    Vx[n], Vxx[n] = e.lx[n], e.lxx[n]
     Fzz = _NO_ARRAY_3D if e.Fzz is None else e.Fzz
     derivatives = (e.fx, e.fu, e.lx, e.lxx, e.lu, e.luu, e.lux, Fzz)
     limits = (_NO_ARRAY_2D, _NO_ARRAY_2D) if lower is None else (lower, upper)
     reg, step, given = float(reg), n - 1, False  # fixed argument types: one compilation
     while (
-        stop := _sweep(derivatives, *limits, reg, step, given, V, Q, gains, Qu_all, Quu_all)
+        stop := _sweep(
+            derivatives, *limits, reg, step, given, V, Q, gains, Qu_all, Quu_all, Vx, Vxx
+        )
     ) >= 0:
         if lower is None:
             return None
@@ -352,7 +388,7 @@ def _backward_pass(
     k, K = gains[:, :, 0], gains[:, :, 1:]
     dV1 = float(np.sum(k * Qu_all))
     dV2 = 0.5 * float(np.einsum("ni,nij,nj->", k, Quu_all, k))
-    return k, K, dV1, dV2
+    return _BackwardPass(k, K, dV1, dV2, Vx, Vxx)
 
 
 _NO_ARRAY_2D = np.empty((0, 0))
@@ -360,7 +396,7 @@ _NO_ARRAY_3D = np.empty((0, 0, 0))
 
 
 @numba.njit(cache=True)
-def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Quu_all):
+def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Quu_all, Vx, Vxx):
     """The backward recursion of the module docstring from step ``start`` down to 0, compiled.
 
     Per step, in homogeneous coordinates (:class:`_Expansion`): ``Q = L + F' V F`` (plus
@@ -368,8 +404,9 @@ def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Qu
     ``[k | K] = -(Q_uu + reg I)^-1 [Q_u | Q_ux]`` and the value update
     ``V = sym(Q_xx + kK' (Q_uu kK + 2 [Q_u | Q_ux]))`` of Tassa 2012, eq. (11), with the
     unregularized ``Q_uu``. ``derivatives`` is ``(fx, fu, lx, lxx, lu, luu, lux, Fzz)``. ``V``
-    holds V_{start+1} on entry and is updated in place; ``given`` means ``gains[start]`` is
-    already set (the box QP's).
+    holds V_{start+1} on entry and is updated in place, and each step's V_x,i and V_xx,i are
+    copied to ``Vx[i]``, ``Vxx[i]``; ``given`` means ``gains[start]`` is already set (the box
+    QP's).
 
     Returns -1 when the sweep is done, or the step i whose gains the caller must supply: the
     factorization failed or (with non-empty ``lower``/``upper``) ``k`` left the box. ``Q`` then
@@ -429,6 +466,8 @@ def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Qu
         for a in range(s):
             for b in range(s):
                 V[a, b] = 0.5 * (S[a, b] + S[b, a])
+        Vx[i] = V[1:, 0]
+        Vxx[i] = V[1:, 1:]
     return -1
 
 
@@ -549,6 +588,7 @@ def solve(
     second_order = o.method == "ddp"
     steps = (o.fixed_step,) if o.fixed_step is not None else o.line_search_steps
     k, K = np.zeros((n, nu)), np.zeros((n, nu, nx))
+    Vx, Vxx, X_expansion = np.zeros((n + 1, nx)), np.zeros((n + 1, nx, nx)), X
     reg, delta = o.reg_init, 1.0
     expansion = None
     cost_history, log = [cost], []
@@ -574,7 +614,8 @@ def solve(
         if backward is None:
             status = DDPStatus.REGULARIZATION_EXCEEDED
             break
-        k, K, dV1, dV2 = backward
+        k, K, dV1, dV2, Vx, Vxx = backward
+        X_expansion = X
         gradient_norm = float(np.max(np.abs(k) / (np.abs(U) + 1.0)))
         expected = -(dV1 + dV2)
 
@@ -644,6 +685,9 @@ def solve(
         U=U,
         k=k,
         K=K,
+        value_gradient=Vx,
+        value_hessian=Vxx,
+        expansion_X=X_expansion,
         cost=cost,
         cost_history=cost_history,
         log=log,

@@ -15,6 +15,12 @@ Gauss-Newton one for iLQR and the full one for DDP (``second_order=True``): DDP'
 with the Gauss-Newton cost curvature is neither Newton nor Gauss-Newton; on the paper task it
 made DDP converge linearly (8 iterations, actual / expected reduction about 0.5) where the full
 Hessian gives quadratic convergence (3 iterations, the same optimum).
+
+An optional quadratic ``terminal_cost`` (:class:`~optimizers.problem.QuadraticTerminalCost`)
+adds to the last state's cost: a planning device for receding-horizon windows (a model of the
+cost-to-go beyond the window's end, :mod:`agents.expert`). It enters the problem's cost and
+derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
+never sees it.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
 from optimizers.ddp import DDPOptions, DDPResult, solve
 from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from optimizers.problem import Derivatives
+from optimizers.problem import Derivatives, QuadraticTerminalCost
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,10 @@ class MyBotProblem:
     provider : DynamicsDerivativeProvider, optional
         Source of the dynamics derivatives; a :class:`FiniteDifferenceProvider` with Table II's
         alpha by default.
+    terminal_cost : QuadraticTerminalCost, optional
+        A quadratic term V(x_N) added to l_N (see the module docstring): to :meth:`cost` and to
+        l_x, l_xx of step N in :meth:`derivatives` (and :meth:`cost_hessian`). ``None``
+        (default): J is eq. (7) alone.
 
     Attributes
     ----------
@@ -73,6 +83,7 @@ class MyBotProblem:
         21, 7 and the reference's N.
     cost_model : TrackingCost
         Eq. (7) around the reference.
+    terminal_cost : QuadraticTerminalCost or None
     derivative_times : list of DerivativeTimes
         One entry per :meth:`derivatives` call, for profiling.
     """
@@ -86,6 +97,7 @@ class MyBotProblem:
         reference: ReferenceTrajectory,
         weights: CostWeights | None = None,
         provider: DynamicsDerivativeProvider | None = None,
+        terminal_cost: QuadraticTerminalCost | None = None,
     ) -> None:
         if not np.isclose(model.opt.timestep, reference.task.timestep, rtol=0, atol=1e-15):
             raise ValueError(
@@ -118,6 +130,16 @@ class MyBotProblem:
                 f"provider must have jacobians(X, U) and second_order(X, U), got {provider!r}"
             )
         self.provider = provider if provider is not None else FiniteDifferenceProvider(model)
+        if terminal_cost is not None and not (
+            isinstance(terminal_cost, QuadraticTerminalCost)
+            and terminal_cost.state_dim == STATE_DIM
+        ):
+            size = getattr(terminal_cost, "state_dim", None)
+            raise ValueError(
+                f"terminal_cost must be a QuadraticTerminalCost of {STATE_DIM} states, got a "
+                f"{type(terminal_cost).__name__} of state_dim {size}"
+            )
+        self.terminal_cost = terminal_cost
         self.derivative_times: list[DerivativeTimes] = []
         self._data = mujoco.MjData(model)
 
@@ -152,17 +174,20 @@ class MyBotProblem:
         return dynamics.rollout(self.model, x0, U, data=self._data)
 
     def cost(self, X: np.ndarray, U: np.ndarray) -> float:
-        """J of eq. (7): :func:`mybot_env.cost.trajectory_cost` of ``X`` (N+1, 21), ``U`` (N, 7)."""
+        """J of eq. (7): :func:`mybot_env.cost.trajectory_cost` of ``X`` (N+1, 21), ``U`` (N, 7),
+        plus the terminal cost V(x_N) if there is one."""
         X, U = self._check_trajectory(X, U)
-        return trajectory_cost(self.cost_model, self.kinematics, X, U).total
+        total = trajectory_cost(self.cost_model, self.kinematics, X, U).total
+        if self.terminal_cost is not None:
+            total += self.terminal_cost.value(X[-1])
+        return total
 
     def derivatives(self, X: np.ndarray, U: np.ndarray, second_order: bool) -> Derivatives:
         """Derivatives of eqs. (7) and (15)-(16) along ``X`` (N+1, 21), ``U`` (N, 7).
 
         F_x, F_u (eq. 13) and, if ``second_order``, F_xx, F_ux, F_uu (``None`` = zero) come from
-        the provider. l_x, l_u, l_uu = Ts W3 and l_ux = 0 are analytic; l_xx is the Gauss-Newton
-        Hessian of :meth:`TrackingCost.derivatives`, or, if ``second_order``, the full Hessian
-        (:meth:`cost_hessian`). The time of each part is appended to :attr:`derivative_times`.
+        the provider; the cost's derivatives from :meth:`cost_derivatives`. The time of each
+        part is appended to :attr:`derivative_times`.
         """
         X, U = self._check_trajectory(X, U)
         start = time.perf_counter()
@@ -172,9 +197,7 @@ class MyBotProblem:
         if second_order:
             fxx, fux, fuu = self.provider.second_order(X, U)
         after_second_order = time.perf_counter()
-        cost = self._cost_derivatives(X, U)
-        if second_order:
-            cost["lxx"] = self.cost_hessian(X, U)
+        cost = self.cost_derivatives(X, U, second_order)
         end = time.perf_counter()
         self.derivative_times.append(
             DerivativeTimes(
@@ -185,6 +208,26 @@ class MyBotProblem:
         )
         return Derivatives(fx=fx, fu=fu, fxx=fxx, fux=fux, fuu=fuu, **cost)
 
+    def cost_derivatives(
+        self, X: np.ndarray, U: np.ndarray, second_order: bool = False
+    ) -> dict[str, np.ndarray]:
+        """l_x (N+1, 21), l_u (N, 7), l_xx (N+1, 21, 21), l_uu (N, 7, 7), l_ux (N, 7, 21) of
+        eq. (7) along ``X``, ``U``, with the terminal cost's in row N of l_x, l_xx.
+
+        l_x, l_u, l_uu = Ts W3 and l_ux = 0 are analytic; l_xx is the Gauss-Newton Hessian of
+        :meth:`TrackingCost.derivatives`, or, if ``second_order``, the full Hessian
+        (:meth:`cost_hessian`).
+        """
+        X, U = self._check_trajectory(X, U)
+        cost = self._cost_derivatives(X, U)
+        if second_order:
+            cost["lxx"] = self.cost_hessian(X, U)
+        elif self.terminal_cost is not None:
+            cost["lxx"][-1] += self.terminal_cost.hessian
+        if self.terminal_cost is not None:
+            cost["lx"][-1] += self.terminal_cost.derivative(X[-1])
+        return cost
+
     def cost_hessian(self, X: np.ndarray, U: np.ndarray, step_size: float = 1e-6) -> np.ndarray:
         """Full Hessians d^2 l_i / dx_i^2 (N+1, 21, 21) of eq. (7), residual curvature included.
 
@@ -192,7 +235,8 @@ class MyBotProblem:
         depends on x_i alone, shifting component a of every state at once gives column a of
         every l_xx,i, so 28 gradient evaluations (the 14 q and qdot components; the cost does
         not depend on tau) cost about 0.15 s at N = 200. The result is symmetrized; unlike the
-        Gauss-Newton Hessian it need not be positive semidefinite.
+        Gauss-Newton Hessian it need not be positive semidefinite. The terminal cost's Hessian
+        (exact, it is quadratic) is added to step N.
         """
         X, U = self._check_trajectory(X, U)
         if not (np.isfinite(step_size) and step_size > 0):
@@ -204,10 +248,14 @@ class MyBotProblem:
             plus = self._cost_derivatives(X + shift, U)["lx"]
             minus = self._cost_derivatives(X - shift, U)["lx"]
             hessian[:, :, a] = (plus - minus) / (2 * step_size)
-        return 0.5 * (hessian + np.swapaxes(hessian, 1, 2))
+        hessian = 0.5 * (hessian + np.swapaxes(hessian, 1, 2))
+        if self.terminal_cost is not None:
+            hessian[-1] += self.terminal_cost.hessian
+        return hessian
 
     def _cost_derivatives(self, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:
-        """l_x, l_u, l_uu, l_ux and Gauss-Newton l_xx of :meth:`TrackingCost.derivatives`."""
+        """l_x, l_u, l_uu, l_ux and Gauss-Newton l_xx of :meth:`TrackingCost.derivatives`
+        (eq. 7 alone, without the terminal cost)."""
         nv = self.model.nv
         kinematics = self.kinematics.trajectory_derivatives(X[:, :nv], X[:, nv : 2 * nv])
         return self.cost_model.derivatives(kinematics, U)

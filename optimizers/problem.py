@@ -72,6 +72,71 @@ class Derivatives:
                 )
 
 
+@dataclass(frozen=True)
+class QuadraticTerminalCost:
+    """A quadratic term ``V(x) = g . (x - x_bar) + 0.5 (x - x_bar)' H (x - x_bar)`` at a
+    problem's last state, e.g. a value-function model of the cost-to-go beyond it (the
+    ``value_gradient``/``value_hessian`` of :class:`optimizers.ddp.DDPResult`).
+
+    Parameters
+    ----------
+    state : array_like, shape (nx,)
+        The expansion point ``x_bar``.
+    gradient : array_like, shape (nx,)
+        ``g``, the gradient at ``x_bar``.
+    hessian : array_like, shape (nx, nx)
+        ``H``; only its symmetric part ``0.5 (H + H')`` is kept (the rest does not change
+        ``V``), so that ``hessian`` is the Hessian of :meth:`value`. It need not be
+        positive semidefinite.
+
+    Raises
+    ------
+    ValueError
+        If the shapes disagree or a value is not finite.
+    """
+
+    state: np.ndarray
+    gradient: np.ndarray
+    hessian: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrays = {}
+        for name in ("state", "gradient", "hessian"):
+            try:
+                arrays[name] = np.array(getattr(self, name), dtype=float)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"{name} must be a real numeric array: {error}") from error
+        nx = arrays["state"].shape[0] if arrays["state"].ndim == 1 else -1
+        expected = {"state": (nx,), "gradient": (nx,), "hessian": (nx, nx)}
+        for name, array in arrays.items():
+            if nx < 1 or array.shape != expected[name]:
+                raise ValueError(
+                    "QuadraticTerminalCost needs state (nx,), gradient (nx,) and hessian "
+                    f"(nx, nx), got {arrays['state'].shape}, {arrays['gradient'].shape} and "
+                    f"{arrays['hessian'].shape}"
+                )
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"QuadraticTerminalCost.{name} is not finite")
+        arrays["hessian"] = 0.5 * (arrays["hessian"] + arrays["hessian"].T)
+        for name, array in arrays.items():
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
+
+    @property
+    def state_dim(self) -> int:
+        """``nx``."""
+        return len(self.state)
+
+    def value(self, x: np.ndarray) -> float:
+        """``V(x)``; 0 at ``x_bar``."""
+        dx = x - self.state
+        return float(self.gradient @ dx + 0.5 * dx @ self.hessian @ dx)
+
+    def derivative(self, x: np.ndarray) -> np.ndarray:
+        """``dV/dx = g + H (x - x_bar)``, shape (nx,)."""
+        return self.gradient + self.hessian @ (x - self.state)
+
+
 @runtime_checkable
 class TrajectoryProblem(Protocol):
     """A discrete-time optimal-control problem with horizon ``N`` (see module docstring).

@@ -262,6 +262,42 @@ def test_lq_one_iteration_matches_riccati(seed):
     np.testing.assert_allclose(converged.U, U_star, rtol=1e-8, atol=1e-10)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lq_value_function_is_the_riccati_cost_to_go(seed):
+    """V_xx,i is the Riccati matrix P_i and V_x,i = P_i x_i + p_i the gradient of the affine
+    Riccati recursion's cost-to-go 0.5 x' P_i x + p_i' x at the optimal states, computed
+    independently (here with state and control references, so p_i is not zero)."""
+    rng = np.random.default_rng(10 + seed)
+    nx, nu, n = 4, 2, 20
+    x_ref, u_ref = rng.standard_normal((n + 1, nx)), rng.standard_normal((n, nu))
+    problem, x0, U0 = random_lq(seed, nx, nu, n, x_ref=x_ref, u_ref=u_ref)
+    result = solve(problem, x0, U0)
+    assert result.converged
+    np.testing.assert_array_equal(result.expansion_X, result.X)
+    A, B, Q, R = problem.A, problem.B, problem.Q, problem.R
+    P, p = problem.QN, -problem.QN @ x_ref[n]
+    for i in range(n, -1, -1):
+        np.testing.assert_allclose(result.value_hessian[i], P, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(result.value_gradient[i], P @ result.X[i] + p, atol=1e-9)
+        if i == 0:
+            break
+        # Stage i-1: minimize 0.5 dx'Q dx + 0.5 du'R du + V_i(A x + B u) over u.
+        H = R + B.T @ P @ B
+        G = np.linalg.solve(H, B.T @ P @ A)  # u = -G x - g
+        g = np.linalg.solve(H, B.T @ p - R @ u_ref[i - 1])
+        closed = A - B @ G
+        P_new = Q + G.T @ R @ G + closed.T @ P @ closed
+        p_new = -Q @ x_ref[i - 1] + G.T @ (R @ (g + u_ref[i - 1])) + closed.T @ (p - P @ B @ g)
+        P, p = 0.5 * (P_new + P_new.T), p_new
+    # V_x,0 is the gradient of the optimal cost J*(x0) (exact for LQ: J* is quadratic).
+    h = 1e-4
+    gradient = [
+        (solve(problem, x0 + h * e, U0).cost - solve(problem, x0 - h * e, U0).cost) / (2 * h)
+        for e in np.eye(nx)
+    ]
+    np.testing.assert_allclose(result.value_gradient[0], gradient, rtol=1e-6, atol=1e-8)
+
+
 # ---------------------------------------------------------------------------------------------
 # 2. Nonlinear problems: descent, and second-order terms in "ddp"
 # ---------------------------------------------------------------------------------------------
@@ -336,9 +372,12 @@ def test_compiled_backward_pass_matches_the_textbook_recursion():
         fux=fux,
         fuu=0.5 * (fuu + np.swapaxes(fuu, 2, 3)),
     )
-    k, K, dV1, dV2 = _backward_pass(_expand(d, nx, nu, n, second_order=True), reg, None, None)
+    backward = _backward_pass(_expand(d, nx, nu, n, second_order=True), reg, None, None)
+    k, K, dV1, dV2 = backward.k, backward.K, backward.dV1, backward.dV2
 
     Vx, Vxx = d.lx[n], d.lxx[n]
+    np.testing.assert_array_equal(backward.Vx[n], Vx)
+    np.testing.assert_array_equal(backward.Vxx[n], Vxx)
     expected_dV1 = expected_dV2 = 0.0
     for i in range(n - 1, -1, -1):
         fx, fu = d.fx[i], d.fu[i]
@@ -355,6 +394,8 @@ def test_compiled_backward_pass_matches_the_textbook_recursion():
         Vx = Qx + Ki.T @ Quu @ ki + Ki.T @ Qu + Qux.T @ ki
         Vxx = Qxx + Ki.T @ Quu @ Ki + Ki.T @ Qux + Qux.T @ Ki
         Vxx = 0.5 * (Vxx + Vxx.T)
+        np.testing.assert_allclose(backward.Vx[i], Vx, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(backward.Vxx[i], Vxx, rtol=1e-10, atol=1e-12)
     assert dV1 == pytest.approx(expected_dV1, rel=1e-10)
     assert dV2 == pytest.approx(expected_dV2, rel=1e-10)
 
@@ -383,6 +424,18 @@ def test_fixed_step_on_lq_moves_fraction_of_the_way():
     _, U_star, _ = riccati(p.A, p.B, p.Q, p.R, p.QN, p.horizon, x0)
     result = solve(problem, x0, U0, DDPOptions.paper(method="ilqr", max_iterations=1))
     np.testing.assert_allclose(result.U, U0 + 0.7 * (U_star - U0), rtol=1e-8, atol=1e-10)
+    # Its value function is the expansion around the trajectory before the step, U0's: for
+    # LQ the exact cost-to-go, so the optimum's expansion moved there.
+    np.testing.assert_array_equal(result.expansion_X, problem.rollout(x0, U0))
+    optimum = solve(problem, x0, U0)
+    shift = result.expansion_X - optimum.X
+    np.testing.assert_allclose(result.value_hessian, optimum.value_hessian, rtol=1e-9)
+    np.testing.assert_allclose(
+        result.value_gradient,
+        optimum.value_gradient + np.einsum("nij,nj->ni", optimum.value_hessian, shift),
+        rtol=1e-8,
+        atol=1e-9,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -563,6 +616,8 @@ def test_regularization_exceeded_returns_initial_trajectory():
     assert result.status == "regularization_exceeded" and not result.converged
     assert result.iterations == 0
     np.testing.assert_array_equal(result.U, U0)
+    assert not result.value_gradient.any() and not result.value_hessian.any()
+    np.testing.assert_array_equal(result.expansion_X, result.X)
     assert_consistent(problem, x0, result)
 
 

@@ -6,7 +6,7 @@ import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
 from agents.evaluation import evaluate_policy_cost
-from agents.expert import DDPExpert, reference_tail
+from agents.expert import CostToGo, DDPExpert, reference_tail
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
 from optimizers.mybot_problem import MyBotProblem, plan
 
@@ -19,12 +19,16 @@ MPC_MARGIN = 1e-9
 trajectory and only accept decreases, so it is never worse beyond round-off."""
 WINDOW = 150
 """Receding-horizon MPC window (steps) of the tests."""
-WINDOW_TOLERANCE = 1e-3
-"""Relative gap allowed between windowed MPC's J on the noiseless paper task and the DDP
-optimum's: its windows end with eq. 7's terminal form at step i + 150 instead of the rest of
-the motion, so each re-plan moves slightly toward a myopic plan (measured 1.6e-4 here,
-re-planning every 10 steps; 1.2e-4 every step; 4.4e-3 with a 100-step window, 0.19 with a
-50-step one)."""
+SHORT_WINDOW = 30
+"""A window short enough that the myopic one (``window_terminal="stage"``) goes wrong: on the
+noiseless paper task, re-planning every 10 steps, it costs 8.5 times the DDP optimum (0.41
+more with 50 steps, 1.6e-4 with 150)."""
+FULL_MPC_TOLERANCE = 1e-3
+"""Relative gap allowed between value-terminal windowed MPC's J and full-horizon MPC's under
+reset noise 0.05: measured 2.7e-5 and 4.8e-4 on seeds 0 and 1 with 30-step windows (at most
+5.0e-4 with 20- to 50-step windows on seeds 0-2, re-planning every step or every 10). The
+cost-to-go is quadratic around the nominal trajectory, so the gap shrinks with the window
+(seed 1: 1.1e-4 with 80 steps, 2e-5 with 120)."""
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +45,16 @@ def experts():
         expert.close()
 
 
-def _episode(env, expert, seed=0, options=None):
-    """J and the observations of one episode of ``expert`` in ``env``."""
+def _episode(env, expert, seed=0, options=None, actions=None):
+    """J and the observations of one episode of ``expert`` in ``env``; its actions are
+    appended to the list ``actions`` if one is given."""
     observation, _ = env.reset(seed=seed, options=options)
     total, start, observations = 0.0, True, []
     while True:
         observations.append(observation)
         action, _ = expert.predict(observation, episode_start=np.array([start]))
+        if actions is not None:
+            actions.append(action)
         observation, reward, terminated, truncated, _ = env.step(action)
         total, start = total + reward, False
         if terminated or truncated:
@@ -120,9 +127,71 @@ def test_windowed_mpc_replans_at_most_its_window_and_keeps_the_ddp_cost(optimum)
     assert [record.horizon for record in replans] == [
         min(WINDOW, 200 - i) for i in range(0, 200, 10)
     ]
-    assert cost == pytest.approx(optimum.cost, rel=WINDOW_TOLERANCE)
-    assert mpc.settings()["mpc_horizon"] == WINDOW
+    assert cost == pytest.approx(optimum.cost, rel=1e-9)
+    settings = mpc.settings()
+    assert settings["mpc_horizon"] == WINDOW and settings["window_terminal"] == "value"
     mpc.close()
+
+
+def test_value_terminal_windows_replay_the_ddp_plan_without_noise(optimum):
+    """From the nominal start, a window that ends with the nominal plan's cost-to-go beyond
+    l_M is stationary at the nominal trajectory (its terminal gradient is V_x,M), so MPC replays
+    the DDP actions; the myopic window drifts far from them."""
+    env = gym.make(PAPER)
+    nominal = np.array([env.unwrapped.action_from_torque_rate(u) for u in optimum.U])
+    costs, actions = {}, {}
+    for terminal in ("value", "stage"):
+        mpc = DDPExpert(
+            env,
+            mode="mpc",
+            replan_every=10,
+            mpc_iterations=1,
+            mpc_horizon=SHORT_WINDOW,
+            window_terminal=terminal,
+        )
+        actions[terminal] = []
+        costs[terminal], _ = _episode(env, mpc, actions=actions[terminal])
+        assert mpc.settings()["window_terminal"] == terminal
+        mpc.close()
+    actions = {terminal: np.array(values) for terminal, values in actions.items()}
+    np.testing.assert_allclose(actions["value"], nominal, rtol=0, atol=1e-9)
+    assert costs["value"] == pytest.approx(optimum.cost, rel=1e-9)
+    assert np.abs(actions["stage"] - nominal).max() > 0.1 * np.abs(nominal).max()
+    assert costs["stage"] > 2 * optimum.cost
+
+
+def test_the_window_terminal_cost_is_the_cost_to_go_counted_once(optimum):
+    """Eq. 7's terminal form l_M plus the cost-to-go beyond l_M has the gradient and Hessian of
+    the nominal plan's V_M at X_M (l_M is not counted twice), and adds nothing at X_M."""
+    env = gym.make(PAPER)
+    model, reference = env.unwrapped.model, env.unwrapped.reference
+    cost_to_go = CostToGo.of_plan(MyBotProblem(model, reference), optimum, second_order=False)
+    np.testing.assert_array_equal(cost_to_go.states, optimum.X)
+    assert not cost_to_go.gradient[-1].any() and not cost_to_go.hessian[-1].any()  # V_N = l_N
+    start, stop = 120, 150
+    window = MyBotProblem(
+        model, reference_tail(reference, start, stop), terminal_cost=cost_to_go.terminal_cost(stop)
+    )
+    X, U = optimum.X[start : stop + 1], optimum.U[start:stop]
+    d = window.derivatives(X, U, second_order=False)
+    np.testing.assert_allclose(d.lx[-1], optimum.value_gradient[stop], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(d.lxx[-1], optimum.value_hessian[stop], rtol=1e-12, atol=1e-15)
+    myopic = MyBotProblem(model, reference_tail(reference, start, stop))
+    assert window.cost(X, U) == myopic.cost(X, U)
+
+
+def test_value_terminal_windows_cost_what_full_horizon_mpc_costs():
+    env = gym.make(PAPER, reset_noise_scale=NOISE)
+    experts = {
+        horizon: DDPExpert(env, mode="mpc", replan_every=10, mpc_iterations=1, mpc_horizon=horizon)
+        for horizon in (None, SHORT_WINDOW)
+    }
+    for seed in (0, 1):
+        full, window = (_episode(env, experts[h], seed=seed)[0] for h in (None, SHORT_WINDOW))
+        assert window == pytest.approx(full, rel=FULL_MPC_TOLERANCE)
+    assert all(record.horizon <= SHORT_WINDOW for record in experts[SHORT_WINDOW].solves[1:])
+    for expert in experts.values():
+        expert.close()
 
 
 def test_the_tail_problem_costs_the_tail_of_eq_7(optimum):
@@ -216,5 +285,7 @@ def test_bad_inputs_raise_clear_errors(experts):
     for horizon in (0, 5, 2.5, "50"):
         with pytest.raises(ValueError, match="mpc_horizon"):
             DDPExpert(PAPER, mode="mpc", replan_every=10, mpc_horizon=horizon)
+    with pytest.raises(ValueError, match="window_terminal must be one of"):
+        DDPExpert(PAPER, mode="mpc", mpc_horizon=50, window_terminal="terminal")
     with pytest.raises(TypeError, match="MyBot arm env"):
         DDPExpert(gym.make("CartPole-v1"))

@@ -15,6 +15,7 @@ from mybot_env.task import Task
 from optimizers.ddp import DDPOptions, DDPStatus, solve
 from optimizers.derivatives import FiniteDifferenceProvider
 from optimizers.mybot_problem import MyBotProblem, plan
+from optimizers.problem import QuadraticTerminalCost
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +74,82 @@ def test_analytic_jacobians_reach_the_finite_difference_optimum(model, paper_ref
         costs.append(result.cost)
     finite_differences.close()
     assert abs(costs[1] - costs[0]) <= 1e-6 * costs[0]
+
+
+@pytest.mark.parametrize(("method", "tolerance"), [("ddp", 1e-3), ("ilqr", 3e-2)])
+def test_value_function_predicts_the_closed_loop_cost_to_go(short_problem, method, tolerance):
+    """V_x dx + 0.5 dx' V_xx dx is the change of the cost-to-go l_i + ... + l_N when x_i moves
+    by dx and the plan's feedback u_j = U_j + K_j (x_j - X_j) acts from there: the first-order
+    (odd) part to 1e-3, the second-order (even) part to 1e-3 for DDP (exact curvature) and to
+    the Gauss-Newton error for iLQR (measured 0.1-2 %). Steps away from x_0, whose ELY sits
+    on its joint limit (non-smooth dynamics)."""
+    p = short_problem
+    result = solve(p, p.initial_state, p.initial_controls(), DDPOptions(method=method))
+    assert result.converged
+    np.testing.assert_array_equal(result.expansion_X, result.X)
+
+    def cost_from(i, x):
+        X, U = result.X.copy(), result.U.copy()
+        X[i] = x
+        for j in range(i, p.horizon):
+            U[j] = result.U[j] + result.K[j] @ (X[j] - result.X[j])
+            X[j + 1] = p.step(j, X[j], U[j])
+        return p.cost(X, U)
+
+    rng = np.random.default_rng(0)
+    for i in (30, 70):
+        dx = 1e-3 * rng.standard_normal(p.state_dim)
+        plus, minus = cost_from(i, result.X[i] + dx), cost_from(i, result.X[i] - dx)
+        odd, even = 0.5 * (plus - minus), 0.5 * (plus + minus) - result.cost
+        assert result.value_gradient[i] @ dx == pytest.approx(odd, rel=1e-3)
+        assert 0.5 * dx @ result.value_hessian[i] @ dx == pytest.approx(even, rel=tolerance)
+
+
+def test_terminal_cost_enters_the_cost_and_its_derivatives(model, short_problem):
+    p = short_problem
+    X, U = p.reference.states, p.reference.actions
+    rng = np.random.default_rng(1)
+    M = rng.standard_normal((p.state_dim, p.state_dim))
+    terminal = QuadraticTerminalCost(
+        X[-1] + 0.01 * rng.standard_normal(p.state_dim), rng.standard_normal(p.state_dim), M
+    )
+    np.testing.assert_array_equal(terminal.hessian, 0.5 * (M + M.T))  # its symmetric part
+    with_term = MyBotProblem(model, p.reference, provider=p.provider, terminal_cost=terminal)
+    assert with_term.cost(X, U) == pytest.approx(p.cost(X, U) + terminal.value(X[-1]), rel=1e-14)
+    for second_order in (False, True):
+        plain = p.cost_derivatives(X, U, second_order)
+        added = with_term.cost_derivatives(X, U, second_order)
+        np.testing.assert_allclose(added["lx"][-1], plain["lx"][-1] + terminal.derivative(X[-1]))
+        np.testing.assert_allclose(added["lxx"][-1], plain["lxx"][-1] + terminal.hessian)
+        for name in ("lx", "lxx"):
+            np.testing.assert_array_equal(added[name][:-1], plain[name][:-1])
+        for name in ("lu", "luu", "lux"):
+            np.testing.assert_array_equal(added[name], plain[name])
+    # The solver's gradient is the cost's: a central difference at x_N, tau moved too.
+    gradient = with_term.derivatives(X, U, second_order=False).lx[-1]
+    step = np.zeros_like(X)
+    step[-1] = 1e-6 * rng.standard_normal(p.state_dim)
+    slope = (with_term.cost(X + step, U) - with_term.cost(X - step, U)) / 2
+    assert gradient @ step[-1] == pytest.approx(slope, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("arrays", "message"),
+    [
+        ((np.zeros(21), np.zeros(20), np.zeros((21, 21))), "gradient \\(nx,\\)"),
+        ((np.zeros(21), np.zeros(21), np.zeros((21, 20))), "hessian \\(nx, nx\\)"),
+        ((np.zeros((2, 21)), np.zeros(21), np.zeros((21, 21))), "state \\(nx,\\)"),
+        ((np.zeros(21), np.full(21, np.nan), np.zeros((21, 21))), "gradient is not finite"),
+        ((np.zeros(21), np.zeros(21), np.full((21, 21), np.inf)), "hessian is not finite"),
+        ((np.zeros(21), ["a"] * 21, np.zeros((21, 21))), "gradient must be a real"),
+    ],
+)
+def test_bad_terminal_costs_raise(arrays, message):
+    with pytest.raises(ValueError, match=message):
+        QuadraticTerminalCost(*arrays)
+
+
+def test_terminal_cost_of_another_state_size_is_rejected(model, short_problem):
+    small = QuadraticTerminalCost(np.zeros(4), np.zeros(4), np.eye(4))
+    with pytest.raises(ValueError, match="QuadraticTerminalCost of 21 states"):
+        MyBotProblem(model, short_problem.reference, terminal_cost=small)
