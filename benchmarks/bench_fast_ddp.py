@@ -3,11 +3,11 @@
 One run solves the paper task (Task.paper(): N = 200, Ts = 0.01 s, eq. 17 weights) with the
 robust default iLQR (:class:`optimizers.ddp.DDPOptions`) from the reference's controls (eq. 9),
 with :class:`~optimizers.derivatives.FiniteDifferenceProvider` (batched MuJoCo rollouts,
-eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled rigid-body
-derivatives through RK4, on all of numba's threads), alternating the two ``--repeats`` times so that both see the same
-machine load (with a pause before each solve: the rollout threads of the finite differences
-keep a core busy for a moment after their work and would slow the next solve). It prints, as
-medians over the repeats:
+eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled
+rigid-body derivatives through RK4, on all of numba's threads), alternating the two
+``--repeats`` times so that both see the same machine load (with a pause before each solve:
+the rollout threads of the finite differences keep a core busy for a moment after their work
+and would slow the next solve). It prints, as medians over the repeats:
 
 - ms per iteration: the solve's wall time over its iterations (initial rollout included; also
   the best solve's, the least disturbed by other load on a shared machine), and its split into

@@ -13,10 +13,31 @@ on the same dynamics. (MuJoCo's own RK4 with ctrl = u would ramp the torque insi
 
 from __future__ import annotations
 
+import ctypes
+from pathlib import Path
+
 import mujoco
+import numba
 import numpy as np
 
 from mybot_env.model import CONTROL_DIM, STATE_DIM
+
+
+def _load_mj_step() -> ctypes._CFuncPtr:
+    """MuJoCo's C ``mj_step(const mjModel*, mjData*)`` from the library the bindings load, for
+    compiled loops (:func:`rollout`, :func:`closed_loop_rollout`): numba calls it without the
+    Python round trip of ``mujoco.mj_step``, on the ``mujoco.MjModel``/``MjData``'s C structs
+    (``_address``), so the step is MuJoCo's own."""
+    (library,) = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))[-1:] or (None,)
+    if library is None:  # pragma: no cover - other platforms name it differently
+        raise ImportError(f"no libmujoco.so* beside {mujoco.__file__}")
+    function = ctypes.CDLL(str(library)).mj_step
+    function.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    function.restype = None
+    return function
+
+
+_MJ_STEP = _load_mj_step()
 
 
 def get_state(data: mujoco.MjData) -> np.ndarray:
@@ -55,7 +76,12 @@ def rollout(
     torque_rates: np.ndarray,
     data: mujoco.MjData | None = None,
 ) -> np.ndarray:
-    """States (N+1, 21) reached from ``initial_state`` under controls ``torque_rates`` (N, 7)."""
+    """States (N+1, 21) reached from ``initial_state`` under controls ``torque_rates`` (N, 7).
+
+    ``data`` (a fresh ``MjData`` by default) is reset first; the N steps of :func:`step` then
+    run in one compiled loop around MuJoCo's own ``mj_step``, so the states are bit for bit
+    those of calling :func:`step` N times.
+    """
     initial_state = np.asarray(initial_state, dtype=float)
     torque_rates = np.asarray(torque_rates, dtype=float)
     if initial_state.shape != (STATE_DIM,):
@@ -64,13 +90,116 @@ def rollout(
         raise ValueError(
             f"torque_rates has shape {torque_rates.shape}, expected (N, {CONTROL_DIM})"
         )
-    data = mujoco.MjData(model) if data is None else data
-    mujoco.mj_resetData(model, data)
-    set_state(data, initial_state)
     states = np.empty((len(torque_rates) + 1, STATE_DIM))
     states[0] = initial_state
-    timestep = model.opt.timestep
-    for i, u in enumerate(torque_rates):
-        step(model, data, u, timestep)
-        states[i + 1] = get_state(data)
+    _run(model, data, torque_rates, states, np.empty((0, 0, 0)), states, torque_rates, None)
     return states
+
+
+def closed_loop_rollout(
+    model: mujoco.MjModel,
+    data: mujoco.MjData | None,
+    nominal_states: np.ndarray,
+    feedforward: np.ndarray,
+    gains: np.ndarray,
+    u_min: np.ndarray | None = None,
+    u_max: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """States (N+1, 21) and controls (N, 7) of u_i = feedforward_i + gains_i (x_i - X_i) from
+    x_0 = X_0, with X = ``nominal_states`` (N+1, 21), ``gains`` (N, 7, 21) and u_i clipped into
+    [``u_min``, ``u_max``] where given: the DDP forward pass (eq. 12's update law).
+
+    As :func:`rollout`: ``data`` is reset first and the steps are :func:`step`'s, in one
+    compiled loop around MuJoCo's ``mj_step``. Shapes are the caller's to get right (the DDP
+    solver validated them); non-finite states are left for the caller to detect.
+    """
+    states = np.empty_like(nominal_states, dtype=float)
+    states[0] = nominal_states[0]
+    controls = np.empty_like(feedforward, dtype=float)
+    bounds = None
+    if u_min is not None or u_max is not None:
+        bounds = (
+            np.broadcast_to(-np.inf if u_min is None else u_min, (CONTROL_DIM,)).astype(float),
+            np.broadcast_to(np.inf if u_max is None else u_max, (CONTROL_DIM,)).astype(float),
+        )
+    _run(model, data, feedforward, nominal_states, gains, states, controls, bounds)
+    return states, controls
+
+
+def _run(
+    model: mujoco.MjModel,
+    data: mujoco.MjData | None,
+    feedforward: np.ndarray,
+    nominal_states: np.ndarray,
+    gains: np.ndarray,
+    states: np.ndarray,
+    controls: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray] | None,
+) -> None:
+    """Reset ``data`` and run :func:`_steps` on it (``states[0]`` holds x_0)."""
+    data = mujoco.MjData(model) if data is None else data
+    mujoco.mj_resetData(model, data)
+    lower, upper = bounds if bounds is not None else (np.empty(0), np.empty(0))
+    _steps(
+        _MJ_STEP,
+        model._address,
+        data._address,
+        data.qpos,
+        data.qvel,
+        data.act,
+        data.ctrl,
+        model.opt.timestep,
+        np.ascontiguousarray(feedforward, dtype=float),
+        np.ascontiguousarray(nominal_states, dtype=float),
+        np.ascontiguousarray(gains, dtype=float),
+        lower,
+        upper,
+        states,
+        controls,
+    )
+
+
+@numba.njit(cache=True)
+def _steps(
+    mj_step,
+    model_address,
+    data_address,
+    qpos,
+    qvel,
+    act,
+    ctrl,
+    timestep,
+    feedforward,
+    nominal_states,
+    gains,
+    lower,
+    upper,
+    states,
+    controls,
+):
+    """x_{i+1} = step(x_i, u_i) for i < N with u_i = feedforward_i (+ gains_i (x_i - X_i) if
+    ``gains`` is not empty, clipped into [lower, upper] if they are not empty), written into
+    ``states[1:]`` and ``controls``: set (qpos, qvel, act), ctrl = 0, mj_step, act += u Ts."""
+    n, nu = feedforward.shape
+    nq = qpos.shape[0]
+    feedback, bounded = gains.shape[0] > 0, lower.shape[0] > 0
+    for j in range(ctrl.shape[0]):
+        ctrl[j] = 0.0
+    for i in range(n):
+        for a in range(nu):
+            u = feedforward[i, a]
+            if feedback:
+                for b in range(states.shape[1]):
+                    u += gains[i, a, b] * (states[i, b] - nominal_states[i, b])
+            if bounded:
+                u = min(max(u, lower[a]), upper[a])
+            controls[i, a] = u
+        for j in range(nq):
+            qpos[j] = states[i, j]
+            qvel[j] = states[i, nq + j]
+            act[j] = states[i, 2 * nq + j]
+        mj_step(model_address, data_address)
+        for j in range(nq):
+            states[i + 1, j] = qpos[j]
+            states[i + 1, nq + j] = qvel[j]
+            states[i + 1, 2 * nq + j] = act[j] + controls[i, j] * timestep

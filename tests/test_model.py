@@ -16,7 +16,7 @@ from mybot_env.arm_parameters import (
     is_physical,
     principal_moments,
 )
-from mybot_env.dynamics import get_state, rollout, set_state, step
+from mybot_env.dynamics import closed_loop_rollout, get_state, rollout, set_state, step
 
 
 def body_inertia_tensor(model: mujoco.MjModel, body: int) -> np.ndarray:
@@ -139,3 +139,34 @@ def test_gravity_pulls_the_horizontal_arm_down(model):
     x[0] = -np.pi / 2
     states = rollout(model, x, np.zeros((10, 7)))
     assert states[-1, 7] > 0.5
+
+
+def test_compiled_rollouts_are_python_loops_of_step(model, paper_reference):
+    """rollout and closed_loop_rollout run MuJoCo's mj_step from compiled code: the same states
+    as calling step() in Python (bit for bit open loop; the feedback sums in another order)."""
+    X, U = paper_reference.states, paper_reference.actions
+    data = mujoco.MjData(model)
+    set_state(data, X[0])
+    expected = [X[0]]
+    for u in U:
+        step(model, data, u)
+        expected.append(get_state(data))
+    np.testing.assert_array_equal(rollout(model, X[0], U), expected)
+
+    rng = np.random.default_rng(5)
+    gains = 0.1 * rng.normal(size=(len(U), 7, 21))
+    feedforward = U + rng.normal(size=U.shape)
+    u_min, u_max = -3.0 * np.ones(7), 2.0 * np.ones(7)
+    states, controls = closed_loop_rollout(model, None, X, feedforward, gains, u_min, u_max)
+    mujoco.mj_resetData(model, data)
+    x, expected_states, expected_controls = X[0], [X[0]], []
+    for i in range(len(U)):
+        u = np.clip(feedforward[i] + gains[i] @ (x - X[i]), u_min, u_max)
+        set_state(data, x)
+        step(model, data, u)
+        x = get_state(data)
+        expected_states.append(x)
+        expected_controls.append(u)
+    assert np.any(controls == u_max) and np.any(controls == u_min)  # the clip acted
+    np.testing.assert_allclose(controls, expected_controls, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(states, expected_states, rtol=0, atol=1e-10)
