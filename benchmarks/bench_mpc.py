@@ -15,11 +15,12 @@ for every mode) of
   ``window_terminal``), for each of ``--window-terminals``,
 
 all MPC with one warm-started iteration per re-plan (``replan_every=1``, ``mpc_iterations=1``)
-and the analytic RK4 Jacobians (:class:`optimizers.analytic_derivatives.AnalyticRK4Provider`;
-finite differences if Pinocchio is not importable; its joint-limit warnings are off: the reset
-noise starts ELY, whose upper limit the paper's x_0 touches, past it, so the first few steps of
-most re-plans have MuJoCo's limit constraint active and take the unconstrained arm's Jacobian
-there, which the line search on the true dynamics tolerates). It prints the mean and standard
+and the analytic RK4 Jacobians (:class:`optimizers.analytic_derivatives.AnalyticRK4Provider`)
+with ``--on-limit`` (default ``finite_differences``, the expert's own default: the reset noise
+starts ELY, whose upper limit the paper's x_0 touches, past it, so the first few steps of the
+early re-plans have MuJoCo's limit constraint active, and those steps take MuJoCo's finite
+differences; ``ignore`` keeps the unconstrained arm's Jacobian there, which the line search on
+the true dynamics tolerates). It prints the mean and standard
 deviation of J (eq. 7: minus the return) per scenario and mode, then, per MPC mode over all its
 episodes, the distribution of re-plan wall times: the time of each ``predict`` call of steps
 1..N-1 (problem set-up, closed-loop warm-start rollout and the solve: everything the controller
@@ -36,7 +37,7 @@ l_{push-step}'s velocity term is evaluated before the push; that affects every m
 Run it on one core, single-threaded, from the repository root:
 ``NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 taskset -c 0
 python benchmarks/bench_mpc.py [--seeds 5] [--horizons 30 50 80] [--window-terminals stage
-value]``.
+value] [--on-limit finite_differences|ignore]``.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ import numpy as np
 import mybot_env  # noqa: F401  (registers the ids)
 from agents.expert import WINDOW_TERMINALS, DDPExpert
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
-from optimizers.derivatives import DynamicsDerivativeProvider
+from optimizers.analytic_derivatives import AnalyticRK4Provider
 
 ENV_ID = "mybot_env:MyBotArm-v0"
 CONTROL_PERIOD = 0.01
@@ -66,15 +67,6 @@ class Timings:
 
     steps: list[float] = field(default_factory=list)
     solves: list[float] = field(default_factory=list)
-
-
-def analytic_provider(model) -> DynamicsDerivativeProvider | None:
-    """The analytic RK4 provider on ``model``, or None (finite differences) without Pinocchio."""
-    try:
-        from optimizers.analytic_derivatives import AnalyticRK4Provider
-    except ImportError:
-        return None
-    return AnalyticRK4Provider(model, on_limit="ignore")
 
 
 def episode(
@@ -119,6 +111,12 @@ def main() -> None:
         default=["stage", "value"],
         help="terminal costs of the MPC windows",
     )
+    parser.add_argument(
+        "--on-limit",
+        choices=["finite_differences", "ignore"],
+        default="finite_differences",
+        help="AnalyticRK4Provider's treatment of the joint-limit steps",
+    )
     parser.add_argument("--push", type=float, default=0.5, help="joint-velocity push (rad/s)")
     parser.add_argument("--push-step", type=int, default=100, help="step of the push")
     args = parser.parse_args()
@@ -134,13 +132,10 @@ def main() -> None:
         for terminal in args.window_terminals
     }
     timings = {label: Timings() for label, (mode, *_) in modes.items() if mode == "mpc"}
-    provider_name = "finite differences"
     print(f"{'scenario':<11} {'mode':<16} {'seeds':>5} {'mean J':>12} {'std J':>10}")
     for scenario, (noise, push) in scenarios.items():
         env = gym.make(ENV_ID, reset_noise_scale=noise)
-        provider = analytic_provider(env.unwrapped.model)
-        if provider is not None:
-            provider_name = type(provider).__name__
+        provider = AnalyticRK4Provider(env.unwrapped.model, on_limit=args.on_limit)
         for label, (mode, horizon, terminal) in modes.items():
             expert = DDPExpert(
                 env,
@@ -165,10 +160,11 @@ def main() -> None:
                 f"{scenario:<11} {label:<16} {len(costs):>5} {statistics.mean(costs):>12.6g} "
                 f"{std:>10.3g}"
             )
+        provider.close()
         env.close()
     print(
         f"\nMPC re-plan wall times, steps 1..N-1 of all episodes (replan_every=1, 1 iteration, "
-        f"{provider_name}); budget Ts = {CONTROL_PERIOD * 1e3:g} ms"
+        f"AnalyticRK4Provider, on_limit={args.on_limit}); budget Ts = {CONTROL_PERIOD * 1e3:g} ms"
     )
     print(f"{'mode':<16} {'part':<8} {'count':>6} {'median':>7} {'p90':>7} {'p99':>7} ", end="")
     print(f"{'max':>7} {'> Ts':>8}")

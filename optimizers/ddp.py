@@ -481,11 +481,17 @@ def _forward_pass(
     u_min: np.ndarray | None,
     u_max: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Closed-loop rollout of ``u = U + alpha k + K (x - X)``; ``None`` if a state is not
-    finite (checked once, after the rollout)."""
+    """Closed-loop rollout of ``u = U + alpha k + K (x - X)`` (eq. 12's update), by the
+    problem's ``closed_loop_rollout`` where it has one (:class:`TrajectoryProblem`); ``None``
+    if a state is not finite (checked once, after the rollout)."""
+    feedforward = U + alpha * k
+    compiled = getattr(problem, "closed_loop_rollout", None)
+    if compiled is not None:
+        X_new, U_new = compiled(X, feedforward, K, u_min, u_max)
+        return (X_new, U_new) if np.isfinite(X_new).all() else None
     X_new, U_new = np.empty_like(X), np.empty_like(U)
     X_new[0] = X[0]
-    x, feedforward = X_new[0], U + alpha * k
+    x = X_new[0]
     for i in range(U.shape[0]):
         u = feedforward[i] + K[i] @ (x - X[i])
         if u_min is not None:

@@ -165,6 +165,20 @@ class MyBotProblem:
         dynamics.step(self.model, self._data, u)
         return dynamics.get_state(self._data)
 
+    def closed_loop_rollout(
+        self,
+        X: np.ndarray,
+        feedforward: np.ndarray,
+        K: np.ndarray,
+        u_min: np.ndarray | None,
+        u_max: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The solver's forward pass: states (N+1, 21) and controls (N, 7) of
+        u_i = feedforward_i + K_i (x_i - X_i), clipped into [u_min, u_max] where given, from
+        X_0, by :func:`mybot_env.dynamics.closed_loop_rollout` (the steps of :meth:`step` in
+        one compiled loop around MuJoCo's mj_step)."""
+        return dynamics.closed_loop_rollout(self.model, self._data, X, feedforward, K, u_min, u_max)
+
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """States (N+1, 21) from ``x0`` under ``U`` (N, 7): :func:`mybot_env.dynamics.rollout`."""
         U = self._check_controls(U)

@@ -141,6 +141,12 @@ class QuadraticTerminalCost:
 class TrajectoryProblem(Protocol):
     """A discrete-time optimal-control problem with horizon ``N`` (see module docstring).
 
+    A problem may also offer ``closed_loop_rollout(X, feedforward, K, u_min, u_max) -> (X_new,
+    U_new)``: the states and controls of u_i = feedforward_i + K_i (x_i - X_i), clipped into
+    [u_min, u_max] unless those are None, from x_0 = X_0, equal to :meth:`step` applied in
+    order. The solver's forward pass then uses it instead of N calls of :meth:`step` (a
+    problem can run the loop compiled).
+
     Attributes
     ----------
     state_dim, control_dim, horizon : int
