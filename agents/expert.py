@@ -85,8 +85,9 @@ from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotA
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM, STATE_DIM
 from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
+from optimizers.analytic_derivatives import AnalyticRK4Provider
 from optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
-from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from optimizers.derivatives import DynamicsDerivativeProvider
 from optimizers.mybot_problem import MyBotProblem
 from optimizers.problem import QuadraticTerminalCost
 
@@ -274,7 +275,9 @@ class DDPExpert:
         :func:`optimizers.mybot_problem.plan`); MPC re-plans use them with
         ``max_iterations=mpc_iterations``.
     provider : DynamicsDerivativeProvider, optional
-        Dynamics derivatives; finite differences (eq. 13) on the expert's model by default.
+        Dynamics derivatives; an :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider`
+        on the expert's model by default (compiled analytic Jacobians, MuJoCo's finite
+        differences of eq. 13 at joint-limit steps), fast enough for MPC at the control rate.
     env_kwargs : dict, optional
         Keywords of ``gym.make`` when ``env`` is an id.
 
@@ -336,7 +339,7 @@ class DDPExpert:
         self.horizon = self.task.horizon
         self.action_scale = unwrapped.action_scale.copy()
         self._owns_provider = provider is None
-        self.provider = provider if provider is not None else FiniteDifferenceProvider(self.model)
+        self.provider = provider if provider is not None else AnalyticRK4Provider(self.model)
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}

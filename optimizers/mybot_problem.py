@@ -6,8 +6,11 @@ is :class:`mybot_env.cost.TrackingCost` (eq. 7) around the reference of Sec. III
 cost of a control sequence is exactly minus the environment's return for it.
 
 Derivatives: the dynamics Jacobians (and, for full DDP, Hessians) come from a
-:class:`~optimizers.derivatives.DynamicsDerivativeProvider` (by default batched finite
-differences, eq. 13); the cost gradients are analytic, from
+:class:`~optimizers.derivatives.DynamicsDerivativeProvider`: by default
+:class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled analytic derivatives of
+the RK4 step, MuJoCo's finite differences of eq. 13 at the steps where a joint limit acts), or
+:class:`~optimizers.derivatives.FiniteDifferenceProvider` (eq. 13 everywhere, the paper's way);
+the cost gradients are analytic, from
 :meth:`mybot_env.kinematics.ArmKinematics.trajectory_derivatives` and
 :meth:`mybot_env.cost.TrackingCost.derivatives`. The cost Hessian l_xx is that module's
 Gauss-Newton one for iLQR and the full one for DDP (``second_order=True``): DDP's expansion
@@ -38,8 +41,9 @@ from mybot_env.kinematics import ArmKinematics
 from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
+from optimizers.analytic_derivatives import AnalyticRK4Provider
 from optimizers.ddp import DDPOptions, DDPResult, solve
-from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from optimizers.derivatives import DynamicsDerivativeProvider
 from optimizers.problem import Derivatives, QuadraticTerminalCost
 
 
@@ -70,8 +74,8 @@ class MyBotProblem:
     weights : CostWeights, optional
         W1, W2, W3 of eq. (7); the reference task's (eq. 17 for the paper task) by default.
     provider : DynamicsDerivativeProvider, optional
-        Source of the dynamics derivatives; a :class:`FiniteDifferenceProvider` with Table II's
-        alpha by default.
+        Source of the dynamics derivatives; an :class:`AnalyticRK4Provider` on ``model`` by
+        default (a :class:`FiniteDifferenceProvider` gives Table II's finite differences).
     terminal_cost : QuadraticTerminalCost, optional
         A quadratic term V(x_N) added to l_N (see the module docstring): to :meth:`cost` and to
         l_x, l_xx of step N in :meth:`derivatives` (and :meth:`cost_hessian`). ``None``
@@ -129,7 +133,7 @@ class MyBotProblem:
             raise TypeError(
                 f"provider must have jacobians(X, U) and second_order(X, U), got {provider!r}"
             )
-        self.provider = provider if provider is not None else FiniteDifferenceProvider(model)
+        self.provider = provider if provider is not None else AnalyticRK4Provider(model)
         if terminal_cost is not None and not (
             isinstance(terminal_cost, QuadraticTerminalCost)
             and terminal_cost.state_dim == STATE_DIM
