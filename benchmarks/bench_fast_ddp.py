@@ -7,7 +7,9 @@ eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (
 rigid-body derivatives through RK4, on all of numba's threads), alternating the two
 ``--repeats`` times so that both see the same machine load (with a pause before each solve:
 the rollout threads of the finite differences keep a core busy for a moment after their work
-and would slow the next solve). It prints, as medians over the repeats:
+and would slow the next solve; the pause busy-waits, since a core that sleeps for it runs the
+next tens of milliseconds about 40 % slower on this machine, which a controller that plans
+continuously never sees). It prints, as medians over the repeats:
 
 - ms per iteration: the solve's wall time over its iterations (initial rollout included; also
   the best solve's, the least disturbed by other load on a shared machine), and its split into
@@ -66,6 +68,13 @@ def timed_solve(problem: MyBotProblem) -> SolveTiming:
     )
 
 
+def busy_wait(seconds: float) -> None:
+    """Spin for ``seconds`` on this thread (keeps the core out of its idle states)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
 def median(runs: list[SolveTiming], field: str) -> float:
     return statistics.median(getattr(run, field) for run in runs)
 
@@ -94,7 +103,7 @@ def main() -> None:
     runs: dict[str, list[SolveTiming]] = {name: [] for name in problems}
     for _ in range(args.repeats):
         for name, problem in problems.items():
-            time.sleep(args.pause)
+            busy_wait(args.pause)
             runs[name].append(timed_solve(problem))
     fd.close()
 
