@@ -22,7 +22,7 @@ then the relative difference of the two converged costs (target <= 1e-6) and the
 time ratios.
 
 Run from the repository root:
-``python benchmarks/bench_fast_ddp.py [--repeats 5] [--nthread 2] [--pause 0.5]``.
+``python benchmarks/bench_fast_ddp.py [--repeats 5] [--nthread 2] [--pause 2]``.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="solves per provider (default 5)")
     parser.add_argument("--nthread", type=int, default=2, help="FD rollout threads (default 2)")
-    parser.add_argument("--pause", type=float, default=0.5, help="seconds before each solve")
+    parser.add_argument("--pause", type=float, default=2.0, help="seconds before each solve")
     args = parser.parse_args()
 
     task = Task.paper()
