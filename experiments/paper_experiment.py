@@ -20,7 +20,7 @@ from tqdm.auto import tqdm
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics
 from mybot_env.reference import ReferenceTrajectory
 from optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
-from optimizers.mybot_problem import MyBotProblem
+from optimizers.mybot_problem import MyBotProblem, preset_provider
 
 Preset = Literal["paper", "default"]
 
@@ -84,7 +84,7 @@ def run_preset(
 ) -> PresetRun:
     """Optimize ``reference`` from eq. (9) with ``preset`` and measure both trajectories."""
     options = solver_options(preset, max_iterations)
-    problem = MyBotProblem(model, reference)
+    problem = MyBotProblem(model, reference, provider=preset_provider(model, preset))
     bar = tqdm(
         total=options.max_iterations, desc=f"DDP ({preset})", unit="it", disable=not progress
     )

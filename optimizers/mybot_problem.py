@@ -43,7 +43,7 @@ from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
 from optimizers.analytic_derivatives import AnalyticRK4Provider
 from optimizers.ddp import DDPOptions, DDPResult, solve
-from optimizers.derivatives import DynamicsDerivativeProvider
+from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
 from optimizers.problem import Derivatives, QuadraticTerminalCost
 
 
@@ -323,7 +323,8 @@ def plan(
         ``"default"``: the robust solver (:class:`DDPOptions` defaults: regularization schedule,
         line search, stopping tolerances) with ``method="ilqr"``. ``"paper"``:
         :meth:`DDPOptions.paper`, 10 iterations at the fixed step eps = 0.7 with no
-        regularization, ``method="ddp"``.
+        regularization, ``method="ddp"``, on Table II's finite differences
+        (:func:`preset_provider`).
     method : {"ilqr", "ddp"}, optional
         Overrides the preset's method.
     model : mujoco.MjModel, optional
@@ -349,5 +350,16 @@ def plan(
         settings = DDPOptions(method=method or "ilqr", **options)
     else:
         raise ValueError(f"preset must be 'default' or 'paper', got {preset!r}")
-    problem = MyBotProblem(model, compute_reference(model, task))
+    problem = MyBotProblem(
+        model, compute_reference(model, task), provider=preset_provider(model, preset)
+    )
     return solve(problem, problem.initial_state, problem.initial_controls(), settings)
+
+
+def preset_provider(
+    model: mujoco.MjModel, preset: Literal["default", "paper"]
+) -> DynamicsDerivativeProvider:
+    """The dynamics derivatives of a preset: Table II's central finite differences (eq. 13,
+    alpha = 1e-5) for ``"paper"``, so that it is the paper's DDP in every part, and
+    :class:`AnalyticRK4Provider` for ``"default"``."""
+    return FiniteDifferenceProvider(model) if preset == "paper" else AnalyticRK4Provider(model)

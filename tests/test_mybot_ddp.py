@@ -12,9 +12,10 @@ from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
+from optimizers.analytic_derivatives import AnalyticRK4Provider
 from optimizers.ddp import DDPOptions, DDPStatus, solve
 from optimizers.derivatives import FiniteDifferenceProvider
-from optimizers.mybot_problem import MyBotProblem, plan
+from optimizers.mybot_problem import MyBotProblem, plan, preset_provider
 from optimizers.problem import QuadraticTerminalCost
 
 
@@ -153,3 +154,14 @@ def test_terminal_cost_of_another_state_size_is_rejected(model, short_problem):
     small = QuadraticTerminalCost(np.zeros(4), np.zeros(4), np.eye(4))
     with pytest.raises(ValueError, match="QuadraticTerminalCost of 21 states"):
         MyBotProblem(model, short_problem.reference, terminal_cost=small)
+
+
+def test_presets_differentiate_as_documented(model):
+    """The paper preset keeps Table II's finite differences (eq. 13, alpha = 1e-5); the default
+    uses the analytic provider, as MyBotProblem does by default."""
+    paper = preset_provider(model, "paper")
+    assert isinstance(paper, FiniteDifferenceProvider) and paper.step_size == 1e-5
+    paper.close()
+    assert isinstance(preset_provider(model, "default"), AnalyticRK4Provider)
+    problem = MyBotProblem(model, compute_reference(model, Task(horizon=5)))
+    assert isinstance(problem.provider, AnalyticRK4Provider)
