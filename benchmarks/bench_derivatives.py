@@ -2,7 +2,7 @@
 
 Along the paper's reference trajectory (Task.paper(), Table II), the finite-difference provider
 (MuJoCo rollouts on ``--nthread`` threads) and the analytic one (compiled rigid-body
-derivatives through RK4, on all of numba's threads and on one) run in the same process, side by
+derivatives through RK4, on 2 threads and on one) run in the same process, side by
 side, interleaved call by call so that they see the same machine load; the script prints the
 best and median wall time of each, the ratios, and the largest relative difference of F_x, per
 step
@@ -19,7 +19,6 @@ import argparse
 import time
 from collections.abc import Callable
 
-import numba
 import numpy as np
 
 from mybot_env.model import load_model
@@ -45,20 +44,6 @@ def interleaved_wall_times(
     return times
 
 
-def on_threads(threads: int, function: Callable[[], object]) -> Callable[[], object]:
-    """``function`` run with numba's thread count set to ``threads`` (restored afterwards)."""
-
-    def run() -> object:
-        previous = numba.get_num_threads()
-        numba.set_num_threads(threads)
-        try:
-            return function()
-        finally:
-            numba.set_num_threads(previous)
-
-    return run
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per provider")
@@ -70,12 +55,11 @@ def main() -> None:
     reference = compute_reference(model, task)
     X, U = reference.states, reference.actions
     fd = FiniteDifferenceProvider(model, nthread=args.nthread)
-    analytic = AnalyticRK4Provider(model)
-    threads = numba.get_num_threads()
+    analytic, serial = AnalyticRK4Provider(model, threads=2), AnalyticRK4Provider(model, threads=1)
     functions = {
         f"finite differences ({args.nthread} threads)": lambda: fd.jacobians(X, U),
-        f"analytic ({threads} threads)": lambda: analytic.jacobians(X, U),
-        "analytic (1 thread)": on_threads(1, lambda: analytic.jacobians(X, U)),
+        "analytic (2 threads)": lambda: analytic.jacobians(X, U),
+        "analytic (1 thread)": lambda: serial.jacobians(X, U),
     }
     print(f"N = {len(U)} steps, {args.repeats} timed calls each, interleaved")
     times = interleaved_wall_times(functions, args.repeats)

@@ -4,7 +4,7 @@ One run solves the paper task (Task.paper(): N = 200, Ts = 0.01 s, eq. 17 weight
 robust default iLQR (:class:`optimizers.ddp.DDPOptions`) from the reference's controls (eq. 9),
 with :class:`~optimizers.derivatives.FiniteDifferenceProvider` (batched MuJoCo rollouts,
 eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled
-rigid-body derivatives through RK4, on all of numba's threads), alternating the two
+rigid-body derivatives through RK4, on all cores), alternating the two
 ``--repeats`` times so that both see the same machine load (with a pause before each solve:
 the rollout threads of the finite differences keep a core busy for a moment after their work
 and would slow the next solve; the pause busy-waits, since a core that sleeps for it runs the

@@ -61,12 +61,13 @@ Cost
 at N = 200 on one core of this project's machine :meth:`AnalyticRK4Provider.jacobians` takes
 about 4 ms (800 evaluations of the forward dynamics and its derivatives, about 4 us each, and
 the chain rule), against about 45 ms for FiniteDifferenceProvider's central differences on
-2 threads. The work is split over ``numba.get_num_threads()`` threads (all cores by default;
-``NUMBA_NUM_THREADS=1`` or ``numba.set_num_threads(1)`` for one core).
+2 threads. The work is split over ``threads`` threads (by default the cores this process may
+run on, ``os.sched_getaffinity``: under ``taskset -c 0`` one).
 """
 
 from __future__ import annotations
 
+import os
 import warnings
 from typing import Literal
 
@@ -112,6 +113,10 @@ class AnalyticRK4Provider:
         record the steps in :attr:`last_limit_steps`.
     second_order_step_size : float
         Perturbation h of the central differences of the Jacobians in :meth:`second_order`.
+    threads : int, optional
+        Threads of numba's parallel layer that share each batch of steps; by default the
+        number of cores this process may run on (a forked child runs on one:
+        :func:`optimizers.chain_dynamics.rk4_step`).
 
     Attributes
     ----------
@@ -133,6 +138,7 @@ class AnalyticRK4Provider:
         model: mujoco.MjModel,
         on_limit: Literal["finite_differences", "warn", "raise", "ignore"] = "finite_differences",
         second_order_step_size: float = 1e-5,
+        threads: int | None = None,
     ) -> None:
         if on_limit not in _ON_LIMIT:
             raise ValueError(f"on_limit must be one of {_ON_LIMIT}, got {on_limit!r}")
@@ -141,6 +147,11 @@ class AnalyticRK4Provider:
                 f"second_order_step_size must be a positive finite number, "
                 f"got {second_order_step_size!r}"
             )
+        if threads is None:
+            threads = len(os.sched_getaffinity(0))
+        if not (isinstance(threads, int | np.integer) and threads >= 1):
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        self.threads = int(threads)
         self.model = model
         self.on_limit = on_limit
         self.second_order_step_size = float(second_order_step_size)
@@ -288,7 +299,13 @@ class AnalyticRK4Provider:
         (q, qdot) (B, 14), their Jacobian (B, 14, 21) if ``derivatives`` (else None) and whether
         MuJoCo's limit constraint is active at a stage (B,)."""
         return rk4_step(
-            self.chain, states, self.model.opt.timestep, self._lower, self._upper, derivatives
+            self.chain,
+            states,
+            self.model.opt.timestep,
+            self._lower,
+            self._upper,
+            derivatives,
+            self.threads,
         )
 
 

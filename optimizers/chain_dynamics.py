@@ -63,6 +63,7 @@ joint ranges, where MuJoCo would add a limit force that this module does not mod
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -187,20 +188,23 @@ def rk4_step(
     lower: np.ndarray,
     upper: np.ndarray,
     derivatives: bool,
+    threads: int = 1,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """One RK4 step of (q, qdot) with tau held, for each of ``states`` (B, 3n) = [q, qdot, tau].
 
     Returns the reached (q, qdot) (B, 2n), their Jacobian d(q, qdot)_{i+1} / d(q, qdot, tau)
     (B, 2n, 3n) if ``derivatives`` (else None), and whether a stage state left
-    [``lower``, ``upper``] (B,). The states are split over numba's threads
-    (``numba.get_num_threads()``; set ``NUMBA_NUM_THREADS=1`` for one core).
+    [``lower``, ``upper``] (B,). With ``threads`` > 1 the states are split into that many
+    contiguous slices run by numba's parallel layer, except in a process forked from one
+    that may have used it: GNU OpenMP, numba's layer here, kills a forked child that uses it
+    (``multiprocessing``'s default start method forks), so a child runs the slices in turn.
     """
     states = np.ascontiguousarray(states, dtype=float)
     count, n = len(states), chain.dof
     reached = np.empty((count, 2 * n))
     jacobian = np.empty((count, 2 * n, 3 * n) if derivatives else (0, 2 * n, 3 * n))
     outside = np.zeros(count, dtype=np.bool_)
-    _rk4_batch(
+    arguments = (
         *chain.arrays(),
         states,
         float(timestep),
@@ -210,9 +214,24 @@ def rk4_step(
         reached,
         jacobian,
         outside,
-        numba.get_num_threads(),
     )
+    if threads > 1 and count > 1 and not _forked:
+        _rk4_parallel(*arguments, min(threads, count))
+    else:
+        _rk4_range(*arguments, 0, count)
     return reached, (jacobian if derivatives else None), outside
+
+
+_forked = False
+"""Whether this process is a fork child (it then keeps off numba's OpenMP layer)."""
+
+
+def _mark_forked() -> None:
+    global _forked
+    _forked = True
+
+
+os.register_at_fork(after_in_child=_mark_forked)
 
 
 def _rotation(quaternion: np.ndarray) -> np.ndarray:
@@ -559,7 +578,7 @@ def _cholesky_solve(L, x):
 
 
 @numba.njit(cache=True, parallel=True)
-def _rk4_batch(
+def _rk4_parallel(
     body_pos,
     body_rot,
     axis,
@@ -576,19 +595,64 @@ def _rk4_batch(
     reached,
     jacobian,
     outside,
-    threads,
+    chunks,
 ):
-    """:func:`rk4_step`'s loop: contiguous slices of ``states`` on each of numba's threads."""
-    count, n = states.shape[0], mass.shape[0]
-    chunks = min(threads, count)
+    """:func:`_rk4_range` over ``chunks`` contiguous slices of ``states`` on numba's threads."""
+    count = states.shape[0]
     for chunk in numba.prange(chunks):
+        _rk4_range(
+            body_pos,
+            body_rot,
+            axis,
+            mass,
+            com,
+            inertia,
+            armature,
+            gravity,
+            states,
+            h,
+            lower,
+            upper,
+            derivatives,
+            reached,
+            jacobian,
+            outside,
+            chunk * count // chunks,
+            (chunk + 1) * count // chunks,
+        )
+
+
+@numba.njit(cache=True, nogil=True)
+def _rk4_range(
+    body_pos,
+    body_rot,
+    axis,
+    mass,
+    com,
+    inertia,
+    armature,
+    gravity,
+    states,
+    h,
+    lower,
+    upper,
+    derivatives,
+    reached,
+    jacobian,
+    outside,
+    start,
+    stop,
+):
+    """:func:`rk4_step`'s loop over ``states[start:stop]``."""
+    n = mass.shape[0]
+    if start < stop:
         workspace = _allocate_workspace(n)
         qdd, G = np.empty(n), np.empty((n, 3 * n))
         stage_q, stage_v, k_q, k_v = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         sum_q, sum_v = np.empty(n), np.empty(n)
         slope, new_slope = np.empty((2 * n, 3 * n)), np.empty((2 * n, 3 * n))
         slope_sum = np.empty((2 * n, 3 * n))
-        for s in range(chunk * count // chunks, (chunk + 1) * count // chunks):
+        for s in range(start, stop):
             q, qdot, tau = states[s, :n], states[s, n : 2 * n], states[s, 2 * n : 3 * n]
             k_q[:] = 0.0
             k_v[:] = 0.0

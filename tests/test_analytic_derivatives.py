@@ -180,20 +180,28 @@ def test_forward_dynamics_equal_mujoco_qacc(model):
 
 
 def test_rk4_step_is_thread_count_independent(model, paper_reference):
-    """The batch is split over numba's threads: one thread and all give the same bits."""
-    import numba
-
+    """The batch is split over threads: one thread and several give the same bits."""
     chain, states = ChainModel.from_mujoco(model), paper_reference.states
     bounds = np.full(7, -np.inf), np.full(7, np.inf)
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        serial = rk4_step(chain, states, model.opt.timestep, *bounds, True)
-    finally:
-        numba.set_num_threads(threads)
-    parallel = rk4_step(chain, states, model.opt.timestep, *bounds, True)
-    for one, many in zip(serial, parallel, strict=True):
-        np.testing.assert_array_equal(one, many)
+    serial = rk4_step(chain, states, model.opt.timestep, *bounds, True, threads=1)
+    for threads in (2, 3, 250):
+        parallel = rk4_step(chain, states, model.opt.timestep, *bounds, True, threads=threads)
+        for one, many in zip(serial, parallel, strict=True):
+            np.testing.assert_array_equal(one, many)
+
+
+def test_provider_works_in_a_forked_child(model, paper_reference):
+    """multiprocessing's default start method forks: a child of a process that has used the
+    provider can use it too (numba's OpenMP layer would kill it)."""
+    import multiprocessing
+
+    X, U = paper_reference.states, paper_reference.actions
+    provider = AnalyticRK4Provider(model, threads=2)
+    expected = provider.jacobians(X, U)[0]
+    context = multiprocessing.get_context("fork")
+    with context.Pool(1) as pool:
+        child = pool.apply_async(provider.jacobians, (X, U)).get(timeout=60)[0]
+    np.testing.assert_array_equal(child, expected)
 
 
 def test_chain_model_rejects_a_tree():
@@ -331,6 +339,8 @@ def test_rejects_bad_arguments(model, provider, paper_reference):
     X, U = paper_reference.states, paper_reference.actions
     with pytest.raises(ValueError, match="on_limit"):
         AnalyticRK4Provider(model, on_limit="loud")
+    with pytest.raises(ValueError, match="threads must be a positive integer"):
+        AnalyticRK4Provider(model, threads=0)
     with pytest.raises(ValueError, match="X has shape"):
         provider.jacobians(X[:-1], U)
     bad = X.copy()
