@@ -34,8 +34,10 @@ By the implicit-function theorem, d qdd / dy = -M^-1 d ID / dy at a = qdd for y 
 ID the inverse dynamics above. In the world frame a change of q_j rotates the subtree k >= j
 about S_j: every world quantity X attached to it moves by dX = S_j x X (motions),
 S_j x* X (forces) or S_j x* I - I S_j x (inertias), while v_{j-1}, a_{j-1} stay. With
-u_j = S_j x v_{j-1} and b_j = S_j x a_{j-1} this gives, for k >= j (derived in the docstring
-of :func:`_inverse_dynamics_derivatives`),
+u_j = S_j x v_{j-1} and b_j = S_j x a_{j-1}, for k >= j: d v_k / d q_j = S_j x (v_k - v_{j-1}),
+d a_k / d q_j = S_j x (a_k - a_{j-1}) - u_j x (v_k - v_{j-1}) (the Jacobi identity folds the
+velocity-product terms), d v_k / d qdot_j = S_j and d a_k / d qdot_j = S_j x v_k - 2 u_j, so
+the product rule on f_k = I_k a_k + v_k x* I_k v_k gives
 
     d f_k / d q_j    = S_j x* f_k - I_k (b_j + u_j x (v_k - v_{j-1})) - u_j x* I_k v_k
                        - v_k x* I_k u_j,
@@ -169,7 +171,7 @@ def forward_dynamics(
     n = chain.dof
     qdd, jacobian = np.empty(n), np.empty((n, 3 * n))
     _forward_dynamics(
-        *chain.arrays(),
+        chain.arrays(),
         np.asarray(q, dtype=float),
         np.asarray(qdot, dtype=float),
         np.asarray(tau, dtype=float),
@@ -205,7 +207,7 @@ def rk4_step(
     jacobian = np.empty((count, 2 * n, 3 * n) if derivatives else (0, 2 * n, 3 * n))
     outside = np.zeros(count, dtype=np.bool_)
     arguments = (
-        *chain.arrays(),
+        chain.arrays(),
         states,
         float(timestep),
         np.ascontiguousarray(lower, dtype=float),
@@ -394,14 +396,7 @@ def _kinematics(
 
 @numba.njit(cache=True)
 def _forward_dynamics(
-    body_pos,
-    body_rot,
-    axis,
-    mass,
-    com,
-    inertia,
-    armature,
-    gravity,
+    chain,
     q,
     qdot,
     tau,
@@ -411,7 +406,9 @@ def _forward_dynamics(
     jacobian,
 ):
     """qdd = M^-1 (tau - C) and, if ``derivatives``, G = [d qdd/dq, d qdd/dqdot, M^-1] into
-    ``jacobian`` (n, 3n); ``workspace`` from :func:`_allocate_workspace` (module docstring)."""
+    ``jacobian`` (n, 3n); ``chain`` is :meth:`ChainModel.arrays`, ``workspace`` from
+    :func:`_allocate_workspace` (module docstring)."""
+    body_pos, body_rot, axis, mass, com, inertia, armature, gravity = chain
     V, rot, pos, first, rotational, composite_mass, matrices, frames = workspace
     n = q.shape[0]
     S, VEL, ACC, MOM, FORCE, TOTAL = 0, n, 2 * n, 3 * n, 4 * n, 5 * n
@@ -579,14 +576,7 @@ def _cholesky_solve(L, x):
 
 @numba.njit(cache=True, parallel=True)
 def _rk4_parallel(
-    body_pos,
-    body_rot,
-    axis,
-    mass,
-    com,
-    inertia,
-    armature,
-    gravity,
+    chain,
     states,
     h,
     lower,
@@ -601,14 +591,7 @@ def _rk4_parallel(
     count = states.shape[0]
     for chunk in numba.prange(chunks):
         _rk4_range(
-            body_pos,
-            body_rot,
-            axis,
-            mass,
-            com,
-            inertia,
-            armature,
-            gravity,
+            chain,
             states,
             h,
             lower,
@@ -624,14 +607,7 @@ def _rk4_parallel(
 
 @numba.njit(cache=True, nogil=True)
 def _rk4_range(
-    body_pos,
-    body_rot,
-    axis,
-    mass,
-    com,
-    inertia,
-    armature,
-    gravity,
+    chain,
     states,
     h,
     lower,
@@ -644,7 +620,7 @@ def _rk4_range(
     stop,
 ):
     """:func:`rk4_step`'s loop over ``states[start:stop]``."""
-    n = mass.shape[0]
+    n = states.shape[1] // 3
     if start < stop:
         workspace = _allocate_workspace(n)
         qdd, G = np.empty(n), np.empty((n, 3 * n))
@@ -669,14 +645,7 @@ def _rk4_range(
                     if stage_q[r] < lower[r] or stage_q[r] > upper[r]:
                         outside[s] = True
                 _forward_dynamics(
-                    body_pos,
-                    body_rot,
-                    axis,
-                    mass,
-                    com,
-                    inertia,
-                    armature,
-                    gravity,
+                    chain,
                     stage_q,
                     stage_v,
                     tau,
