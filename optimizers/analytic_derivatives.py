@@ -76,7 +76,13 @@ import numpy as np
 
 from mybot_env.model import CONTROL_DIM, STATE_DIM
 from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
-from optimizers.derivatives import FiniteDifferenceProvider, check_finite, check_trajectory
+from optimizers.derivatives import (
+    FiniteDifferenceProvider,
+    check_finite,
+    check_trajectory,
+    step_hessians,
+    step_jacobians,
+)
 
 NV = STATE_DIM // 3
 """Joints of the arm: x = [q, qdot, tau] has 3 NV components."""
@@ -195,12 +201,7 @@ class AnalyticRK4Provider:
         states = check_trajectory(X, U)
         _, moving_jacobian, outside = self._rk4(states, derivatives=True)
         self._record_limits(outside)
-        count, moving = len(states), 2 * NV
-        fx = np.zeros((count, STATE_DIM, STATE_DIM))
-        fx[:, :moving] = moving_jacobian
-        fx[:, moving:, moving:] = np.eye(NV)
-        fu = np.zeros((count, STATE_DIM, CONTROL_DIM))
-        fu[:, moving:] = self.model.opt.timestep * np.eye(CONTROL_DIM)
+        fx, fu = step_jacobians(moving_jacobian, self.model.opt.timestep)
         if self.on_limit == "finite_differences" and len(self.last_limit_steps):
             steps = self.last_limit_steps
             fx[steps] = self._fallback().jacobians(*_steps_of(states, U, steps))[0]
@@ -237,8 +238,7 @@ class AnalyticRK4Provider:
         spacing = np.diagonal(points[:, :nx] - points[:, nx:], axis1=1, axis2=2)  # (N, b)
         hessian = (jacobian[:, 0] - jacobian[:, 1]) / spacing[:, :, None, None]
         hessian = np.moveaxis(hessian, 1, 3)  # [i, output, a, b]
-        fxx = np.zeros((count, nx, nx, nx))
-        fxx[:, :moving] = 0.5 * (hessian + np.swapaxes(hessian, 2, 3))
+        fxx = step_hessians(0.5 * (hessian + np.swapaxes(hessian, 2, 3)))
         if self.on_limit == "finite_differences" and len(self.last_limit_steps):
             steps = self.last_limit_steps
             fxx[steps] = self._fallback().second_order(*_steps_of(states, U, steps))[0]

@@ -176,12 +176,9 @@ class FiniteDifferenceProvider:
         else:
             change = reached[:, 1:] - reached[:, :1]
             spacing = np.diagonal(points[:, 1:] - points[:, :1], axis1=1, axis2=2)
-        fx = np.zeros((count, nx, nx))
-        fx[:, :moving] = np.swapaxes(change / spacing[:, :, None], 1, 2)
-        fx[:, moving:, moving:] = np.eye(nx - moving)
-        fu = np.zeros((count, nx, CONTROL_DIM))
-        fu[:, moving:] = self.model.opt.timestep * np.eye(CONTROL_DIM)
-        return fx, fu
+        return step_jacobians(
+            np.swapaxes(change / spacing[:, :, None], 1, 2), self.model.opt.timestep
+        )
 
     def second_order(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, None, None]:
         """F_xx (N, 21, 21, 21) [i, output, input, input] by second differences; F_ux = F_uu = 0.
@@ -232,9 +229,7 @@ class FiniteDifferenceProvider:
         ) / (2 * h**2)
         hessian[:, rows, cols] = mixed
         hessian[:, cols, rows] = mixed
-        fxx = np.zeros((count, nx, nx, nx))
-        fxx[:, :moving] = np.moveaxis(hessian, 3, 1)
-        return fxx, None, None
+        return step_hessians(np.moveaxis(hessian, 3, 1)), None, None
 
     def _step_q_qdot(self, states: np.ndarray) -> np.ndarray:
         """(q, qdot) after one held-torque step from each of ``states`` (B, 21): one rollout."""
@@ -249,6 +244,26 @@ class FiniteDifferenceProvider:
             initial_warmstart=self._zero_warmstart,
         )
         return reached[:, 0, self._offset : self._offset + 2 * self.model.nv]
+
+
+def step_jacobians(moving: np.ndarray, timestep: float) -> tuple[np.ndarray, np.ndarray]:
+    """F_x (N, 21, 21) and F_u (N, 21, 7) from the (q, qdot) rows ``moving`` (N, 14, 21) of F_x:
+    the tau rows of F_x are [0, 0, I] and F_u = [[0], [Ts I]] exactly (module docstring)."""
+    count, rows = moving.shape[:2]
+    fx = np.zeros((count, STATE_DIM, STATE_DIM))
+    fx[:, :rows] = moving
+    fx[:, rows:, rows:] = np.eye(STATE_DIM - rows)
+    fu = np.zeros((count, STATE_DIM, CONTROL_DIM))
+    fu[:, rows:] = timestep * np.eye(CONTROL_DIM)
+    return fx, fu
+
+
+def step_hessians(moving: np.ndarray) -> np.ndarray:
+    """F_xx (N, 21, 21, 21) from its (q, qdot) rows ``moving`` (N, 14, 21, 21): the tau rows are
+    linear in x, so their F_xx is zero (module docstring)."""
+    fxx = np.zeros((len(moving), STATE_DIM, STATE_DIM, STATE_DIM))
+    fxx[:, : moving.shape[1]] = moving
+    return fxx
 
 
 def check_finite(**arrays: np.ndarray) -> None:
