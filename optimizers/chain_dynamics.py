@@ -476,7 +476,7 @@ def _forward_dynamics(
             for k in range(j):
                 value -= L[i, k] * L[j, k]
             L[i, j] = math.sqrt(value) if i == j else value / L[j, j]
-    _cholesky_solve(L, qdd)
+    _cholesky_solve(L, qdd.reshape((1, n)))
     if not derivatives:
         return
 
@@ -534,18 +534,12 @@ def _forward_dynamics(
             dtau_dq[i, j] = _pair(V, S + i, rq)
             dtau_dv[i, j] = _pair(V, S + i, rv)
 
-    # M^-1 by the Cholesky factor, then G = [-M^-1 dtau/dq, -M^-1 dtau/dqdot, M^-1].
-    for c in range(n):
-        for i in range(n):
-            value = 1.0 if i == c else 0.0
-            for k in range(i):
-                value -= L[i, k] * minv[k, c]
-            minv[i, c] = value / L[i, i]
-        for i in range(n - 1, -1, -1):
-            value = minv[i, c]
-            for k in range(i + 1, n):
-                value -= L[k, i] * minv[k, c]
-            minv[i, c] = value / L[i, i]
+    # M^-1 by the Cholesky factor (its rows solve M x = e_c, M^-1 being symmetric), then
+    # G = [-M^-1 dtau/dq, -M^-1 dtau/dqdot, M^-1].
+    for r in range(n):
+        for c in range(n):
+            minv[r, c] = 1.0 if r == c else 0.0
+    _cholesky_solve(L, minv)
     for r in range(n):
         for c in range(n):
             sum_q = 0.0
@@ -559,19 +553,20 @@ def _forward_dynamics(
 
 
 @numba.njit(cache=True)
-def _cholesky_solve(L, x):
-    """x = (L L^T)^-1 x in place."""
-    n = x.shape[0]
-    for i in range(n):
-        value = x[i]
-        for k in range(i):
-            value -= L[i, k] * x[k]
-        x[i] = value / L[i, i]
-    for i in range(n - 1, -1, -1):
-        value = x[i]
-        for k in range(i + 1, n):
-            value -= L[k, i] * x[k]
-        x[i] = value / L[i, i]
+def _cholesky_solve(L, X):
+    """Each row x of X (m, n) becomes (L L^T)^-1 x, in place."""
+    m, n = X.shape
+    for row in range(m):
+        for i in range(n):
+            value = X[row, i]
+            for k in range(i):
+                value -= L[i, k] * X[row, k]
+            X[row, i] = value / L[i, i]
+        for i in range(n - 1, -1, -1):
+            value = X[row, i]
+            for k in range(i + 1, n):
+                value -= L[k, i] * X[row, k]
+            X[row, i] = value / L[i, i]
 
 
 @numba.njit(cache=True, parallel=True)
