@@ -110,12 +110,31 @@ def closed_loop_rollout(
     [``u_min``, ``u_max``] where given: the DDP forward pass (eq. 12's update law).
 
     As :func:`rollout`: ``data`` is reset first and the steps are :func:`step`'s, in one
-    compiled loop around MuJoCo's ``mj_step``. Shapes are the caller's to get right (the DDP
-    solver validated them); non-finite states are left for the caller to detect.
+    compiled loop around MuJoCo's ``mj_step``. Non-finite states are left for the caller to
+    detect (the DDP line search rejects them).
+
+    Raises
+    ------
+    ValueError
+        If the shapes do not fit together: the compiled loop does not check its indices.
     """
-    states = np.empty_like(nominal_states, dtype=float)
+    nominal_states = np.asarray(nominal_states, dtype=float)
+    feedforward = np.asarray(feedforward, dtype=float)
+    gains = np.asarray(gains, dtype=float)
+    steps = len(feedforward)
+    expected = {
+        "nominal_states": (nominal_states.shape, (steps + 1, STATE_DIM)),
+        "feedforward": (feedforward.shape, (steps, CONTROL_DIM)),
+        "gains": (gains.shape, (steps, CONTROL_DIM, STATE_DIM)),
+    }
+    for name, (shape, wanted) in expected.items():
+        if shape != wanted:
+            raise ValueError(
+                f"{name} has shape {shape}, expected {wanted} for {steps} steps of feedforward"
+            )
+    states = np.empty_like(nominal_states)
     states[0] = nominal_states[0]
-    controls = np.empty_like(feedforward, dtype=float)
+    controls = np.empty_like(feedforward)
     bounds = None
     if u_min is not None or u_max is not None:
         bounds = (

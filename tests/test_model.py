@@ -170,3 +170,12 @@ def test_compiled_rollouts_are_python_loops_of_step(model, paper_reference):
     assert np.any(controls == u_max) and np.any(controls == u_min)  # the clip acted
     np.testing.assert_allclose(controls, expected_controls, rtol=0, atol=1e-12)
     np.testing.assert_allclose(states, expected_states, rtol=0, atol=1e-10)
+
+
+def test_closed_loop_rollout_rejects_mismatched_shapes(model, paper_reference):
+    X, U = paper_reference.states, paper_reference.actions
+    gains = np.zeros((len(U), 7, 21))
+    with pytest.raises(ValueError, match=r"gains has shape \(200, 7, 14\)"):
+        closed_loop_rollout(model, None, X, U, gains[:, :, :14])
+    with pytest.raises(ValueError, match=r"nominal_states has shape \(200, 21\)"):
+        closed_loop_rollout(model, None, X[:-1], U, gains)
