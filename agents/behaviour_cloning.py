@@ -64,8 +64,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
-from agents.demonstrations import Demonstrations
-from agents.evaluation import Policy
+from mybot.agents.demonstrations import Demonstrations
+from mybot.agents.evaluation import Policy
 
 BCLoss = Literal["log_prob", "mse"]
 BC_LOSSES: tuple[str, ...] = ("log_prob", "mse")

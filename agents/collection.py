@@ -20,14 +20,14 @@ import numpy as np
 from tqdm.auto import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
-from agents.demonstrations import (
+from mybot.agents.demonstrations import (
     EPISODE_ARRAYS,
     DemonstrationWriter,
     Episode,
     iter_episodes,
     read_metadata,
 )
-from agents.expert import DDPExpert, ExpertMode
+from mybot.agents.expert import DDPExpert, ExpertMode
 
 VERSIONED_PACKAGES: tuple[str, ...] = (
     "mybot-arm",

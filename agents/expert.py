@@ -81,15 +81,15 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
+from mybot.optimizers.derivatives import DynamicsDerivativeProvider
+from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.problem import QuadraticTerminalCost
 from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM, STATE_DIM
 from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
-from optimizers.analytic_derivatives import AnalyticRK4Provider
-from optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
-from optimizers.derivatives import DynamicsDerivativeProvider
-from optimizers.mybot_problem import MyBotProblem
-from optimizers.problem import QuadraticTerminalCost
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")

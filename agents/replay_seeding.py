@@ -41,7 +41,7 @@ import numpy as np
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from agents.demonstrations import Demonstrations
+from mybot.agents.demonstrations import Demonstrations
 
 
 @dataclass(frozen=True)

@@ -95,15 +95,15 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from tqdm import tqdm
 
 import mybot_env  # noqa: F401  (registers the env ids)
-from agents.behaviour_cloning import (
+from mybot.agents.behaviour_cloning import (
     BehaviourCloningConfig,
     BehaviourCloningResult,
     behaviour_clone,
     fit_observation_normalization,
 )
-from agents.demonstrations import Demonstrations, load_demonstrations
-from agents.evaluation import evaluate_policy_cost
-from agents.replay_seeding import SeedingResult, seed_replay_buffer
+from mybot.agents.demonstrations import Demonstrations, load_demonstrations
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.replay_seeding import SeedingResult, seed_replay_buffer
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC, "td3": TD3}
 WARM_STARTS: tuple[str, ...] = ("none", "bc", "demos", "bc+demos")
@@ -832,7 +832,7 @@ def _clone(
 ) -> BehaviourCloningResult:
     if not bc_config.dagger_iterations:
         return behaviour_clone(model, demos, bc_config, vec_normalize)
-    from agents.expert import EXPERT_MODES, DDPExpert
+    from mybot.agents.expert import EXPERT_MODES, DDPExpert
 
     mode = demos.metadata.get("expert", {}).get("mode", "closed_loop")
     expert = DDPExpert(

@@ -15,12 +15,12 @@ import argparse
 import statistics
 import time
 
+from mybot.optimizers.ddp import DDPOptions, solve
+from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
-from optimizers.ddp import DDPOptions, solve
-from optimizers.derivatives import FiniteDifferenceProvider
-from optimizers.mybot_problem import MyBotProblem
 
 
 def main() -> None:

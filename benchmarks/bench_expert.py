@@ -16,9 +16,9 @@ import argparse
 import statistics
 import time
 
-from agents.evaluation import evaluate_policy_cost
-from agents.expert import EXPERT_MODES, DDPExpert
-from optimizers.mybot_problem import plan
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.expert import EXPERT_MODES, DDPExpert
+from mybot.optimizers.mybot_problem import plan
 
 ENV_ID = "mybot_env:MyBotArm-v0"
 

@@ -32,13 +32,13 @@ import statistics
 import time
 from dataclasses import dataclass
 
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
+from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
-from optimizers.analytic_derivatives import AnalyticRK4Provider
-from optimizers.ddp import DDPOptions, DDPResult, solve
-from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from optimizers.mybot_problem import MyBotProblem
 
 
 @dataclass(frozen=True)

@@ -51,9 +51,9 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from agents.expert import WINDOW_TERMINALS, DDPExpert
+from mybot.agents.expert import WINDOW_TERMINALS, DDPExpert
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
-from optimizers.analytic_derivatives import AnalyticRK4Provider
 
 ENV_ID = "mybot_env:MyBotArm-v0"
 CONTROL_PERIOD = 0.01

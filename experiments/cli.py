@@ -10,7 +10,7 @@ from collections.abc import Sequence
 # Offscreen rendering needs its OpenGL backend chosen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from experiments.commands import COMMANDS  # noqa: E402
+from mybot.experiments.commands import COMMANDS  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -26,10 +26,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
 import mybot_env  # noqa: F401  (registers the env ids)
-from agents.collection import collect_demonstrations
-from agents.evaluation import EvaluationResult, evaluate_policy_cost
-from agents.expert import DDPExpert
-from agents.training import (
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.evaluation import EvaluationResult, evaluate_policy_cost
+from mybot.agents.expert import DDPExpert
+from mybot.agents.training import (
     RUN_FILE,
     TrainedAgent,
     TrainingConfig,
@@ -191,7 +191,7 @@ def _train_or_resume(
             return
         resume_training(run_dir, progress=progress)
         return
-    configs = plan.config_dir or Path(str(files("experiments") / "configs"))
+    configs = plan.config_dir or Path(str(files("mybot.experiments") / "configs"))
     config_file = Path(configs) / f"{algo}.yml"
     start = time.perf_counter()
     callbacks = [EvaluateWarmStart(run_dir / WARM_START_EVALUATION, plan.env_id, plan.eval_seeds)]

@@ -17,10 +17,10 @@ import mujoco
 import numpy as np
 from tqdm.auto import tqdm
 
+from mybot.optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
+from mybot.optimizers.mybot_problem import MyBotProblem, preset_provider
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics
 from mybot_env.reference import ReferenceTrajectory
-from optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
-from optimizers.mybot_problem import MyBotProblem, preset_provider
 
 Preset = Literal["paper", "default"]
 

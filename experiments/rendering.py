@@ -15,7 +15,7 @@ import imageio.v3 as iio
 import mujoco
 import numpy as np
 
-from experiments.figures import LabelledTrajectory
+from mybot.experiments.figures import LabelledTrajectory
 
 
 class ArmRenderer:

@@ -20,10 +20,10 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
+from mybot.optimizers.ddp import DDPOptions, solve  # noqa: E402
+from mybot.optimizers.mybot_problem import MyBotProblem  # noqa: E402
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics  # noqa: E402
 from mybot_env.reference import ReferenceTrajectory  # noqa: E402
-from optimizers.ddp import DDPOptions, solve  # noqa: E402
-from optimizers.mybot_problem import MyBotProblem  # noqa: E402
 
 DEFAULT_SCALES = (0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
 PAPER_POINT = (20.0, 0.05)  # torque-change reduction [%], final position error [m]

@@ -74,15 +74,15 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from mybot_env.model import CONTROL_DIM, STATE_DIM
-from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
-from optimizers.derivatives import (
+from mybot.optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
+from mybot.optimizers.derivatives import (
     FiniteDifferenceProvider,
     check_finite,
     check_trajectory,
     step_hessians,
     step_jacobians,
 )
+from mybot_env.model import CONTROL_DIM, STATE_DIM
 
 NV = STATE_DIM // 3
 """Joints of the arm: x = [q, qdot, tau] has 3 NV components."""

@@ -48,8 +48,8 @@ import numba
 import numpy as np
 from scipy.linalg import cho_solve
 
-from optimizers.boxqp import boxqp
-from optimizers.problem import Derivatives, TrajectoryProblem, validate_trajectory
+from mybot.optimizers.boxqp import boxqp
+from mybot.optimizers.problem import Derivatives, TrajectoryProblem, validate_trajectory
 
 # Convergence is only declared while the regularization is below this value: a heavily
 # regularized backward pass yields small steps far from a minimum (Tassa's iLQG uses 1e-5).

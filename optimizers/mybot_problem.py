@@ -35,16 +35,16 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
+from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
-from optimizers.analytic_derivatives import AnalyticRK4Provider
-from optimizers.ddp import DDPOptions, DDPResult, solve
-from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from optimizers.problem import Derivatives, QuadraticTerminalCost
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
+from mybot.optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
+from mybot.optimizers.derivatives import FiniteDifferenceProvider
 from mybot_env.dynamics import get_state, rollout, set_state, step
 from mybot_env.model import load_model, model_path
-from optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
-from optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
-from optimizers.derivatives import FiniteDifferenceProvider
 
 FD_STEP = 1e-5
 """alpha of eq. (13) (Table II)."""

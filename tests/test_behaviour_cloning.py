@@ -10,15 +10,15 @@ from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.behaviour_cloning import (
+from mybot.agents.behaviour_cloning import (
     BehaviourCloningConfig,
     behaviour_clone,
     fit_observation_normalization,
 )
-from agents.collection import collect_demonstrations
-from agents.demonstrations import Demonstrations, load_demonstrations
-from agents.evaluation import evaluate_policy_cost
-from agents.expert import DDPExpert
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.demonstrations import Demonstrations, load_demonstrations
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.expert import DDPExpert
 
 torch.set_num_threads(1)
 ENV_ID = "mybot_env:MyBotArm-v0"

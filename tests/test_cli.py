@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from experiments.cli import main
+from mybot.experiments.cli import main
 
 
 def test_reference_command_writes_the_documented_arrays(tmp_path, capsys):
@@ -31,7 +31,7 @@ def test_unknown_subcommand_is_an_argparse_error():
 
 def test_console_script_is_installed():
     completed = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "--help"], capture_output=True, text=True
+        [sys.executable, "-m", "mybot.experiments.cli", "--help"], capture_output=True, text=True
     )
     assert completed.returncode == 0 and "reference" in completed.stdout
 

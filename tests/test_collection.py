@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from agents import collection
-from agents.collection import collect_demonstrations
-from agents.demonstrations import load_demonstrations
-from agents.expert import DDPExpert
-from experiments.cli import main
+from mybot.agents import collection
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.demonstrations import load_demonstrations
+from mybot.agents.expert import DDPExpert
+from mybot.experiments.cli import main
 
 PAPER = "mybot_env:MyBotArm-v0"
 NOISY = {"reset_noise_scale": 0.01}

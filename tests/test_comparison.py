@@ -6,7 +6,7 @@ import json
 import pytest
 import yaml
 
-from experiments.comparison import ComparisonPlan, run_comparison
+from mybot.experiments.comparison import ComparisonPlan, run_comparison
 
 TINY_PPO = {
     "mybot_env:MyBotArm-v0": {

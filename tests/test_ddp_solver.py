@@ -7,9 +7,9 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import lsq_linear
 
-from optimizers.boxqp import boxqp
-from optimizers.ddp import DDPOptions, DDPStatus, IterationLog, _backward_pass, _expand, solve
-from optimizers.problem import (
+from mybot.optimizers.boxqp import boxqp
+from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, _backward_pass, _expand, solve
+from mybot.optimizers.problem import (
     Derivatives,
     LinearQuadraticProblem,
     TrajectoryProblem,

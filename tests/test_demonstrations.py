@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from agents.demonstrations import (
+from mybot.agents.demonstrations import (
     DemonstrationFormatError,
     DemonstrationWriter,
     Episode,

@@ -16,14 +16,14 @@ import mujoco
 import numpy as np
 import pytest
 
+from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env import dynamics
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import trajectory_cost
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
-from optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from optimizers.mybot_problem import MyBotProblem
 
 NX, NU = 21, 7
 FIRST_SMOOTH_STEP = 9

@@ -6,11 +6,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from agents.evaluation import METRICS, evaluate_policy_cost
-from agents.expert import DDPExpert
-from experiments.cli import main
+from mybot.agents.evaluation import METRICS, evaluate_policy_cost
+from mybot.agents.expert import DDPExpert
+from mybot.experiments.cli import main
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.cost import trajectory_cost
-from optimizers.mybot_problem import MyBotProblem, plan
 
 PAPER = "mybot_env:MyBotArm-v0"
 

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
-from agents.evaluation import evaluate_policy_cost
-from agents.expert import CostToGo, DDPExpert, reference_tail
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.expert import CostToGo, DDPExpert, reference_tail
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
-from optimizers.mybot_problem import MyBotProblem, plan
 
 PAPER = "mybot_env:MyBotArm-v0"
 REACH = "mybot_env:MyBotArmReach-v0"

@@ -3,6 +3,7 @@
 import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 REPOSITORY = Path(__file__).resolve().parent.parent
@@ -21,11 +22,16 @@ def test_wheel_ships_the_model_and_loads_it_elsewhere(tmp_path):
         [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", wheels, source], check=True
     )
     (wheel,) = wheels.glob("mybot_arm-*.whl")
+    with zipfile.ZipFile(wheel) as archive:
+        top_level = {name.split("/")[0] for name in archive.namelist()}
+    # Only the gym id prefix and the project namespace: no generic `agents` or `optimizers`.
+    assert top_level - {"mybot_arm-0.1.0.dist-info"} == {"mybot", "mybot_env"}
     subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
     shutil.rmtree(source)  # nothing may come from the source tree
 
     probe = (
         "import mybot_env, mybot_env.model as m; model = m.load_model(); "
+        "import mybot.optimizers.ddp; "
         "print(mybot_env.__file__); print(m.model_path()); print(model.nq)"
     )
     elsewhere = tmp_path / "elsewhere"
@@ -42,7 +48,7 @@ def test_wheel_ships_the_model_and_loads_it_elsewhere(tmp_path):
     assert output[1] == str(target / "mybot_env" / "assets" / "mybot_arm.xml")
     assert output[2] == "7"
     help_text = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "--help"],
+        [sys.executable, "-m", "mybot.experiments.cli", "--help"],
         cwd=elsewhere,
         env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"},
         capture_output=True,

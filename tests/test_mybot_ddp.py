@@ -8,15 +8,15 @@ MuJoCo's soft joint limits, where the dynamics are not smooth and the line searc
 import numpy as np
 import pytest
 
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.optimizers.ddp import DDPOptions, DDPStatus, solve
+from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot.optimizers.mybot_problem import MyBotProblem, plan, preset_provider
+from mybot.optimizers.problem import QuadraticTerminalCost
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
-from optimizers.analytic_derivatives import AnalyticRK4Provider
-from optimizers.ddp import DDPOptions, DDPStatus, solve
-from optimizers.derivatives import FiniteDifferenceProvider
-from optimizers.mybot_problem import MyBotProblem, plan, preset_provider
-from optimizers.problem import QuadraticTerminalCost
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def test_plan_rejects_unknown_preset(model):
 def test_analytic_jacobians_reach_the_finite_difference_optimum(model, paper_reference):
     """The paper task with the default iLQR: AnalyticRK4Provider and FiniteDifferenceProvider
     converge to the same cost (relative 1e-6, the fast DDP's acceptance criterion)."""
-    analytic = pytest.importorskip("optimizers.analytic_derivatives")
+    analytic = pytest.importorskip("mybot.optimizers.analytic_derivatives")
     finite_differences = FiniteDifferenceProvider(model)
     costs = []
     for provider in (finite_differences, analytic.AnalyticRK4Provider(model)):

@@ -10,9 +10,9 @@ from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
-from agents.collection import collect_demonstrations
-from agents.demonstrations import Demonstrations, load_demonstrations
-from agents.replay_seeding import seed_replay_buffer
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.demonstrations import Demonstrations, load_demonstrations
+from mybot.agents.replay_seeding import seed_replay_buffer
 
 torch.set_num_threads(1)
 ENV_ID = "mybot_env:MyBotArm-v0"

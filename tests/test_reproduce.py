@@ -6,7 +6,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from experiments.cli import main
+from mybot.experiments.cli import main
 
 FIGURES = {
     "fig3_paths.png": (825, 1430),

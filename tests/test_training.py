@@ -10,8 +10,8 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.collection import collect_demonstrations
-from agents.training import (
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.training import (
     ALGORITHMS,
     WARM_STARTS,
     TrainingConfig,
@@ -21,8 +21,8 @@ from agents.training import (
     train,
     validate_hyperparameters,
 )
-from experiments.cli import main
-from experiments.commands import train as train_command
+from mybot.experiments.cli import main
+from mybot.experiments.commands import train as train_command
 
 torch.set_num_threads(1)
 ENV_ID = "mybot_env:MyBotArm-v0"
@@ -89,7 +89,7 @@ class InterruptAfter(BaseCallback):
 @pytest.mark.parametrize("algo", sorted(ALGORITHMS))
 @pytest.mark.parametrize("env_id", ["MyBotArm-v0", "mybot_env:MyBotArmReach-v0"])
 def test_packaged_configs_are_valid(algo, env_id):
-    path = Path(str(files("experiments") / "configs" / f"{algo}.yml"))
+    path = Path(str(files("mybot.experiments") / "configs" / f"{algo}.yml"))
     entry = load_hyperparameters(path, algo, env_id)
     assert validate_hyperparameters(algo, entry).n_timesteps >= 10_000
 

@@ -4,7 +4,7 @@ import csv
 
 import pytest
 
-from experiments.weight_sweep import sweep_torque_rate_weight, write_sweep
+from mybot.experiments.weight_sweep import sweep_torque_rate_weight, write_sweep
 
 
 def test_heavier_torque_rate_weight_trades_accuracy_for_smoothness(

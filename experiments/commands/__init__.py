@@ -1,6 +1,6 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
-from experiments.commands import (
+from mybot.experiments.commands import (
     compare,
     ddp,
     demos,

@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.comparison import ComparisonPlan, run_comparison
+    from mybot.experiments.comparison import ComparisonPlan, run_comparison
 
     defaults = ComparisonPlan()
     if args.timesteps is None:

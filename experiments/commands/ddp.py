@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.paper_experiment import run_preset, summary_lines, write_run
+from mybot.experiments.paper_experiment import run_preset, summary_lines, write_run
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

@@ -17,9 +17,9 @@ import argparse
 import json
 from pathlib import Path
 
-from agents.collection import collect_demonstrations
-from agents.demonstrations import load_demonstrations
-from agents.expert import EXPERT_MODES
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.demonstrations import load_demonstrations
+from mybot.agents.expert import EXPERT_MODES
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
 REACH_ENV = "mybot_env:MyBotArmReach-v0"

@@ -22,8 +22,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from agents.evaluation import evaluate_policy_cost
-from agents.expert import EXPERT_MODES, DDPExpert
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.expert import EXPERT_MODES, DDPExpert
 
 SB3_ALGORITHMS = ("ppo", "sac", "td3")
 """The --algo choices; stable-baselines3 (the ``rl`` extra) is imported only to load a model."""
@@ -90,7 +90,7 @@ def _load_model(
     """The SB3 model, its observation normalization (or None) and a description."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
+    from mybot.agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
 
     path = args.model / MODEL_FILE if args.model.is_dir() else args.model
     if not path.is_file():

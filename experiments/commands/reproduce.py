@@ -14,8 +14,13 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
-from experiments.figures import LabelledTrajectory, plot_paths, plot_position_error, plot_torques
-from experiments.paper_experiment import PAPER_REPORTED, PresetRun, run_preset, write_run
+from mybot.experiments.figures import (
+    LabelledTrajectory,
+    plot_paths,
+    plot_position_error,
+    plot_torques,
+)
+from mybot.experiments.paper_experiment import PAPER_REPORTED, PresetRun, run_preset, write_run
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
@@ -111,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     steps.update()
 
     if not args.no_render:
-        from experiments.rendering import ArmRenderer, plot_snapshots, write_animation
+        from mybot.experiments.rendering import ArmRenderer, plot_snapshots, write_animation
 
         steps.set_postfix_str("rendering")
         renderer = ArmRenderer(model)

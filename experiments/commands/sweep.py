@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.weight_sweep import DEFAULT_SCALES, sweep_torque_rate_weight, write_sweep
+from mybot.experiments.weight_sweep import DEFAULT_SCALES, sweep_torque_rate_weight, write_sweep
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

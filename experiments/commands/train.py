@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from agents.training import TrainingResult
+    from mybot.agents.training import TrainingResult
 
 DEFAULT_ENV = "mybot_env:MyBotArm-v0"
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -70,7 +70,7 @@ def default_out(args: argparse.Namespace) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agents.training import TrainingConfig, load_hyperparameters, resume_training, train
+    from mybot.agents.training import TrainingConfig, load_hyperparameters, resume_training, train
 
     out = args.out or default_out(args)
     try:
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                 env_id=args.env,
             )
         else:
-            config_file = args.config or Path(str(files("experiments") / "configs")) / (
+            config_file = args.config or Path(str(files("mybot.experiments") / "configs")) / (
                 f"{args.algo}.yml"
             )
             result = train(
