@@ -5,7 +5,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= results
 
-.PHONY: install reproduce test lint format clean
+.PHONY: install system-packages reproduce test lint format clean
 
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -14,10 +14,16 @@ $(BIN)/mybot: pyproject.toml constraints.txt
 
 install: $(BIN)/mybot
 
+# Xvfb, the virtual display of the "human" render-mode test (Debian's xvfb; needs root).
+system-packages:
+	@command -v Xvfb >/dev/null || { [ "$$(id -u)" = 0 ] && apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive apt-get install -y -qq xvfb >/dev/null; } || \
+		echo "note: Xvfb missing and not root; the human render-mode test will skip"
+
 reproduce: install
 	$(BIN)/mybot reproduce --out $(OUT)
 
-test: install
+test: install system-packages
 	$(BIN)/pytest
 
 lint:

@@ -1,11 +1,15 @@
 """Gymnasium ids of the MyBot arm environments, registered when :mod:`mybot_env` is imported.
 
 ``gym.make("mybot_env:MyBotArm-v0")`` works from a fresh interpreter: Gymnasium imports
-``mybot_env`` first. No ``max_episode_steps`` is set: each env truncates itself after its own
-horizon N, so ``gym.make(..., horizon=100)`` needs no matching TimeLimit.
+``mybot_env`` first; after ``import mybot_env`` the bare ids (``gym.make("MyBotArm-v0")``) work
+too. Each id declares ``max_episode_steps`` equal to its task's horizon N, the step at which the
+env truncates itself. An env made with ``horizon=H`` truncates itself at H; give ``gym.make``
+``max_episode_steps=H`` as well, so the spec and its ``TimeLimit`` agree with the env.
 """
 
 from gymnasium.envs.registration import register, registry
+
+from mybot_env.task import Task
 
 PAPER_ENV_ID = "MyBotArm-v0"
 """The paper's task: p0 to pN, N = 200, Ts = 0.01 s, the weights of eq. (17)."""
@@ -17,6 +21,9 @@ _ENTRY_POINTS = {
     REACH_ENV_ID: "mybot_env.envs.mybot_reach:MyBotArmReachEnv",
 }
 
+HORIZON = Task.paper().horizon
+"""N of both ids' tasks (200 steps), their ``max_episode_steps``."""
+
 for _env_id, _entry_point in _ENTRY_POINTS.items():
     if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry_point)
+        register(id=_env_id, entry_point=_entry_point, max_episode_steps=HORIZON)

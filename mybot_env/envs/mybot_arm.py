@@ -248,9 +248,13 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
 
     ## Episode End
 
-    - Truncation: after N steps (the env's own horizon, so ``horizon=...`` needs no TimeLimit
-      change; the registered ids set no ``max_episode_steps``). As with Gymnasium's time
-      limits this is ``truncated``, although the observed phase makes step N a true end.
+    - Truncation: after N steps, the env's own horizon. The registered ids declare the same
+      limit, ``max_episode_steps`` = N = 200, so ``gym.make`` adds a ``TimeLimit`` that agrees
+      with it and wrappers that read the spec (``TimeAwareObservation``) work. With
+      ``horizon=H`` pass ``max_episode_steps=H`` to ``gym.make`` too; otherwise the earlier of
+      the two limits ends the episode (the env's H if H < 200, the spec's 200 if H > 200). As
+      with Gymnasium's time limits this is ``truncated``, although the observed phase makes
+      step N a true end.
     - Termination: only if the simulation diverges (a non-finite joint velocity, or a norm above
       :data:`DIVERGENCE_JOINT_SPEED`); ``info["diverged"]`` is then True, the reward is the
       (finite) stage cost of the step and the observation is the last finite one. MuJoCo's
@@ -272,7 +276,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     | torque_rate_weight | float, (7,) or None  | task's (eq.17) | diagonal of W3                 |
     | action_scale       | float or (7,)        | 64.0           | Nm/s of a unit action          |
     | reset_noise_scale  | float                | 0.0            | q, qdot noise at reset         |
-    | render_mode        | str or None          | None           | human, rgb_array, depth_array  |
+    | render_mode        | str or None          | None           | one of metadata's render_modes |
     | width, height      | int                  | 480, 480       | render size in pixels          |
     | camera_name        | str or None          | "side"         | MJCF camera ("side", "front")  |
 
@@ -286,13 +290,19 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
 
     ## Rendering
 
-    Through Gymnasium's :class:`MujocoEnv` renderer. ``"rgb_array"`` renders offscreen; on a
-    machine with no display and no ``MUJOCO_GL`` set the env sets ``MUJOCO_GL=egl``.
-    ``"human"`` opens a GLFW window; without a display the constructor raises RuntimeError
-    (GLFW would otherwise abort the whole process).
+    Through Gymnasium's :class:`MujocoEnv` renderer, in every mode it offers: ``"rgb_array"``
+    ((height, width, 3) uint8), ``"depth_array"`` ((height, width) float32) and
+    ``"rgbd_tuple"`` (both, as a tuple) render offscreen; on a machine with no display and no
+    ``MUJOCO_GL`` set the env sets ``MUJOCO_GL=egl``. ``"human"`` opens a GLFW window; without
+    a display the constructor raises RuntimeError (GLFW would otherwise abort the whole
+    process). Construction, ``reset`` and :meth:`set_state` run MuJoCo's whole forward pass,
+    so the first frame of an episode already shows its start state.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
+    metadata = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
+        "render_fps": 100,
+    }
 
     def __init__(
         self,
@@ -371,7 +381,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self.step_index = 0
         self._install_reference(compute_reference(self.model, task))
         set_state(self.data, self.reference.initial_state)
-        self._update_kinematics()
+        self._forward()
         self._update_observation()
 
     # ----------------------------------------------------------------------------- setup
@@ -464,6 +474,33 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             )
         return torque_rate / self.action_scale
 
+    def set_state(self, qpos: ArrayLike, qvel: ArrayLike, act: ArrayLike | None = None) -> None:
+        """Set the arm's state x = [q, qdot, tau] in the current episode, then run the forward pass.
+
+        Like :meth:`MujocoEnv.set_state`, with the torque ``act`` (tau, MuJoCo's actuator
+        activations) as an optional third part: ``None`` keeps the current torques. The step
+        index and the reference do not change, and the observation is recomputed for the new
+        state, so the next ``step`` starts from it.
+        """
+        nq, nv, na = self.model.nq, self.model.nv, self.model.na
+        parts = {"qpos": (qpos, nq), "qvel": (qvel, nv)}
+        if act is not None:
+            parts["act"] = (act, na)
+        values = {}
+        for name, (value, size) in parts.items():
+            array = np.asarray(value, dtype=float)
+            if array.shape != (size,):
+                raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"{name} must be finite, got {array!r}")
+            values[name] = array
+        self.data.qpos[:] = values["qpos"]
+        self.data.qvel[:] = values["qvel"]
+        if act is not None:
+            self.data.act[:] = values["act"]
+        self._forward()
+        self._update_observation()
+
     # ---------------------------------------------------------------------- gym interface
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -481,7 +518,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         set_state(self.data, initial_state)
         self.step_index = 0
         self._needs_reset = False
-        self._update_kinematics()
+        self._forward()
         position_error = self._update_observation()
         if self.render_mode == "human":
             self.render()
@@ -567,8 +604,24 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         return action * self.action_scale, clipped
 
     def _update_kinematics(self) -> None:
-        """Forward kinematics of the current state (site frame, joint axes and anchors)."""
+        """Forward kinematics of the current state (site frame, joint axes and anchors).
+
+        The step's lean update: the cameras and lights are fixed in the world, so their poses
+        from :meth:`_forward` stay valid, and geoms and sites are what a renderer reads.
+        """
         mujoco.mj_kinematics(self.model, self.data)
+
+    def _forward(self) -> None:
+        """MuJoCo's whole forward pass of a newly set state (``mj_forward``).
+
+        Everything a renderer or an observer reads (camera and light poses, sites, geoms,
+        accelerations, sensors) then belongs to this state, so ``render()`` right after
+        ``reset()`` shows it. The constraint solver's warm start is cleared again, as
+        :func:`mybot_env.dynamics.rollout` starts from a reset ``MjData``: the first step from
+        this state is then bit-identical to the DDP's rollout of it.
+        """
+        mujoco.mj_forward(self.model, self.data)
+        self.data.qacc_warmstart[:] = 0.0
 
     def _update_observation(self) -> float:
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
@@ -604,5 +657,5 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self.step_index = episode["step_index"]
         self._needs_reset = episode["needs_reset"]
         self._np_random, self._np_random_seed = episode["np_random"]
-        self._update_kinematics()
+        self._forward()
         self._obs[:] = episode["obs"]
