@@ -4,8 +4,10 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 OUT ?= results
+DOCS_RESULTS ?= results/docs
+COMPARE ?=
 
-.PHONY: install reproduce test lint format clean
+.PHONY: install reproduce docs test lint format clean
 
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +18,13 @@ install: $(BIN)/mybot
 
 reproduce: install
 	$(BIN)/mybot reproduce --out $(OUT)
+
+# The README's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
+# `mybot compare --out dir` too (training takes minutes, so it is not rerun here).
+docs: install
+	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
+	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
+	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE))
 
 test: install
 	$(BIN)/pytest

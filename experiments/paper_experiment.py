@@ -2,14 +2,16 @@
 
 One :class:`PresetRun` per solver preset holds the reference, the solver's result and the
 metrics of both trajectories; :func:`write_run` saves ``metrics.json`` and
-``trajectories.npz`` in the layout the DDP issue specifies.
+``trajectories.npz``. :func:`warm_up` runs a tiny problem first, so that the compilation of
+the numba kernels (once per machine, then loaded from numba's cache) is not counted as solver
+time.
 """
 
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -20,7 +22,8 @@ from tqdm.auto import tqdm
 from mybot.optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
 from mybot.optimizers.mybot_problem import MyBotProblem, preset_provider
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics
-from mybot_env.reference import ReferenceTrajectory
+from mybot_env.reference import ReferenceTrajectory, compute_reference
+from mybot_env.task import Task
 
 Preset = Literal["paper", "default"]
 
@@ -31,6 +34,19 @@ PAPER_REPORTED = {
     "path": "shorter than the reference",
 }
 """What the paper reports for its optimized trajectory (Sec. V-B, Table II)."""
+
+PAPER_QUOTES = {
+    "torque_change_reduction_pct": "The optimized trajectory decreased the total amount of "
+    "torque change by 20 percent.",
+    "final_position_error": "However, this value was approximately 0.05 for the optimized "
+    "trajectory",
+    "iterations": "Table II, DDP: Number of iterations 10",
+    "path": "which generated a shorter path compared to the reference trajectory.",
+}
+"""The sentences of the paper (Sec. V-B, Table II) that :data:`PAPER_REPORTED` transcribes."""
+
+WARM_UP_HORIZON = 5
+"""Samples of the tiny problem :func:`warm_up` solves (any horizon compiles the same kernels)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +91,27 @@ def solver_options(preset: Preset, max_iterations: int | None = None) -> DDPOpti
     raise ValueError(f"preset must be 'paper' or 'default', got {preset!r}")
 
 
+def warm_up(
+    model: mujoco.MjModel, task: Task, presets: tuple[Preset, ...] = ("paper", "default")
+) -> float:
+    """Compile (or load from numba's cache) every kernel the presets use; seconds it took.
+
+    Solves the task shortened to :data:`WARM_UP_HORIZON` samples for one iteration with each
+    preset. numba compiles on first call, once per machine with ``cache=True``; a run after
+    this one measures the solver alone.
+    """
+    start = time.perf_counter()
+    reference = compute_reference(model, replace(task, horizon=WARM_UP_HORIZON))
+    for preset in presets:
+        run_preset(model, reference, preset, max_iterations=1, progress=False)
+    return time.perf_counter() - start
+
+
+def warm_up_line(seconds: float) -> str:
+    """The line reporting :func:`warm_up`'s time, apart from the solver times."""
+    return f"numba compilation / cache load (warm-up, excluded from solver times): {seconds:.2f} s"
+
+
 def run_preset(
     model: mujoco.MjModel,
     reference: ReferenceTrajectory,
@@ -82,7 +119,11 @@ def run_preset(
     max_iterations: int | None = None,
     progress: bool = True,
 ) -> PresetRun:
-    """Optimize ``reference`` from eq. (9) with ``preset`` and measure both trajectories."""
+    """Optimize ``reference`` from eq. (9) with ``preset`` and measure both trajectories.
+
+    ``wall_time_s`` of the result is the solve alone; call :func:`warm_up` first so that it
+    does not include numba's compilation.
+    """
     options = solver_options(preset, max_iterations)
     problem = MyBotProblem(model, reference, provider=preset_provider(model, preset))
     bar = tqdm(
@@ -118,7 +159,7 @@ def run_preset(
 
 
 def write_run(run: PresetRun, out: Path) -> None:
-    """Write ``out/metrics.json`` and ``out/trajectories.npz`` (arrays only, no pickles)."""
+    """Write ``OUT/metrics.json`` and ``OUT/trajectories.npz`` (arrays only, no pickles)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(run.metrics(), indent=2) + "\n")
     np.savez(
@@ -141,8 +182,9 @@ def summary_lines(run: PresetRun) -> list[str]:
         f"in {run.wall_time_s:.2f} s",
         f"  cost J            {ref.cost:.6f} -> {opt.cost:.6f}",
         f"  torque change     {ref.torque_change_total:.4f} -> {opt.torque_change_total:.4f} N m "
-        f"({-run.torque_change_reduction_pct:+.1f} %; paper: -20 %)",
+        f"({-run.torque_change_reduction_pct:+.1f} %; "
+        f"paper: -{PAPER_REPORTED['torque_change_reduction_pct']:g} %)",
         f"  final pos. error  {ref.final_position_error:.4f} -> "
-        f"{opt.final_position_error:.4f} m (paper: ~0.05 m)",
+        f"{opt.final_position_error:.4f} m (paper: ~{PAPER_REPORTED['final_position_error']:g} m)",
         f"  path length       {ref.path_length:.4f} -> {opt.path_length:.4f} m",
     ]

@@ -1,4 +1,7 @@
-"""Offscreen renders of the arm: Fig. 6 snapshots and a side-by-side animation.
+"""Offscreen renders of the arm: Fig. 6 snapshots and a side-by-side animation (GIF and MP4).
+
+The MP4 is H.264 (yuv420p, playable in browsers) written by the ffmpeg binary that the
+``imageio-ffmpeg`` wheel ships, so no system ffmpeg is needed.
 
 Headless machines need an offscreen OpenGL backend chosen *before* mujoco is first imported:
 ``MUJOCO_GL=egl`` (Mesa, no extra package) or ``MUJOCO_GL=osmesa`` (Debian's libosmesa6). The
@@ -84,19 +87,48 @@ def plot_snapshots(
     return path
 
 
-def write_animation(
+def animation_frames(
     renderer: ArmRenderer,
     trajectories: Sequence[LabelledTrajectory],
     timestep: float,
-    path: Path,
     fps: int = 25,
-) -> Path:
-    """A GIF of the trajectories side by side, in real time at ``fps`` frames per second."""
+) -> np.ndarray:
+    """Frames (count, height, k width, 3) of the k trajectories side by side, in real time.
+
+    One frame every ``1 / fps`` seconds of the trajectories (sampled every ``timestep``
+    seconds), plus the last sample, so the animation ends where the motion ends.
+    """
+    if fps < 1:
+        raise ValueError(f"fps must be a positive integer, got {fps!r}")
     stride = max(1, round(1 / (fps * timestep)))
     count = len(trajectories[0].states)
-    frames = [
-        np.hstack([renderer.render(t.states[i, :7]) for t in trajectories])
-        for i in [*range(0, count, stride), count - 1]
-    ]
-    iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
+    indices = [*range(0, count, stride)]
+    if indices[-1] != count - 1:
+        indices.append(count - 1)
+    return np.stack(
+        [np.hstack([renderer.render(t.states[i, :7]) for t in trajectories]) for i in indices]
+    )
+
+
+def write_animation(frames: np.ndarray, path: Path, fps: int = 25) -> Path:
+    """A looping GIF of ``frames`` (from :func:`animation_frames`) at ``fps`` frames per second."""
+    iio.imwrite(path, frames, duration=1000 / fps, loop=0)
+    return path
+
+
+def write_video(frames: np.ndarray, path: Path, fps: int = 25) -> Path:
+    """An H.264 MP4 of ``frames`` (count, height, width, 3) at ``fps`` frames per second.
+
+    H.264 in yuv420p needs even frame sizes; odd ones are refused rather than rescaled.
+    """
+    height, width = frames.shape[1:3]
+    if height % 2 or width % 2:
+        raise ValueError(f"H.264 needs an even frame size, got {width} x {height} pixels")
+    import imageio.v2 as imageio  # the ffmpeg plugin (imageio-ffmpeg) speaks the v2 API
+
+    with imageio.get_writer(
+        path, format="FFMPEG", fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2
+    ) as writer:
+        for frame in frames:
+            writer.append_data(frame)
     return path

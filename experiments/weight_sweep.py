@@ -78,8 +78,39 @@ def sweep_torque_rate_weight(
     return points
 
 
+def front_summary(points: list[SweepPoint]) -> str:
+    """Where the paper's point lies against the front, by linear interpolation between points.
+
+    Needs at least two points whose final error and torque-change reduction both increase
+    with the scale (the front's shape); says so when the paper's point is outside the range.
+    """
+    ordered = sorted(points, key=lambda p: p.scale)
+    error = np.array([p.metrics.final_position_error for p in ordered])
+    reduction = np.array([p.torque_change_reduction_pct for p in ordered])
+    if len(ordered) < 2 or np.any(np.diff(error) <= 0) or np.any(np.diff(reduction) <= 0):
+        return "The sweep's points do not form a monotone front; no interpolation.\n"
+    paper_reduction, paper_error = PAPER_POINT
+    sentences = []
+    if error[0] <= paper_error <= error[-1]:
+        at_error = np.interp(paper_error, error, reduction)
+        sentences.append(
+            f"at the paper's final error ({paper_error:g} m) the optimum cuts the torque change "
+            f"by {at_error:.1f} % (paper: {paper_reduction:g} %)"
+        )
+    if reduction[0] <= paper_reduction <= reduction[-1]:
+        at_reduction = np.interp(paper_reduction, reduction, error)
+        sentences.append(
+            f"at the paper's {paper_reduction:g} % it ends {at_reduction:.3f} m from pN "
+            f"(paper: {paper_error:g} m)"
+        )
+    if not sentences:
+        return "The paper's point lies outside the swept range.\n"
+    return "Linear interpolation along the front: " + "; ".join(sentences) + ".\n"
+
+
 def write_sweep(points: list[SweepPoint], out: Path) -> None:
-    """sweep.csv, sweep.md and sweep.png (the trade-off front with the paper's point)."""
+    """sweep.csv, sweep.md (table and :func:`front_summary`) and sweep.png (the front with the
+    paper's point)."""
     out.mkdir(parents=True, exist_ok=True)
     columns = [
         "w3_scale",
@@ -116,7 +147,7 @@ def write_sweep(points: list[SweepPoint], out: Path) -> None:
         f"{p.metrics.final_position_error:.4f} | {p.metrics.path_length:.4f} | {p.iterations} |"
         for p in points
     ]
-    (out / "sweep.md").write_text("\n".join(lines) + "\n")
+    (out / "sweep.md").write_text("\n".join(lines) + "\n\n" + front_summary(points))
 
     figure, axes = plt.subplots(figsize=(6.5, 4.5))
     reduction = np.array([p.torque_change_reduction_pct for p in points])

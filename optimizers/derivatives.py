@@ -66,8 +66,7 @@ class FiniteDifferenceProvider:
 
     Cost, N = 200 on 2 threads (one one-step rollout is about 6.5 us of CPU here):
 
-    - :meth:`jacobians`, central (eq. 13): 42 N = 8400 one-step rollouts, 45-55 ms measured
-      (DESIGN.md measured about 60 ms for one whole N = 200 central-difference set);
+    - :meth:`jacobians`, central (eq. 13): 42 N = 8400 one-step rollouts, 45-55 ms measured;
       forward differences take 22 N rollouts, about half of that.
     - :meth:`second_order`: 463 N = 92 600 one-step rollouts (every x_i, the 42 points
       x_i +- h e_a and the 420 points x_i +- h (e_a + e_b), a < b), 0.55-0.75 s measured: an

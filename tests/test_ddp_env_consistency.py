@@ -1,5 +1,5 @@
 """One source of truth: the DDP optimum, replayed through ``env.step``, is the same trajectory
-with the same cost (DESIGN.md: everything else rests on it)."""
+with the same cost (everything else rests on it)."""
 
 import gymnasium as gym
 import numpy as np

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mybot.experiments.paper_experiment import run_preset, summary_lines, write_run
+from mybot.experiments.paper_experiment import (
+    run_preset,
+    summary_lines,
+    warm_up,
+    warm_up_line,
+    write_run,
+)
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
@@ -34,8 +40,10 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
     task = Task.paper()
     model = load_model(timestep=task.timestep)
+    compile_seconds = warm_up(model, task, presets=(args.preset,))
     result = run_preset(model, compute_reference(model, task), args.preset, args.max_iterations)
     write_run(result, args.out)
     print("\n".join(summary_lines(result)))
+    print(warm_up_line(compile_seconds))
     print(f"wrote {args.out / 'metrics.json'} and {args.out / 'trajectories.npz'}")
     return 0

@@ -23,7 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def save_reference(reference: ReferenceTrajectory, path: Path) -> None:
-    """Write the arrays of the reference in the layout of DESIGN.md (no pickled objects)."""
+    """Write the reference's arrays (states, actions, poses, pose velocities, times), no pickles."""
     np.savez(
         path,
         states=reference.states,

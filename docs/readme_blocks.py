@@ -1,0 +1,108 @@
+"""The README's generated parts: blocks between marker comments, filled from command outputs.
+
+A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of their own.
+``make docs`` runs ``mybot reproduce`` and ``mybot sweep`` into ``results/docs`` and then this
+script, which copies the figures into ``docs/figures``, the comparison report of a finished
+``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, and rewrites
+every block of ``README.md`` from them. ``tests/test_docs.py`` checks that the blocks equal a
+rerun (the paper task and the sweep are fast) or the committed comparison report (training
+takes minutes, so the tests do not retrain).
+
+Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shutil
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+README = ROOT / "README.md"
+FIGURES = ROOT / "docs" / "figures"
+COMPARE_REPORT = ROOT / "docs" / "results" / "compare" / "comparison.md"
+
+FIGURE_SOURCES = {
+    "fig3_paths.png": "reproduce",
+    "fig4_position_error.png": "reproduce",
+    "fig5_torques.png": "reproduce",
+    "fig6_snapshots.png": "reproduce",
+    "sweep.png": "sweep",
+    "learning_curves.png": "compare",
+}
+"""Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
+
+METRICS_PARAGRAPHS = ("reproduce:metrics", "reproduce:summary", "reproduce:timing")
+"""The blank-line separated paragraphs of ``metrics.md``, in order, and their blocks."""
+
+
+def _pattern(name: str) -> re.Pattern[str]:
+    marker = re.escape(name)
+    return re.compile(rf"^<!-- {marker} -->\n(.*?)^<!-- /{marker} -->$", re.DOTALL | re.MULTILINE)
+
+
+def read_block(text: str, name: str) -> str:
+    """The content of block ``name`` in ``text``; a clear error if it is missing or repeated."""
+    matches = _pattern(name).findall(text)
+    if len(matches) != 1:
+        raise ValueError(
+            f"expected one block <!-- {name} --> ... <!-- /{name} --> on lines of their own, "
+            f"found {len(matches)}"
+        )
+    return matches[0]
+
+
+def replace_block(text: str, name: str, content: str) -> str:
+    """``text`` with block ``name`` holding ``content`` (which must end with a newline)."""
+    read_block(text, name)  # exactly one, or a clear error
+    if not content.endswith("\n"):
+        raise ValueError(f"the content of block {name!r} must end with a newline")
+    return _pattern(name).sub(
+        lambda _: f"<!-- {name} -->\n{content}<!-- /{name} -->", text, count=1
+    )
+
+
+def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
+    """``metrics.md`` of ``mybot reproduce`` split into its blocks (see METRICS_PARAGRAPHS)."""
+    paragraphs = [p.strip("\n") + "\n" for p in metrics_md.strip("\n").split("\n\n")]
+    if len(paragraphs) != len(METRICS_PARAGRAPHS):
+        raise ValueError(
+            f"metrics.md should have {len(METRICS_PARAGRAPHS)} paragraphs (table, summary, "
+            f"timing), found {len(paragraphs)}: rerun mybot reproduce"
+        )
+    return dict(zip(METRICS_PARAGRAPHS, paragraphs, strict=True))
+
+
+def update(results: Path, compare: Path | None) -> None:
+    """Copy figures and the comparison report into docs/, then rewrite the README's blocks."""
+    sources = {"reproduce": results / "reproduce", "sweep": results / "sweep"}
+    if compare is not None:
+        if not (compare / "comparison.md").exists():
+            raise SystemExit(f"{compare} has no comparison.md: run mybot compare --out {compare}")
+        sources["compare"] = compare
+        COMPARE_REPORT.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(compare / "comparison.md", COMPARE_REPORT)
+    for figure, command in FIGURE_SOURCES.items():
+        if command in sources:
+            shutil.copyfile(sources[command] / figure, FIGURES / figure)
+    text = README.read_text()
+    blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
+    blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
+    blocks["compare"] = COMPARE_REPORT.read_text()
+    for name, content in blocks.items():
+        text = replace_block(text, name, content)
+    README.write_text(text)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--results", type=Path, default=ROOT / "results" / "docs")
+    parser.add_argument("--compare", type=Path, default=None)
+    args = parser.parse_args()
+    update(args.results, args.compare)
+    print(f"updated {README} and {FIGURES}")
+
+
+if __name__ == "__main__":
+    main()

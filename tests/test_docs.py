@@ -1,0 +1,145 @@
+"""The README's numbers are the code's: its generated blocks equal a rerun or a committed report.
+
+Also: every repository path that the README or a docstring names exists, and nothing cites
+the design notes, the shared folder or an issue tracker.
+"""
+
+import ast
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+from mybot.experiments.commands.reproduce import PRESETS, metrics_summary, metrics_table
+from mybot.experiments.paper_experiment import PAPER_QUOTES, PAPER_REPORTED, run_preset
+from mybot.experiments.weight_sweep import DEFAULT_SCALES, sweep_torque_rate_weight, write_sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+README_TEXT = (ROOT / "README.md").read_text()
+SPEC = importlib.util.spec_from_file_location("readme_blocks", ROOT / "docs" / "readme_blocks.py")
+blocks = importlib.util.module_from_spec(SPEC)
+SPEC.loader.exec_module(blocks)
+
+PYTHON_FILES = sorted(
+    path
+    for path in ROOT.rglob("*.py")
+    if not {".venv", "build", "results", "runs"} & set(path.relative_to(ROOT).parts)
+)
+
+
+@pytest.fixture(scope="module")
+def paper_runs(model, paper_reference):
+    """Both presets on the full paper task (the paper preset takes a few seconds)."""
+    return {p: run_preset(model, paper_reference, p, progress=False) for p in PRESETS}
+
+
+def test_readme_paper_table_and_summary_equal_a_rerun(paper_runs):
+    assert blocks.read_block(README_TEXT, "reproduce:metrics") == metrics_table(paper_runs)
+    assert blocks.read_block(README_TEXT, "reproduce:summary") == metrics_summary(paper_runs)
+    assert "machine-dependent" in blocks.read_block(README_TEXT, "reproduce:timing")
+
+
+def test_the_optimum_agrees_with_the_paper_within_its_own_tolerance(paper_runs):
+    """Sec. V-B: about 20 % less torque change (we accept 10-30 %), a final error of order
+    0.05 m at most, and a shorter path than the reference."""
+    for run in paper_runs.values():
+        assert 10.0 <= run.torque_change_reduction_pct <= 30.0
+        assert run.optimized_metrics.final_position_error < 2 * 0.05
+        assert run.optimized_metrics.path_length < run.reference_metrics.path_length
+    paper, default = paper_runs["paper"].result.cost, paper_runs["default"].result.cost
+    assert paper == pytest.approx(default, rel=1e-4)  # both presets reach the same optimum
+
+
+def test_paper_reported_figures_are_the_numbers_of_the_quoted_sentences():
+    assert PAPER_QUOTES.keys() == PAPER_REPORTED.keys()
+    for key, value in PAPER_REPORTED.items():
+        if isinstance(value, str):
+            assert value.split()[0] in PAPER_QUOTES[key]  # "shorter"
+        else:
+            numbers = [float(n) for n in re.findall(r"\d+(?:\.\d+)?", PAPER_QUOTES[key])]
+            assert value in numbers, (key, PAPER_QUOTES[key])
+
+
+def test_readme_sweep_equals_a_rerun(model, paper_reference, tmp_path):
+    points = sweep_torque_rate_weight(model, paper_reference, DEFAULT_SCALES, progress=False)
+    write_sweep(points, tmp_path)
+    assert blocks.read_block(README_TEXT, "sweep") == (tmp_path / "sweep.md").read_text()
+
+
+def test_readme_comparison_table_is_the_committed_report():
+    report = blocks.COMPARE_REPORT.read_text()
+    assert report.startswith("| policy | J | W3 term |")  # the format `mybot compare` writes
+    assert blocks.read_block(README_TEXT, "compare") == report
+
+
+def test_readme_figures_come_from_the_commands():
+    shown = set(re.findall(r"!\[[^\]]*\]\(docs/figures/([^)]+)\)", README_TEXT))
+    assert shown == set(blocks.FIGURE_SOURCES)
+    for name in shown:
+        assert (blocks.FIGURES / name).stat().st_size > 10_000
+
+
+def test_blocks_round_trip_and_reject_bad_markers():
+    text = "a\n<!-- x -->\nold\n<!-- /x -->\nb\n"
+    assert blocks.read_block(blocks.replace_block(text, "x", "new\n"), "x") == "new\n"
+    with pytest.raises(ValueError, match="found 0"):
+        blocks.read_block(text, "y")
+    with pytest.raises(ValueError, match="found 2"):
+        blocks.read_block(text + text, "x")
+
+
+PATH = re.compile(r"(?<![\w/.*-])((?:[\w.*-]+/)+[\w.*-]*\.[A-Za-z]\w*)")
+"""Something that looks like ``folder/file.ext`` (globs allowed)."""
+MODULE_FILE = re.compile(r"`+([\w-]+\.py)`+")
+"""A backticked ``name.py`` without its folder."""
+
+
+def _docstrings(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text())
+    kinds = (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)
+    return [
+        text
+        for node in ast.walk(tree)
+        if isinstance(node, kinds) and (text := ast.get_docstring(node, clean=False))
+    ]
+
+
+def _texts() -> list[tuple[str, str]]:
+    texts = [("README.md", README_TEXT)]
+    for path in PYTHON_FILES:
+        texts += [(str(path.relative_to(ROOT)), text) for text in _docstrings(path)]
+    return texts
+
+
+def test_every_path_named_in_the_readme_or_a_docstring_exists():
+    names = {path.name for path in ROOT.rglob("*.py") if ".venv" not in path.parts}
+    missing = []
+    for source, text in _texts():
+        for candidate in PATH.findall(text):
+            if candidate.split("/")[0].isupper():  # DIR/metrics.json, OUT/run.json
+                continue
+            if not any(ROOT.glob(candidate)):
+                missing.append(f"{source}: {candidate}")
+        missing += [f"{source}: {n}" for n in MODULE_FILE.findall(text) if n not in names]
+    assert not missing, "paths that do not exist:\n" + "\n".join(missing)
+
+
+FORBIDDEN = {
+    "the design notes": re.compile(r"DESIGN\.md"),
+    "the shared folder": re.compile(r"(?<![\w.-])shared[/]"),
+    "an issue number": re.compile(r"\bissues?\s*#\s*\d+", re.IGNORECASE),
+    "an issue by name": re.compile(r"\bthe\s+(?:[\w-]+\s+){1,3}issue\b", re.IGNORECASE),
+}
+
+
+def test_nothing_cites_design_notes_shared_files_or_issues():
+    sources = [ROOT / "README.md", ROOT / "Makefile", *PYTHON_FILES]
+    found = [
+        f"{path.relative_to(ROOT)}:{number}: {what}: {line.strip()}"
+        for path in sources
+        for number, line in enumerate(path.read_text().splitlines(), start=1)
+        for what, pattern in FORBIDDEN.items()
+        if pattern.search(line)
+    ]
+    assert not found, "\n".join(found)
