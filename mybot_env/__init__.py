@@ -1,6 +1,9 @@
 """MyBot 7-DOF humanoid arm: MuJoCo model, kinematics, the paper's reference and cost."""
 
-from mybot_env import registration  # noqa: F401  (registers the Gymnasium ids)
+from mybot_env import (
+    numba_cache,  # noqa: F401  (first: before any @numba.njit(cache=True))
+    registration,  # noqa: F401  (registers the Gymnasium ids)
+)
 from mybot_env.cost import CostTerms, TrackingCost, trajectory_cost
 from mybot_env.dynamics import get_state, rollout, set_state, step
 from mybot_env.inverse_kinematics import InverseKinematicsError, solve_inverse_kinematics
