@@ -1,4 +1,4 @@
-"""The README's code examples run as written, and its two commands exist."""
+"""The README's code examples run as written, and the make targets it names exist."""
 
 import re
 from pathlib import Path
@@ -20,7 +20,7 @@ def test_readme_example_runs(code):
 
 def test_readme_commands_are_make_targets():
     makefile = (README.parent / "Makefile").read_text()
-    for target in ("reproduce", "test"):
+    for target in ("reproduce", "test", "docs"):
         assert f"make {target}" in README.read_text()
         assert re.search(rf"^{target}:", makefile, flags=re.MULTILINE)
     assert "make test" in (README.parent / ".ci" / "run").read_text()
