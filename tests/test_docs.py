@@ -73,6 +73,16 @@ def test_readme_comparison_table_is_the_committed_report():
     assert blocks.read_block(README_TEXT, "compare") == report
 
 
+def test_readme_prose_quotes_the_committed_comparison():
+    """The discussion under the table cites the report's gap of PPO fine-tuned after cloning."""
+    rows = {
+        line.split(" | ")[0].strip("| "): line.split(" | ")
+        for line in blocks.COMPARE_REPORT.read_text().splitlines()[2:]
+    }
+    gap = float(rows["PPO bc + RL"][5])
+    assert f"{gap:.1f} % above the optimum" in README_TEXT
+
+
 def test_readme_figures_come_from_the_commands():
     shown = set(re.findall(r"!\[[^\]]*\]\(docs/figures/([^)]+)\)", README_TEXT))
     assert shown == set(blocks.FIGURE_SOURCES)
