@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import csv
 import json
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from importlib.resources import files
@@ -31,6 +30,7 @@ from mybot.agents.evaluation import EvaluationResult, evaluate_policy_cost
 from mybot.agents.expert import DDPExpert
 from mybot.agents.training import (
     RUN_FILE,
+    RunRecord,
     TrainedAgent,
     TrainingConfig,
     load_hyperparameters,
@@ -109,7 +109,7 @@ class EvaluateWarmStart(BaseCallback):
 
     def _on_training_start(self) -> None:
         env = self.training_env
-        agent = TrainedAgent(self.model, env if isinstance(env, VecNormalize) else None, {})
+        agent = TrainedAgent(self.model, env if isinstance(env, VecNormalize) else None)
         result = evaluate_policy_cost(agent, self.env_id, self.seeds)
         self.path.write_text(json.dumps({m: result.mean(m) for m in METRICS}, indent=2) + "\n")
 
@@ -165,10 +165,9 @@ def run_comparison(out: Path, plan: ComparisonPlan, progress: bool = True) -> li
         warm_starts = [json.loads((d / WARM_START_EVALUATION).read_text()) for d in dirs]
         rows.append(Row(f"{algo.upper()} {warm} only (before RL)", warm_starts, 0))
     for (algo, warm), dirs in trained.items():
-        runs = [json.loads((d / RUN_FILE).read_text()) for d in dirs]
         name = f"{algo.upper()} " + ("from scratch" if warm == "none" else f"{warm} + RL")
         evaluations = [evaluate(load_trained(d)) for d in dirs]
-        wall = sum(run.get("wall_time_s", 0.0) for run in runs)
+        wall = sum(RunRecord.read(d).wall_time_s for d in dirs)
         rows.append(Row.of(name, evaluations, env_steps=plan.timesteps[algo], wall_time_s=wall))
 
     write_report(rows, trained, plan, out)
@@ -184,16 +183,12 @@ def _train_or_resume(
     demos: Path,
     progress: bool,
 ) -> None:
-    run_file = run_dir / RUN_FILE
-    if run_file.exists():
-        status = json.loads(run_file.read_text()).get("status")
-        if status == "finished":
-            return
-        resume_training(run_dir, progress=progress)
+    if (run_dir / RUN_FILE).exists():
+        if RunRecord.read(run_dir).status != "finished":
+            resume_training(run_dir, progress=progress)
         return
     configs = plan.config_dir or Path(str(files("mybot.experiments") / "configs"))
     config_file = Path(configs) / f"{algo}.yml"
-    start = time.perf_counter()
     callbacks = [EvaluateWarmStart(run_dir / WARM_START_EVALUATION, plan.env_id, plan.eval_seeds)]
     train(
         TrainingConfig(
@@ -210,9 +205,6 @@ def _train_or_resume(
         ),
         callbacks=callbacks,
     )
-    run = json.loads(run_file.read_text())
-    run["wall_time_s"] = time.perf_counter() - start
-    run_file.write_text(json.dumps(run, indent=2) + "\n")
 
 
 def write_report(

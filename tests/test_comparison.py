@@ -3,13 +3,16 @@
 import csv
 import json
 
+import gymnasium as gym
 import pytest
 import yaml
 
+import mybot_env  # noqa: F401  (registers the env ids)
 from mybot.experiments.comparison import ComparisonPlan, run_comparison
+from mybot.optimizers.mybot_problem import plan as ddp_plan
 
 TINY_PPO = {
-    "mybot_env:MyBotArm-v0": {
+    "MyBotArm-v0": {
         "policy": "MlpPolicy",
         "n_envs": 1,
         "normalize": False,
@@ -17,8 +20,12 @@ TINY_PPO = {
         "batch_size": 32,
         "n_epochs": 1,
         "policy_kwargs": {"log_std_init": -3.0, "net_arch": [64, 64]},
-        "behaviour_cloning": {"epochs": 200, "batch_size": 50, "dagger_iterations": 0},
-    }
+    },
+    "mybot": {
+        "MyBotArm-v0": {
+            "behaviour_cloning": {"epochs": 200, "batch_size": 50, "dagger_iterations": 0}
+        }
+    },
 }
 
 
@@ -47,11 +54,28 @@ def test_rows_cover_baselines_and_agents(compared):
     assert all(len(row.per_seed) == (1 if i < 3 else 3) for i, row in enumerate(rows))
 
 
+def optimal_cost_by_rollout(env_id: str, seed: int) -> float:
+    """J of the DDP plan's torque rates played open loop through env.step: minus the return."""
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    episode_return = sum(
+        env.step(env.unwrapped.action_from_torque_rate(u))[1] for u in ddp_plan(preset="default").U
+    )
+    return -float(episode_return)
+
+
 def test_gaps_are_measured_against_the_ddp_optimum(compared):
-    out, _, rows = compared
+    out, comparison_plan, rows = compared
     with (out / "comparison.csv").open() as file:
         table = {row["policy"]: row for row in csv.DictReader(file)}
-    assert float(table["DDP closed-loop"]["gap_to_ddp_pct"]) == 0.0
+    optimum = optimal_cost_by_rollout(comparison_plan.env_id, comparison_plan.eval_seeds[0])
+    # the DDP rows' J is the plan's, measured independently of the comparison's evaluation
+    for name in ("DDP open-loop", "DDP closed-loop"):
+        assert float(table[name]["cost_mean"]) == pytest.approx(optimum, rel=1e-9)
+    # every row's gap is its J relative to that optimum
+    for name, line in table.items():
+        expected = 100 * (float(line["cost_mean"]) - optimum) / optimum
+        assert float(line["gap_to_ddp_pct"]) == pytest.approx(expected, rel=1e-6, abs=1e-6), name
     reference_gap = float(table["reference (computed torque)"]["gap_to_ddp_pct"])
     assert reference_gap == pytest.approx(100 * (0.0081917 - 0.0066755) / 0.0066755, rel=1e-3)
     # cloning the expert lands far closer to the optimum than an untrained policy

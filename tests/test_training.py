@@ -1,6 +1,9 @@
 """SB3 training with warm starts, checkpoints, resume and the ``mybot train`` command."""
 
+import argparse
 import json
+import subprocess
+import sys
 from importlib.resources import files
 from pathlib import Path
 
@@ -13,6 +16,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from mybot.agents.collection import collect_demonstrations
 from mybot.agents.training import (
     ALGORITHMS,
+    PROJECT_KEYS,
+    PROJECT_SECTION,
     WARM_STARTS,
     TrainingConfig,
     load_hyperparameters,
@@ -26,6 +31,7 @@ from mybot.experiments.commands import train as train_command
 
 torch.set_num_threads(1)
 ENV_ID = "mybot_env:MyBotArm-v0"
+BARE_ID = "MyBotArm-v0"
 TINY = {
     "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1},
     "sac": {"buffer_size": 2000, "learning_starts": 64, "batch_size": 32},
@@ -46,8 +52,13 @@ def tiny(algo: str, **extra) -> dict:
 
 
 def tiny_config(tmp_path: Path, algo: str, **extra) -> Path:
+    """A hyperparameter file in the RL Zoo layout: the project's keys in its own section."""
+    entry = tiny(algo, **extra)
+    own = {key: entry.pop(key) for key in PROJECT_KEYS if key in entry}
+    if "noise_std" in entry:
+        entry["noise_type"] = "normal"
     path = tmp_path / f"{algo}.yml"
-    path.write_text(yaml.safe_dump({ENV_ID: tiny(algo, **extra)}))
+    path.write_text(yaml.safe_dump({BARE_ID: entry, PROJECT_SECTION: {BARE_ID: own}}))
     return path
 
 
@@ -92,23 +103,31 @@ def test_packaged_configs_are_valid(algo, env_id):
     path = Path(str(files("mybot.experiments") / "configs" / f"{algo}.yml"))
     entry = load_hyperparameters(path, algo, env_id)
     assert validate_hyperparameters(algo, entry).n_timesteps >= 10_000
+    assert entry["behaviour_cloning"]["dagger_iterations"] == 6  # from the mybot section
 
 
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        ({ENV_ID: {"learning_rte": 1e-3}}, "unknown ppo hyperparameter 'learning_rte'"),
-        ({ENV_ID: {"seed": 3}}, r"'seed' is set by the seed \(--seed\)"),
-        ({ENV_ID: {"policy": "LstmPolicy"}}, "policy must be one of"),
-        ({ENV_ID: {"policy_kwargs": "dict(net_arch=[64])"}}, "must be a yaml mapping"),
-        ({ENV_ID: {"normalize": "{'norm_obs': True}"}}, "normalize must be true, false"),
-        ({ENV_ID: {"normalize": {"norm_obz": True}}}, "unknown normalize keys"),
-        ({ENV_ID: {"n_envs": 0}}, "n_envs must be a positive integer"),
-        ({ENV_ID: {"noise_std": 0.1}}, "unknown ppo hyperparameter 'noise_std'"),
-        ({ENV_ID: {"critic_warmup_steps": 10}}, "unknown ppo hyperparameter 'critic_warmup_st"),
-        ({ENV_ID: {"behaviour_cloning": {"epoch": 3}}}, "unknown behaviour_cloning keys"),
-        ({ENV_ID: {"behaviour_cloning": {"epochs": -1}}}, "epochs must be a positive"),
-        ({"mybot_env:MyBotArmReach-v0": {}}, "no hyperparameters for 'mybot_env:MyBotArm-v0'"),
+        ({BARE_ID: {"learning_rte": 1e-3}}, "unknown ppo hyperparameter 'learning_rte'"),
+        ({BARE_ID: {"seed": 3}}, r"'seed' is set by the seed \(--seed\)"),
+        ({BARE_ID: {"policy": "LstmPolicy"}}, "policy must be one of"),
+        ({BARE_ID: {"policy_kwargs": "dict(net_arch=[64])"}}, "must be a yaml mapping"),
+        ({BARE_ID: {"normalize": "{'norm_obs': True}"}}, "normalize must be true, false"),
+        ({BARE_ID: {"normalize": {"norm_obz": True}}}, "unknown normalize keys"),
+        ({BARE_ID: {"n_envs": 0}}, "n_envs must be a positive integer"),
+        ({BARE_ID: {"noise_std": 0.1}}, "noise_std needs a noise_type"),
+        ({BARE_ID: {"noise_type": "normal", "noise_std": 0.1}}, "unknown ppo hyperparameter"),
+        ({BARE_ID: {}, "mybot": {BARE_ID: {"critic_warmup_steps": 10}}}, "unknown ppo hyper"),
+        ({BARE_ID: {}, "mybot": {BARE_ID: {"behaviour_cloning": {"epoch": 3}}}}, "unknown beh"),
+        ({BARE_ID: {}, "mybot": {BARE_ID: {"behaviour_cloning": {"epochs": -1}}}}, "epochs must"),
+        ({BARE_ID: {}, "mybot": {BARE_ID: {"n_steps": 64}}}, r"unknown keys \['n_steps'\]"),
+        ({BARE_ID: {}, "mybot": [1]}, "mybot must map env ids"),
+        # RL Zoo hands these to PPO.__init__, and finds no entry under a prefixed id
+        ({BARE_ID: {"behaviour_cloning": {}}}, "belong in the 'mybot' section"),
+        ({ENV_ID: {}}, "write the bare env id 'MyBotArm-v0'"),
+        ({"MyBotArmReach-v0": {}}, "no hyperparameters for 'mybot_env:MyBotArm-v0'"),
+        ({"mybot": {}}, "its env ids: none"),
         ([1, 2], "expected a mapping from env ids"),
     ],
 )
@@ -224,25 +243,34 @@ def test_resume_needs_a_run(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- CLI
-@pytest.mark.parametrize("algo", sorted(ALGORITHMS))
-def test_cli_trains_each_algorithm(tmp_path, algo, capsys):
+@pytest.mark.parametrize(("algo", "env_id"), [("ppo", BARE_ID), ("sac", ENV_ID), ("td3", BARE_ID)])
+def test_cli_trains_each_algorithm_under_either_env_id(tmp_path, algo, env_id, capsys):
     out = tmp_path / "out"
-    argv = ["train", "--algo", algo, "--timesteps", "256", "--seed", "1", "--out", str(out)]
+    argv = ["train", "--algo", algo, "--env", env_id, "--timesteps", "256", "--seed", "1"]
+    argv += ["--out", str(out)]
     argv += ["--config", str(tiny_config(tmp_path, algo)), "--eval-freq", "0", "--no-progress"]
     assert main([*argv, "--eval-episodes", "1"]) == 0
     assert "trained 256 steps" in capsys.readouterr().out
     assert (out / "model.zip").is_file() and (out / "vecnormalize.pkl").is_file()
     run = json.loads((out / "run.json").read_text())
-    assert (run["algo"], run["seed"], run["config_file"]) == (
+    assert (run["algo"], run["env_id"], run["seed"], run["config_file"]) == (
         algo,
+        env_id,
         1,
         str(tmp_path / f"{algo}.yml"),
     )
 
 
-def test_cli_choices_match_the_library():
-    assert tuple(ALGORITHMS) == train_command.ALGORITHMS
-    assert train_command.WARM_STARTS == WARM_STARTS
+def test_cli_offers_the_librarys_choices_without_importing_sb3():
+    code = "import sys; import mybot.experiments.commands.train; print(sorted(sys.modules))"
+    imported = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "mybot.experiments.commands.train" in imported.stdout
+    assert "stable_baselines3" not in imported.stdout and "'torch'" not in imported.stdout
+    parser = argparse.ArgumentParser()
+    train_command.add_parser(parser.add_subparsers())
+    actions = {a.dest: a for a in parser._subparsers._group_actions[0].choices["train"]._actions}
+    assert tuple(actions["algo"].choices) == tuple(ALGORITHMS)
+    assert tuple(actions["warm_start"].choices) == WARM_STARTS
 
 
 def test_cli_warm_start_and_resume(tmp_path, demos, capsys):
@@ -258,24 +286,40 @@ def test_cli_warm_start_and_resume(tmp_path, demos, capsys):
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])
-def test_critic_warmup_trains_the_critic_only(tmp_path, algo):
-    class Snapshot(BaseCallback):
+def test_critic_warmup_trains_the_critic_only_then_releases_the_actor(tmp_path, algo):
+    warmup = 64
+
+    def snapshot(model) -> dict:
+        state = {f"actor.{k}": v.clone() for k, v in model.actor.state_dict().items()}
+        state |= {f"critic.{k}": v.clone() for k, v in model.critic.state_dict().items()}
+        if getattr(model, "log_ent_coef", None) is not None:
+            state["log_ent_coef"] = model.log_ent_coef.detach().clone()
+        return state
+
+    class Snapshots(BaseCallback):
         def _on_training_start(self) -> None:
-            self.actor = {k: v.clone() for k, v in self.model.actor.state_dict().items()}
-            self.critic = {k: v.clone() for k, v in self.model.critic.state_dict().items()}
+            self.start = snapshot(self.model)
 
         def _on_step(self) -> bool:
+            if self.num_timesteps == warmup:  # before this step's gradient steps
+                self.end_of_warmup = snapshot(self.model)
+                self.adam_state = len(self.model.actor.optimizer.state)
             return True
 
-    snapshot = Snapshot()
-    hyper = tiny(algo, learning_starts=16, critic_warmup_steps=1000)
-    result = train(config(tmp_path, algo, hyperparameters=hyper, total_timesteps=128), [snapshot])
-    for key, value in result.model.actor.state_dict().items():
-        torch.testing.assert_close(value, snapshot.actor[key], rtol=0, atol=0)
-    assert any(
-        not torch.equal(value, snapshot.critic[key])
-        for key, value in result.model.critic.state_dict().items()
-    )
-    assert result.model.actor.optimizer.step.__func__ is type(result.model.actor.optimizer).step
+    def changed(before: dict, after: dict, prefix: str) -> bool:
+        keys = [key for key in before if key.startswith(prefix)]
+        assert keys
+        return any(not torch.equal(before[key], after[key]) for key in keys)
+
+    snapshots = Snapshots()
+    hyper = tiny(algo, learning_starts=16, critic_warmup_steps=warmup)
+    result = train(config(tmp_path, algo, hyperparameters=hyper, total_timesteps=128), [snapshots])
+    start, frozen, final = snapshots.start, snapshots.end_of_warmup, snapshot(result.model)
+    assert changed(start, frozen, "critic.")  # the critic trained during the warm-up ...
+    assert not changed(start, frozen, "actor.")  # ... the actor did not, nor its Adam moments
+    assert snapshots.adam_state == 0
+    assert changed(frozen, final, "actor.")  # released: 64 further steps move the actor
+    if algo == "sac":
+        assert not changed(start, frozen, "log_ent_coef") and changed(frozen, final, "log_ent")
     with pytest.raises(ValueError, match="critic_warmup_steps must be an integer >= 0"):
         validate_hyperparameters(algo, {"critic_warmup_steps": -1})

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-ALGOS = ("ppo", "sac", "td3")
+from mybot.agents.algorithms import ALGORITHM_NAMES
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -19,7 +19,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "compare", help="benchmark SB3 agents against the DDP optimum", description=__doc__
     )
     parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    parser.add_argument(
+        "--algos", nargs="+", choices=ALGORITHM_NAMES, default=list(ALGORITHM_NAMES)
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument(
         "--timesteps",

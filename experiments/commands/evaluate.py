@@ -7,7 +7,7 @@ final end-effector position error (:func:`agents.evaluation.evaluate_policy_cost
 ``--model PATH --algo ppo|sac|td3`` loads a stable-baselines3 model (a .zip, or a ``mybot
 train`` output directory holding ``model.zip``); its VecNormalize statistics are read from
 ``--vecnormalize PATH`` or, if that is not given, from ``vecnormalize.pkl`` beside the model
-when present (the layout of :mod:`agents.training`). ``--expert MODE`` evaluates the DDP expert
+when present (:func:`mybot.agents.training.load_agent`). ``--expert MODE`` evaluates the DDP expert
 (:class:`agents.expert.DDPExpert`) instead.
 """
 
@@ -19,14 +19,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
+from mybot.agents.algorithms import ALGORITHM_NAMES
 from mybot.agents.evaluation import evaluate_policy_cost
 from mybot.agents.expert import EXPERT_MODES, DDPExpert
-
-SB3_ALGORITHMS = ("ppo", "sac", "td3")
-"""The --algo choices; stable-baselines3 (the ``rl`` extra) is imported only to load a model."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -39,7 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     policy = parser.add_mutually_exclusive_group(required=True)
     policy.add_argument("--model", type=Path, help="an SB3 model (.zip) or a training run's dir")
     policy.add_argument("--expert", choices=EXPERT_MODES, help="evaluate the DDP expert")
-    parser.add_argument("--algo", choices=SB3_ALGORITHMS, help="the model's SB3 algorithm")
+    parser.add_argument("--algo", choices=ALGORITHM_NAMES, help="the model's SB3 algorithm")
     parser.add_argument("--vecnormalize", type=Path, help="VecNormalize statistics (.pkl)")
     parser.add_argument("--env", default="mybot_env:MyBotArm-v0", help="env id")
     parser.add_argument(
@@ -68,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         description: dict[str, Any] = policy.settings()
     else:
         if args.algo is None:
-            raise SystemExit("--model needs --algo (one of ppo, sac, td3)")
+            raise SystemExit(f"--model needs --algo (one of {', '.join(ALGORITHM_NAMES)})")
         policy, normalize, description = _load_model(args)
     seeds = list(range(args.seed, args.seed + args.episodes))
     result = evaluate_policy_cost(policy, args.env, seeds, args.env_kwargs, normalize)
@@ -88,24 +85,18 @@ def _load_model(
     args: argparse.Namespace,
 ) -> tuple[Any, Callable[[np.ndarray], np.ndarray] | None, dict[str, Any]]:
     """The SB3 model, its observation normalization (or None) and a description."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from mybot.agents.training import load_agent  # imports stable-baselines3 (the rl extra)
 
-    from mybot.agents.training import ALGORITHMS, MODEL_FILE, VECNORMALIZE_FILE
-
-    path = args.model / MODEL_FILE if args.model.is_dir() else args.model
-    if not path.is_file():
-        raise SystemExit(f"--model {args.model}: {path} is not a file")
-    model = ALGORITHMS[args.algo].load(path, device="cpu")
-    statistics = args.vecnormalize
-    if statistics is None and (path.parent / VECNORMALIZE_FILE).is_file():
-        statistics = path.parent / VECNORMALIZE_FILE
-    elif statistics is not None and not statistics.is_file():
-        raise SystemExit(f"--vecnormalize {statistics} is not a file")
-    description = {"model": str(path), "algo": args.algo, "vecnormalize": None}
-    if statistics is None:
-        return model, None, description
-    venv = DummyVecEnv([lambda: gym.make(args.env, **args.env_kwargs)])
-    vec_normalize = VecNormalize.load(str(statistics), venv)
-    vec_normalize.training = False
-    description["vecnormalize"] = str(statistics)
-    return model, vec_normalize.normalize_obs, description
+    try:
+        agent = load_agent(
+            args.model, args.algo, args.vecnormalize, args.env, args.env_kwargs, "cpu"
+        )
+    except ValueError as error:
+        raise SystemExit(f"--model {args.model}: {error}") from error
+    description = {
+        "model": str(agent.model_path),
+        "algo": args.algo,
+        "vecnormalize": str(agent.vecnormalize_path) if agent.vecnormalize_path else None,
+    }
+    normalize = agent.vec_normalize.normalize_obs if agent.vec_normalize is not None else None
+    return agent.model, normalize, description

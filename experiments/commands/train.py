@@ -1,7 +1,7 @@
 """``mybot train``: SB3 PPO, SAC or TD3 on a MyBot env, optionally warm-started from DDP demos.
 
 Writes OUT/model.zip, OUT/vecnormalize.pkl (SB3 pickles: load only your own runs), OUT/run.json,
-OUT/checkpoint/ and TensorBoard logs in OUT/tb (see :mod:`agents.training`). Ctrl-C saves a
+OUT/checkpoint/ and TensorBoard logs in OUT/tb (see :mod:`mybot.agents.training`). Ctrl-C saves a
 checkpoint; the same command with ``--resume`` continues it to the same --timesteps target.
 """
 
@@ -13,15 +13,12 @@ from importlib.resources import files
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from mybot.agents.algorithms import ALGORITHM_NAMES, WARM_STARTS
+
 if TYPE_CHECKING:
     from mybot.agents.training import TrainingResult
 
 DEFAULT_ENV = "mybot_env:MyBotArm-v0"
-ALGORITHMS = ("ppo", "sac", "td3")
-"""``agents.training.ALGORITHMS``, spelled out so that ``mybot`` starts without importing torch
-and stable-baselines3 (the optional ``rl`` extra) until ``mybot train`` runs."""
-WARM_STARTS = ("none", "bc", "demos", "bc+demos")
-"""``agents.training.WARM_STARTS``."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -30,8 +27,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="train PPO/SAC/TD3 with stable-baselines3, optionally warm-started from DDP demos",
         description=__doc__,
     )
-    parser.add_argument("--algo", choices=ALGORITHMS, required=True)
-    parser.add_argument("--env", default=DEFAULT_ENV, help="env id (default: %(default)s)")
+    parser.add_argument("--algo", choices=ALGORITHM_NAMES, required=True)
+    parser.add_argument(
+        "--env",
+        default=DEFAULT_ENV,
+        help="env id, bare (MyBotArm-v0) or with its module (default: %(default)s)",
+    )
     parser.add_argument(
         "--timesteps", type=int, default=None, help="total agent steps (default: the config's)"
     )
@@ -45,7 +46,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--config",
         type=Path,
         default=None,
-        help="RL-Zoo-style yaml keyed by env id (default: the packaged configs/ALGO.yml)",
+        help="RL Zoo hyperparameter yaml keyed by bare env id, with the project's keys in its "
+        "'mybot' section (default: the packaged configs/ALGO.yml)",
     )
     parser.add_argument(
         "--resume",
@@ -65,7 +67,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def default_out(args: argparse.Namespace) -> Path:
     """results/train/ALGO-ENV-WARMSTART-seedS."""
-    env = args.env.split(":")[-1]
+    env = args.env.split(":")[-1]  # the bare id
     return Path("results", "train", f"{args.algo}-{env}-{args.warm_start}-seed{args.seed}")
 
 

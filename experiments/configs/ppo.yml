@@ -1,6 +1,10 @@
-# PPO hyperparameters for `mybot train --algo ppo`, RL Zoo style: one entry per env id.
-# Keys: policy, n_envs, normalize (VecNormalize), n_timesteps, env_kwargs, behaviour_cloning,
-# and any keyword of stable_baselines3.PPO (see agents/training.py). Plain yaml only.
+# PPO hyperparameters for `mybot train --algo ppo` and for RL Baselines3 Zoo
+# (`python -m rl_zoo3.train --algo ppo --env MyBotArm-v0 --gym-packages mybot_env -conf THIS`).
+# One entry per bare env id (RL Zoo looks entries up by the id without its `mybot_env:`
+# module): policy, n_envs, normalize, n_timesteps, env_kwargs and keywords of
+# stable_baselines3.PPO; RL Zoo passes every key it does not handle itself to the SB3 constructor.
+# So the project's own keys (behaviour_cloning) live in the `mybot:` section at the
+# end, which RL Zoo never reads. Plain yaml only (see mybot.agents.training.hyperparameters).
 #
 # Action scale: the DDP optimum uses actions of at most 0.06 (SHY) and an action error of 1e-3
 # already triples J, so the Gaussian starts narrow instead of SB3's sigma 1, which saturates the
@@ -21,7 +25,7 @@
 #   policy diverge (pose errors vary by ~1e-4 m in them; see agents/behaviour_cloning.py).
 # From scratch (warm start none) these settings barely explore: use log_std_init -3 there (no
 # setting tried learns from scratch in 50k steps).
-mybot_env:MyBotArm-v0: &paper
+MyBotArm-v0: &paper
   policy: MlpPolicy
   n_envs: 4
   normalize:
@@ -40,13 +44,18 @@ mybot_env:MyBotArm-v0: &paper
   policy_kwargs:
     log_std_init: -6.0
     net_arch: [64, 64]
-  behaviour_cloning:
-    epochs: 100
-    batch_size: 64
-    learning_rate: 1.0e-3
-    dagger_iterations: 6
-    dagger_episodes: 2
 
-mybot_env:MyBotArmReach-v0:
+MyBotArmReach-v0:
   <<: *paper
   n_timesteps: 200000
+
+# The project's own keys per env id: warm starts (`mybot train --warm-start bc|bc+demos`).
+mybot:
+  MyBotArm-v0: &paper_warm_start
+    behaviour_cloning:
+      epochs: 100
+      batch_size: 64
+      learning_rate: 1.0e-3
+      dagger_iterations: 6
+      dagger_episodes: 2
+  MyBotArmReach-v0: *paper_warm_start

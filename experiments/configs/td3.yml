@@ -1,6 +1,11 @@
-# TD3 hyperparameters for `mybot train --algo td3`, RL Zoo style: one entry per env id.
-# Keys: policy, n_envs, normalize (VecNormalize), n_timesteps, env_kwargs, behaviour_cloning,
-# noise_type/noise_std, and any keyword of stable_baselines3.TD3 (see agents/training.py).
+# TD3 hyperparameters for `mybot train --algo td3` and for RL Baselines3 Zoo
+# (`python -m rl_zoo3.train --algo td3 --env MyBotArm-v0 --gym-packages mybot_env -conf THIS`).
+# One entry per bare env id (RL Zoo looks entries up by the id without its `mybot_env:`
+# module): policy, n_envs, normalize, n_timesteps, env_kwargs, noise_type/noise_std and
+# keywords of stable_baselines3.TD3; RL Zoo passes every key it does not handle itself to
+# the SB3 constructor. So the project's own keys (behaviour_cloning, critic_warmup_steps) live
+# in the `mybot:` section at the end, which RL Zoo never reads. Plain yaml only (see
+# mybot.agents.training.hyperparameters).
 #
 # normalize: false: VecNormalize statistics fitted to DDP demonstrations make the cloned policy
 # diverge (pose errors vary by ~1e-4 m in them; see agents/behaviour_cloning.py). The
@@ -19,7 +24,7 @@
 # gradient is, so 1000 steps shift the action by far more than the ~1e-3 that triples J; a fix
 # needs a regularized actor update (e.g. a BC term, TD3+BC / AWAC), not a setting. For fine-tuning
 # use PPO (ppo.yml), whose KL-bounded updates keep the cloned cost.
-mybot_env:MyBotArm-v0: &paper
+MyBotArm-v0: &paper
   policy: MlpPolicy
   n_envs: 1
   normalize: false
@@ -35,13 +40,18 @@ mybot_env:MyBotArm-v0: &paper
   noise_std: 0.01
   policy_kwargs:
     net_arch: [256, 256]
-  behaviour_cloning:
-    epochs: 100
-    batch_size: 256  # 4x fewer steps than PPO's 64: the 256x256 actor makes BC slow on CPU
-    learning_rate: 1.0e-3
-    dagger_iterations: 6
-    dagger_episodes: 2
 
-mybot_env:MyBotArmReach-v0:
+MyBotArmReach-v0:
   <<: *paper
   n_timesteps: 200000
+
+# The project's own keys per env id: warm starts (`mybot train --warm-start bc|bc+demos`).
+mybot:
+  MyBotArm-v0: &paper_warm_start
+    behaviour_cloning:
+      epochs: 100
+      batch_size: 256  # 4x fewer steps than PPO's 64: the 256x256 actor makes BC slow on CPU
+      learning_rate: 1.0e-3
+      dagger_iterations: 6
+      dagger_episodes: 2
+  MyBotArmReach-v0: *paper_warm_start
