@@ -19,6 +19,7 @@ from mybot.agents.training import (
     PROJECT_KEYS,
     PROJECT_SECTION,
     WARM_STARTS,
+    RunRecord,
     TrainingConfig,
     load_hyperparameters,
     load_trained,
@@ -235,6 +236,32 @@ def test_interrupted_training_checkpoints_and_resumes_to_the_target(tmp_path, al
     assert load_trained(out).model.num_timesteps == resumed.num_timesteps
     with pytest.raises(ValueError, match="holds a sac run, not td3|holds a ppo run, not td3"):
         resume_training(out, algo="td3")
+
+
+def test_run_record_round_trips_and_rejects_other_files(tmp_path):
+    record = RunRecord(
+        algo="sac",
+        env_id=ENV_ID,
+        seed=3,
+        total_timesteps=256,
+        warm_start="bc",
+        demos="demos",
+        config_file=None,
+        hyperparameters=tiny("sac"),
+        checkpoint_freq=0,
+        eval_freq=0,
+        eval_episodes=1,
+        versions={"torch": torch.__version__},
+        costs={"warm_start": 0.5},
+    )
+    record.write(tmp_path)
+    assert RunRecord.read(tmp_path) == record
+    (tmp_path / "run.json").write_text(json.dumps({"algo": "sac", "colour": "red"}))
+    with pytest.raises(ValueError, match=r"not a run record .*unexpected keys \['colour'\]"):
+        RunRecord.read(tmp_path)
+    (tmp_path / "run.json").write_text(json.dumps({"algo": "sac"}))
+    with pytest.raises(ValueError, match="not a complete run record"):
+        RunRecord.read(tmp_path)
 
 
 def test_resume_needs_a_run(tmp_path):

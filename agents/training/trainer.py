@@ -222,9 +222,14 @@ def train(config: TrainingConfig, callbacks: Sequence[BaseCallback] = ()) -> Tra
     result = TrainingResult(model, vec_normalize, out, 0, total, False)
     if demos is not None:
         warm = apply_warm_start(
-            model, vec_normalize, demos, config.warm_start, bc_config, config.env_id,
+            model,
+            vec_normalize,
+            demos,
+            config.warm_start,
+            bc_config,
+            config.env_id,
             hyper.env_kwargs,
-        )  # fmt: skip
+        )
         result.behaviour_cloning, result.seeding = warm.behaviour_cloning, warm.seeding
         if warm.behaviour_cloning is not None:
             run.behaviour_cloning = {**asdict(warm.behaviour_cloning), "config": asdict(bc_config)}
@@ -288,9 +293,14 @@ def resume_training(
     if total_timesteps is not None:
         run.total_timesteps = total_timesteps
     result = TrainingResult(
-        model, vec_normalize, out, model.num_timesteps, run.total_timesteps, False,
+        model,
+        vec_normalize,
+        out,
+        model.num_timesteps,
+        run.total_timesteps,
+        False,
         costs=dict(run.costs),
-    )  # fmt: skip
+    )
     return _learn(model, hyper, run, result, callbacks, progress, False, start)
 
 
@@ -344,7 +354,7 @@ def _learn(
                 run.eval_episodes,
                 run.eval_freq,
                 out / EVALUATION_DIR,
-            )  # fmt: skip
+            )
         )
     warmup = CriticWarmup(hyper.critic_warmup_steps) if hyper.critic_warmup_steps > 0 else None
     bar = TqdmProgress(total) if progress else None
