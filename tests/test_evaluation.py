@@ -89,3 +89,5 @@ def test_evaluate_command_loads_an_sb3_model_and_its_vecnormalize(tmp_path, caps
     assert numbers["summary"]["cost"]["mean"] > 0
     with pytest.raises(SystemExit, match="--model needs --algo"):
         main(["evaluate", "--model", str(tmp_path / "model.zip")])
+    with pytest.raises(SystemExit, match="there is no model file .*missing.zip"):
+        main(["evaluate", "--model", str(tmp_path / "missing.zip"), "--algo", "ppo"])

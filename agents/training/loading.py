@@ -118,7 +118,7 @@ def load_agent(
     model = Path(model)
     path = model / MODEL_FILE if model.is_dir() else model
     if not path.is_file():
-        raise ValueError(f"{model}: {path} is not a file")
+        raise ValueError(f"there is no model file {path}")
     if vecnormalize is None and find_vecnormalize and (path.parent / VECNORMALIZE_FILE).is_file():
         vecnormalize = path.parent / VECNORMALIZE_FILE
     elif vecnormalize is not None and not Path(vecnormalize).is_file():

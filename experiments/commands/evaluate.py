@@ -2,13 +2,13 @@
 
 Runs one episode per seed S, S+1, ..., S+N-1 and prints mean and standard deviation of J
 (minus the return), its torque-rate term, the total torque change sum |delta tau| and the
-final end-effector position error (:func:`agents.evaluation.evaluate_policy_cost`).
+final end-effector position error (:func:`mybot.agents.evaluation.evaluate_policy_cost`).
 
 ``--model PATH --algo ppo|sac|td3`` loads a stable-baselines3 model (a .zip, or a ``mybot
 train`` output directory holding ``model.zip``); its VecNormalize statistics are read from
 ``--vecnormalize PATH`` or, if that is not given, from ``vecnormalize.pkl`` beside the model
 when present (:func:`mybot.agents.training.load_agent`). ``--expert MODE`` evaluates the DDP expert
-(:class:`agents.expert.DDPExpert`) instead.
+(:class:`mybot.agents.expert.DDPExpert`) instead.
 """
 
 from __future__ import annotations
