@@ -6,7 +6,7 @@ iLQR, full DDP with the default options and the paper preset (DDP, 10 iterations
 cost derivatives), backward pass and forward pass, the total solve time and the cost
 reduction from the reference (eq. 9 start).
 
-Run from the repository root: ``python benchmarks/bench_ddp.py [--nthread 2]``.
+Run from the repository root: ``python benchmarks/bench_ddp.py [--threads 2]``.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import time
 
 from mybot.optimizers.ddp import DDPOptions, solve
 from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot.optimizers.mybot_presets import preset_options
 from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
@@ -25,14 +26,14 @@ from mybot_env.task import Task
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--nthread", type=int, default=2, help="rollout threads (default 2)")
+    parser.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
     parser.add_argument("--repeat", type=int, default=10, help="Jacobian timing repeats")
     args = parser.parse_args()
 
     task = Task.paper()
     model = load_model(timestep=task.timestep)
     reference = compute_reference(model, task)
-    provider = FiniteDifferenceProvider(model, nthread=args.nthread)
+    provider = FiniteDifferenceProvider(model, threads=args.threads)
     X, U = reference.states, reference.actions
     times = []
     for _ in range(args.repeat):
@@ -42,7 +43,7 @@ def main() -> None:
     start = time.perf_counter()
     provider.second_order(X, U)
     second_order = time.perf_counter() - start
-    print(f"N = {task.horizon}, {args.nthread} rollout threads")
+    print(f"N = {task.horizon}, {args.threads} rollout threads")
     median, fastest = 1e3 * statistics.median(times), 1e3 * min(times)
     print(
         f"FD Jacobians (central, 42 N one-step rollouts): median {median:.1f} ms, "
@@ -53,7 +54,7 @@ def main() -> None:
     configurations = {
         "default iLQR": DDPOptions(),
         "default DDP": DDPOptions(method="ddp"),
-        "paper preset (DDP, 10 x eps 0.7)": DDPOptions.paper(),
+        "paper preset (DDP, 10 x eps 0.7)": preset_options("paper"),
     }
     header = (
         f"{'solver':34} {'iter':>4} {'deriv':>7} {'jac':>7} {'hess':>7} {'cost':>7}"

@@ -54,7 +54,7 @@ def main() -> None:
     model = load_model(task.timestep)
     reference = compute_reference(model, task)
     X, U = reference.states, reference.actions
-    fd = FiniteDifferenceProvider(model, nthread=args.nthread)
+    fd = FiniteDifferenceProvider(model, threads=args.nthread)
     analytic, serial = AnalyticRK4Provider(model, threads=2), AnalyticRK4Provider(model, threads=1)
     functions = {
         f"finite differences ({args.nthread} threads)": lambda: fd.jacobians(X, U),

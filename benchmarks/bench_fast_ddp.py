@@ -22,7 +22,7 @@ then the relative difference of the two converged costs (target <= 1e-6) and the
 time ratios.
 
 Run from the repository root:
-``python benchmarks/bench_fast_ddp.py [--repeats 5] [--nthread 2] [--pause 2]``.
+``python benchmarks/bench_fast_ddp.py [--repeats 5] [--threads 2] [--pause 2]``.
 """
 
 from __future__ import annotations
@@ -82,14 +82,14 @@ def median(runs: list[SolveTiming], field: str) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="solves per provider (default 5)")
-    parser.add_argument("--nthread", type=int, default=2, help="FD rollout threads (default 2)")
+    parser.add_argument("--threads", type=int, default=2, help="FD rollout threads (default 2)")
     parser.add_argument("--pause", type=float, default=2.0, help="seconds before each solve")
     args = parser.parse_args()
 
     task = Task.paper()
     model = load_model(timestep=task.timestep)
     reference = compute_reference(model, task)
-    fd = FiniteDifferenceProvider(model, nthread=args.nthread)
+    fd = FiniteDifferenceProvider(model, threads=args.threads)
     providers: dict[str, DynamicsDerivativeProvider] = {
         "finite differences": fd,
         "analytic (compiled)": AnalyticRK4Provider(model),
@@ -109,7 +109,7 @@ def main() -> None:
 
     print(
         f"paper task, N = {task.horizon}, default iLQR, {args.repeats} solves per provider "
-        f"(medians), FD on {args.nthread} threads"
+        f"(medians), FD on {args.threads} threads"
     )
     print(
         f"{'provider':22} {'ms/iter':>8} {'best':>7} {'jac':>7} {'cost':>7} {'back':>7} {'fwd':>7}"

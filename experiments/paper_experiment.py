@@ -2,7 +2,7 @@
 
 One :class:`PresetRun` per solver preset holds the reference, the solver's result and the
 metrics of both trajectories; :func:`write_run` saves ``metrics.json`` and
-``trajectories.npz`` in the layout the DDP issue specifies.
+``trajectories.npz`` (reference and optimized states, actions and poses, and the times).
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mybot.optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
-from mybot.optimizers.mybot_problem import MyBotProblem, preset_provider
+from mybot.optimizers.mybot_presets import preset_options, preset_provider
+from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics
 from mybot_env.reference import ReferenceTrajectory
 
@@ -68,11 +69,7 @@ class PresetRun:
 def solver_options(preset: Preset, max_iterations: int | None = None) -> DDPOptions:
     """The paper preset (10 full-DDP iterations at eps = 0.7) or the robust iLQR default."""
     overrides = {} if max_iterations is None else {"max_iterations": max_iterations}
-    if preset == "paper":
-        return DDPOptions.paper(**overrides)
-    if preset == "default":
-        return DDPOptions(**overrides)
-    raise ValueError(f"preset must be 'paper' or 'default', got {preset!r}")
+    return preset_options(preset, **overrides)
 
 
 def run_preset(

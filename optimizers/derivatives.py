@@ -64,14 +64,11 @@ class FiniteDifferenceProvider:
     the 21 state components are perturbed (see the module docstring): the tau rows and F_u are
     filled in exactly.
 
-    Cost, N = 200 on 2 threads (one one-step rollout is about 6.5 us of CPU here):
+    Work per call, in one-step rollouts (``benchmarks/bench_derivatives.py`` times them):
 
-    - :meth:`jacobians`, central (eq. 13): 42 N = 8400 one-step rollouts, 45-55 ms measured
-      (DESIGN.md measured about 60 ms for one whole N = 200 central-difference set);
-      forward differences take 22 N rollouts, about half of that.
-    - :meth:`second_order`: 463 N = 92 600 one-step rollouts (every x_i, the 42 points
-      x_i +- h e_a and the 420 points x_i +- h (e_a + e_b), a < b), 0.55-0.75 s measured: an
-      order of magnitude more than the Jacobians.
+    - :meth:`jacobians`: 42 N for central differences (eq. 13), 22 N for forward ones;
+    - :meth:`second_order`: 463 N (every x_i, the 42 points x_i +- h e_a and the 420 points
+      x_i +- h (e_a + e_b), a < b), an order of magnitude more than the Jacobians.
 
     Parameters
     ----------
@@ -79,7 +76,7 @@ class FiniteDifferenceProvider:
         The arm, with x = [qpos, qvel, act] (nq = nv = na = nu); its ``opt.timestep`` is Ts.
     step_size : float
         Perturbation alpha of eq. (13) for the Jacobians; the default is Table II's 1e-5.
-    nthread : int
+    threads : int
         Threads of the rollout pool (0 runs the rollouts on the calling thread).
     central : bool
         Central differences (eq. 13, error O(alpha^2)) or forward differences (O(alpha)).
@@ -101,7 +98,7 @@ class FiniteDifferenceProvider:
         self,
         model: mujoco.MjModel,
         step_size: float = 1e-5,
-        nthread: int = 2,
+        threads: int = 2,
         central: bool = True,
         second_order_step_size: float = 1e-4,
     ) -> None:
@@ -117,15 +114,15 @@ class FiniteDifferenceProvider:
         ):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        if not (isinstance(nthread, int | np.integer) and nthread >= 0):
-            raise ValueError(f"nthread must be a non-negative integer, got {nthread!r}")
+        if not (isinstance(threads, int | np.integer) and threads >= 0):
+            raise ValueError(f"threads must be a non-negative integer, got {threads!r}")
         self.model = model
         self.step_size = float(step_size)
         self.second_order_step_size = float(second_order_step_size)
-        self.nthread = int(nthread)
+        self.threads = int(threads)
         self.central = bool(central)
-        self._rollout = rollout.Rollout(nthread=self.nthread)
-        self._datas = [mujoco.MjData(model) for _ in range(max(1, self.nthread))]
+        self._rollout = rollout.Rollout(nthread=self.threads)
+        self._datas = [mujoco.MjData(model) for _ in range(max(1, self.threads))]
         # rollout's initial states are full physics states, here those of a reset MjData.
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self._template = np.empty(mujoco.mj_stateSize(model, spec))

@@ -36,8 +36,9 @@ import mujoco
 import numpy as np
 
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.optimizers.ddp import DDPResult, solve
+from mybot.optimizers.derivatives import DynamicsDerivativeProvider
+from mybot.optimizers.mybot_presets import Preset, preset_options, preset_provider
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
@@ -138,10 +139,14 @@ class MyBotProblem:
             isinstance(terminal_cost, QuadraticTerminalCost)
             and terminal_cost.state_dim == STATE_DIM
         ):
-            size = getattr(terminal_cost, "state_dim", None)
+            described = (
+                f"one of {terminal_cost.state_dim} states"
+                if isinstance(terminal_cost, QuadraticTerminalCost)
+                else f"a {type(terminal_cost).__name__}"
+            )
             raise ValueError(
-                f"terminal_cost must be a QuadraticTerminalCost of {STATE_DIM} states, got a "
-                f"{type(terminal_cost).__name__} of state_dim {size}"
+                f"terminal_cost must be a QuadraticTerminalCost of {STATE_DIM} states, got "
+                f"{described}"
             )
         self.terminal_cost = terminal_cost
         self.derivative_times: list[DerivativeTimes] = []
@@ -157,14 +162,24 @@ class MyBotProblem:
         return self.reference.actions.copy()
 
     def step(self, i: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """x_{i+1} = F(x_i, u_i) by :func:`mybot_env.dynamics.step`, shape (21,).
+        """x_{i+1} = F(x_i, u_i) by :func:`mybot_env.dynamics.step` (eqs. 15-16), shape (21,).
 
-        The private ``MjData`` is reset at ``i = 0``, so steps 0, 1, ..., N-1 called in order
-        (the solver's forward pass) reproduce :meth:`rollout` bit for bit, solver warm start
-        included.
+        A function of ``(x, u)`` alone (the dynamics are time-invariant; ``i`` only has to be a
+        step of the horizon), so calls may come in any order: each starts from a reset
+        ``MjData`` holding ``x``, as :meth:`rollout` starts its first step. :meth:`rollout`
+        and :meth:`closed_loop_rollout` (the environment's way) then carry MuJoCo's
+        constraint-solver warm start from one step to the next, so ``step`` called along their
+        trajectory reproduces them bit for bit at steps where no joint limit is active, and to
+        round-off where one is. Use :meth:`rollout` for a whole trajectory (one compiled loop).
+
+        Raises
+        ------
+        ValueError
+            If ``i`` is not in ``0..N-1``.
         """
-        if i == 0:
-            mujoco.mj_resetData(self.model, self._data)
+        if not 0 <= i < self.horizon:
+            raise ValueError(f"step index i must be in 0..{self.horizon - 1}, got {i!r}")
+        mujoco.mj_resetData(self.model, self._data)
         dynamics.set_state(self._data, x)
         dynamics.step(self.model, self._data, u)
         return dynamics.get_state(self._data)
@@ -177,10 +192,11 @@ class MyBotProblem:
         u_min: np.ndarray | None,
         u_max: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The solver's forward pass: states (N+1, 21) and controls (N, 7) of
-        u_i = feedforward_i + K_i (x_i - X_i), clipped into [u_min, u_max] where given, from
-        X_0, by :func:`mybot_env.dynamics.closed_loop_rollout` (the steps of :meth:`step` in
-        one compiled loop around MuJoCo's mj_step)."""
+        """The solver's forward pass (:class:`~optimizers.problem.ClosedLoopRollout`): states
+        (N+1, 21) and controls (N, 7) of u_i = feedforward_i + K_i (x_i - X_i) (eq. 14),
+        clipped into [u_min, u_max] where given, from X_0, by
+        :func:`mybot_env.dynamics.closed_loop_rollout` (the steps of :meth:`step` in one
+        compiled loop around MuJoCo's mj_step, as :meth:`rollout`)."""
         return dynamics.closed_loop_rollout(self.model, self._data, X, feedforward, K, u_min, u_max)
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -251,8 +267,8 @@ class MyBotProblem:
 
         Central differences of the analytic gradient l_x with step ``step_size``: since l_i
         depends on x_i alone, shifting component a of every state at once gives column a of
-        every l_xx,i, so 28 gradient evaluations (the 14 q and qdot components; the cost does
-        not depend on tau) cost about 0.15 s at N = 200. The result is symmetrized; unlike the
+        every l_xx,i, so 28 gradient evaluations of the whole trajectory suffice (the 14 q and
+        qdot components; the cost does not depend on tau). The result is symmetrized; unlike the
         Gauss-Newton Hessian it need not be positive semidefinite. The terminal cost's Hessian
         (exact, it is quadratic) is added to step N.
         """
@@ -308,7 +324,7 @@ class MyBotProblem:
 
 def plan(
     task: Task | None = None,
-    preset: Literal["default", "paper"] = "default",
+    preset: Preset = "default",
     method: Literal["ilqr", "ddp"] | None = None,
     model: mujoco.MjModel | None = None,
     **options: object,
@@ -320,11 +336,9 @@ def plan(
     task : Task, optional
         The motion to plan; :meth:`Task.paper` by default.
     preset : {"default", "paper"}
-        ``"default"``: the robust solver (:class:`DDPOptions` defaults: regularization schedule,
-        line search, stopping tolerances) with ``method="ilqr"``. ``"paper"``:
-        :meth:`DDPOptions.paper`, 10 iterations at the fixed step eps = 0.7 with no
-        regularization, ``method="ddp"``, on Table II's finite differences
-        (:func:`preset_provider`).
+        Solver settings and derivatives of :mod:`optimizers.mybot_presets`: ``"default"``, the
+        robust iLQR on analytic derivatives; ``"paper"``, the paper's 10 full-DDP iterations at
+        the fixed step eps = 0.7 on Table II's finite differences.
     method : {"ilqr", "ddp"}, optional
         Overrides the preset's method.
     model : mujoco.MjModel, optional
@@ -344,22 +358,8 @@ def plan(
     """
     task = Task.paper() if task is None else task
     model = load_model(timestep=task.timestep) if model is None else model
-    if preset == "paper":
-        settings = DDPOptions.paper(method=method or "ddp", **options)
-    elif preset == "default":
-        settings = DDPOptions(method=method or "ilqr", **options)
-    else:
-        raise ValueError(f"preset must be 'default' or 'paper', got {preset!r}")
+    settings = preset_options(preset, method, **options)
     problem = MyBotProblem(
         model, compute_reference(model, task), provider=preset_provider(model, preset)
     )
     return solve(problem, problem.initial_state, problem.initial_controls(), settings)
-
-
-def preset_provider(
-    model: mujoco.MjModel, preset: Literal["default", "paper"]
-) -> DynamicsDerivativeProvider:
-    """The dynamics derivatives of a preset: Table II's central finite differences (eq. 13,
-    alpha = 1e-5) for ``"paper"``, so that it is the paper's DDP in every part, and
-    :class:`AnalyticRK4Provider` for ``"default"``."""
-    return FiniteDifferenceProvider(model) if preset == "paper" else AnalyticRK4Provider(model)

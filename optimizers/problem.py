@@ -5,8 +5,15 @@ A problem is the optimal-control problem
     minimize_U   sum_{i<N} l_i(x_i, u_i) + l_N(x_N)
     subject to   x_{i+1} = F_i(x_i, u_i),   x_0 given,
 
-described by :class:`TrajectoryProblem`; the solver in :mod:`optimizers.ddp` only ever
-calls the four methods of that protocol.
+described by :class:`TrajectoryProblem`: three sizes and four methods (``step``, ``rollout``,
+``cost``, ``derivatives``), all that the solver in :mod:`optimizers.ddp` requires. A problem
+may also implement an optional capability, declared as its own protocol, which the solver
+checks for explicitly (``isinstance``) and otherwise replaces by its generic path:
+
+- :class:`ClosedLoopRollout` (a fifth method, ``closed_loop_rollout``): the forward pass's
+  closed-loop rollout in one call, e.g. compiled; without it the solver calls ``step`` N times.
+
+:func:`check_problem` names what a would-be problem lacks.
 """
 
 from __future__ import annotations
@@ -141,11 +148,7 @@ class QuadraticTerminalCost:
 class TrajectoryProblem(Protocol):
     """A discrete-time optimal-control problem with horizon ``N`` (see module docstring).
 
-    A problem may also offer ``closed_loop_rollout(X, feedforward, K, u_min, u_max) -> (X_new,
-    U_new)``: the states and controls of u_i = feedforward_i + K_i (x_i - X_i), clipped into
-    [u_min, u_max] unless those are None, from x_0 = X_0, equal to :meth:`step` applied in
-    order. The solver's forward pass then uses it instead of N calls of :meth:`step` (a
-    problem can run the loop compiled).
+    Optional capabilities are separate protocols (:class:`ClosedLoopRollout`).
 
     Attributes
     ----------
@@ -158,7 +161,8 @@ class TrajectoryProblem(Protocol):
     horizon: int
 
     def step(self, i: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Return ``x_{i+1} = F_i(x_i, u_i)``, shape (nx,)."""
+        """Return ``x_{i+1} = F_i(x_i, u_i)``, shape (nx,): a function of ``(i, x, u)`` alone,
+        whatever steps were called before."""
         ...
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -173,6 +177,42 @@ class TrajectoryProblem(Protocol):
         """Return the derivatives along ``X``, ``U``; fill ``fxx``/``fux``/``fuu`` (or leave
         them ``None`` for zero) when ``second_order`` is true."""
         ...
+
+
+@runtime_checkable
+class ClosedLoopRollout(Protocol):
+    """Optional capability of a :class:`TrajectoryProblem`: the forward pass in one call."""
+
+    def closed_loop_rollout(
+        self,
+        X: np.ndarray,
+        feedforward: np.ndarray,
+        K: np.ndarray,
+        u_min: np.ndarray | None,
+        u_max: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """States (N+1, nx) and controls (N, nu) of u_i = feedforward_i + K_i (x_i - X_i),
+        clipped into [u_min, u_max] unless those are None, from x_0 = X_0: the same as
+        ``step`` applied for i = 0..N-1 (a problem can run the loop compiled)."""
+        ...
+
+
+def _members(protocol: type) -> list[str]:
+    """The attributes and methods a runtime-checkable protocol declares."""
+    methods = [name for name, value in vars(protocol).items() if callable(value)]
+    return [*protocol.__annotations__, *(m for m in methods if not m.startswith("_"))]
+
+
+def check_problem(problem: object) -> None:
+    """Raise ``TypeError`` naming the members of :class:`TrajectoryProblem` that ``problem``
+    lacks (a problem with all of them passes; the optional capabilities are not required)."""
+    if isinstance(problem, TrajectoryProblem):
+        return
+    missing = [name for name in _members(TrajectoryProblem) if not hasattr(problem, name)]
+    raise TypeError(
+        f"{type(problem).__name__} is not a TrajectoryProblem: it lacks {', '.join(missing)} "
+        "(see optimizers.problem.TrajectoryProblem for the required sizes and methods)"
+    )
 
 
 def validate_trajectory(

@@ -7,9 +7,11 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import lsq_linear
 
+from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.boxqp import boxqp
-from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, _backward_pass, _expand, solve
+from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
 from mybot.optimizers.problem import (
+    ClosedLoopRollout,
     Derivatives,
     LinearQuadraticProblem,
     TrajectoryProblem,
@@ -372,7 +374,7 @@ def test_compiled_backward_pass_matches_the_textbook_recursion():
         fux=fux,
         fuu=0.5 * (fuu + np.swapaxes(fuu, 2, 3)),
     )
-    backward = _backward_pass(_expand(d, nx, nu, n, second_order=True), reg, None, None)
+    backward = backward_pass(expand(d, nx, nu, n, second_order=True), reg, None, None)
     k, K, dV1, dV2 = backward.k, backward.K, backward.dV1, backward.dV2
 
     Vx, Vxx = d.lx[n], d.lxx[n]
@@ -401,7 +403,7 @@ def test_compiled_backward_pass_matches_the_textbook_recursion():
 
 
 # ---------------------------------------------------------------------------------------------
-# 3. Fixed step (paper mode)
+# 3. Fixed step (the paper's eps of eq. 14)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -409,7 +411,7 @@ def test_compiled_backward_pass_matches_the_textbook_recursion():
 def test_fixed_step_runs_exactly_max_iterations_without_line_search(method):
     problem = StepCounter(Pendulum(horizon=30))
     x0, U0 = np.zeros(2), np.zeros((30, 1))
-    result = solve(problem, x0, U0, DDPOptions.paper(method=method))
+    result = solve(problem, x0, U0, DDPOptions(method=method, max_iterations=10, fixed_step=0.7))
     assert result.status == "fixed_step" and not result.converged
     assert result.iterations == len(result.log) == 10
     assert all(entry.step == 0.7 and entry.accepted for entry in result.log)
@@ -422,7 +424,7 @@ def test_fixed_step_on_lq_moves_fraction_of_the_way():
     problem, x0, U0 = random_lq(3)
     p = problem
     _, U_star, _ = riccati(p.A, p.B, p.Q, p.R, p.QN, p.horizon, x0)
-    result = solve(problem, x0, U0, DDPOptions.paper(method="ilqr", max_iterations=1))
+    result = solve(problem, x0, U0, DDPOptions(max_iterations=1, fixed_step=0.7))
     np.testing.assert_allclose(result.U, U0 + 0.7 * (U_star - U0), rtol=1e-8, atol=1e-10)
     # Its value function is the expansion around the trajectory before the step, U0's: for
     # LQ the exact cost-to-go, so the optimum's expansion moved there.
@@ -633,7 +635,79 @@ def test_nan_dynamics_count_as_failed_trials():
 
 
 # ---------------------------------------------------------------------------------------------
-# 7. Logging
+# 7. Problem capabilities: required protocol, optional closed-loop rollout
+# ---------------------------------------------------------------------------------------------
+
+
+class CountingLQ(LinearQuadraticProblem):
+    """LQ problem counting its ``step`` calls (no closed-loop rollout of its own)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.steps = 0
+
+    def step(self, i, x, u):
+        self.steps += 1
+        return super().step(i, x, u)
+
+
+class RolloutLQ(CountingLQ):
+    """The same problem with a closed-loop rollout of its own, counting its calls."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.rollouts = 0
+
+    def closed_loop_rollout(self, X, feedforward, K, u_min, u_max):
+        self.rollouts += 1
+        X_new, U_new = np.empty_like(X), np.empty_like(feedforward)
+        X_new[0] = X[0]
+        for i in range(len(feedforward)):
+            u = feedforward[i] + K[i] @ (X_new[i] - X[i])
+            U_new[i] = u if u_min is None else np.clip(u, u_min, u_max)
+            X_new[i + 1] = self.A @ X_new[i] + self.B @ U_new[i]
+        return X_new, U_new
+
+
+@pytest.mark.parametrize("limits", [{}, {"u_min": -0.3, "u_max": 0.3}])
+def test_closed_loop_rollout_is_used_where_declared_and_step_otherwise(limits):
+    """Without :class:`ClosedLoopRollout` the forward pass calls ``step`` N times per trial;
+    with it, only ``closed_loop_rollout``; both reach the same solution."""
+    p, x0, U0 = random_lq(7)
+    args = (p.A, p.B, p.Q, p.R, p.QN, p.horizon)
+    plain, compiled = CountingLQ(*args), RolloutLQ(*args)
+    assert not isinstance(plain, ClosedLoopRollout) and isinstance(compiled, ClosedLoopRollout)
+    options = DDPOptions(**limits)
+    by_steps, by_rollout = solve(plain, x0, U0, options), solve(compiled, x0, U0, options)
+    trials = sum(1 for entry in by_steps.log if entry.step > 0)  # line-search trials >= this
+    # Both call step N times in the initial rollout (LinearQuadraticProblem.rollout's loop).
+    assert plain.steps >= (1 + trials) * p.horizon and trials > 0
+    assert compiled.steps == p.horizon and compiled.rollouts >= trials
+    assert by_steps.status == by_rollout.status and by_steps.converged
+    np.testing.assert_allclose(by_rollout.U, by_steps.U, rtol=1e-10, atol=1e-12)
+    assert by_rollout.cost == pytest.approx(by_steps.cost, rel=1e-12)
+
+
+def test_object_missing_a_required_member_is_rejected_by_name():
+    class NoDerivatives:
+        state_dim, control_dim, horizon = 1, 1, 3
+
+        def step(self, i, x, u):
+            return x + u
+
+        def rollout(self, x0, U):
+            return x0 + np.concatenate([[0.0], np.cumsum(U[:, 0])])[:, None]
+
+        def cost(self, X, U):
+            return float(np.sum(X**2))
+
+    assert not isinstance(NoDerivatives(), TrajectoryProblem)
+    with pytest.raises(TypeError, match="NoDerivatives is not a TrajectoryProblem: it lacks deriv"):
+        solve(NoDerivatives(), np.zeros(1), np.zeros((3, 1)))
+
+
+# ---------------------------------------------------------------------------------------------
+# 8. Logging
 # ---------------------------------------------------------------------------------------------
 
 

@@ -100,7 +100,7 @@ def test_torque_rows_and_fu_are_exact(model, provider, paper_reference):
 
 def test_forward_differences_agree_with_central(model, provider, perturbed):
     X, U = perturbed
-    forward = FiniteDifferenceProvider(model, central=False, nthread=0)
+    forward = FiniteDifferenceProvider(model, central=False, threads=0)
     central_fx = provider.jacobians(X, U)[0][FIRST_SMOOTH_STEP:]
     forward_fx = forward.jacobians(X, U)[0][FIRST_SMOOTH_STEP:]
     assert np.abs(forward_fx - central_fx).max() / np.abs(central_fx).max() < 1e-4
@@ -108,7 +108,7 @@ def test_forward_differences_agree_with_central(model, provider, perturbed):
 
 
 def test_thread_count_does_not_change_the_result(model, provider, perturbed):
-    single = FiniteDifferenceProvider(model, nthread=0)
+    single = FiniteDifferenceProvider(model, threads=0)
     assert np.array_equal(single.jacobians(*perturbed)[0], provider.jacobians(*perturbed)[0])
     single.close()
 
@@ -148,7 +148,7 @@ def test_provider_rejects_nan(provider, paper_reference):
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"step_size": 0.0}, {"second_order_step_size": np.nan}, {"nthread": -1}]
+    "kwargs", [{"step_size": 0.0}, {"second_order_step_size": np.nan}, {"threads": -1}]
 )
 def test_provider_rejects_bad_settings(model, kwargs):
     with pytest.raises(ValueError):
@@ -179,6 +179,26 @@ def test_rollout_and_steps_equal_the_environment_dynamics(model, problem, pertur
     for i, u in enumerate(U):
         stepped.append(problem.step(i, stepped[-1], u))
     assert np.array_equal(np.array(stepped), X)
+
+
+def test_step_does_not_depend_on_the_order_of_calls(model, problem, paper_reference):
+    """step(i, x, u) is a function of (x, u): along a trajectory that drives joints into
+    their limits (where MuJoCo's constraint solver, and its warm start, act), steps called
+    as 5, 0, 5, then backwards, give exactly the states of the in-order calls, and those
+    agree with the rollout (which carries the solver's warm start) to round-off."""
+    rng = np.random.default_rng(1)
+    U = paper_reference.actions + rng.normal(scale=50.0, size=paper_reference.actions.shape)
+    X = problem.rollout(problem.initial_state, U)
+    q, ranges = X[:, :7], np.array(JOINT_RANGES)
+    assert ((q < ranges[:, 0]) | (q > ranges[:, 1])).any(axis=1).sum() > 100
+    in_order = np.array([problem.step(i, X[i], U[i]) for i in range(problem.horizon)])
+    for i in (5, 0, 5):
+        assert np.array_equal(problem.step(i, X[i], U[i]), in_order[i])
+    backwards = [problem.step(i, X[i], U[i]) for i in range(problem.horizon - 1, -1, -1)]
+    assert np.array_equal(np.array(backwards[::-1]), in_order)
+    np.testing.assert_allclose(in_order, X[1:], rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="step index i must be in 0..199"):
+        problem.step(problem.horizon, X[0], U[0])
 
 
 def test_cost_equals_trajectory_cost(problem, perturbed, paper_reference):

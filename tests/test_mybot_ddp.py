@@ -11,8 +11,9 @@ import pytest
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPStatus, solve
 from mybot.optimizers.derivatives import FiniteDifferenceProvider
-from mybot.optimizers.mybot_problem import MyBotProblem, plan, preset_provider
-from mybot.optimizers.problem import QuadraticTerminalCost
+from mybot.optimizers.mybot_presets import preset_options, preset_provider
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
+from mybot.optimizers.problem import ClosedLoopRollout, QuadraticTerminalCost, TrajectoryProblem
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
@@ -60,6 +61,35 @@ def test_paper_preset_runs_exactly_ten_iterations(model):
 def test_plan_rejects_unknown_preset(model):
     with pytest.raises(ValueError, match="preset"):
         plan(Task(horizon=5), preset="fast", model=model)
+
+
+def test_preset_options_are_the_papers_and_the_solver_defaults():
+    """Sec. IV's DDP: 10 iterations at eps = 0.7, no regularization to start with; the default
+    preset is the generic solver's defaults with iLQR. Overrides replace single fields."""
+    paper = preset_options("paper")
+    assert (paper.method, paper.max_iterations, paper.fixed_step) == ("ddp", 10, 0.7)
+    assert paper.reg_init == 0.0
+    assert preset_options("default") == DDPOptions(method="ilqr")
+    limited = preset_options("paper", method="ilqr", max_iterations=3, u_max=2.0)
+    assert (limited.method, limited.max_iterations, limited.fixed_step) == ("ilqr", 3, 0.7)
+    assert limited.u_max == 2.0
+    with pytest.raises(ValueError, match="preset must be 'default' or 'paper'"):
+        preset_options("fast")
+
+
+def test_the_forward_pass_uses_the_declared_closed_loop_rollout(model, monkeypatch):
+    """MyBotProblem declares ClosedLoopRollout, so the solver never falls back to ``step``."""
+    problem = MyBotProblem(model, compute_reference(model, Task(horizon=20)))
+    assert isinstance(problem, TrajectoryProblem) and isinstance(problem, ClosedLoopRollout)
+
+    def no_step(i, x, u):
+        raise AssertionError("the forward pass called step")
+
+    monkeypatch.setattr(problem, "step", no_step)
+    x0, U0 = problem.initial_state, problem.initial_controls()
+    result = solve(problem, x0, U0, DDPOptions(max_iterations=2))
+    assert result.log and all(entry.step > 0 for entry in result.log)
+    assert np.array_equal(result.X, rollout(model, x0, result.U))
 
 
 def test_analytic_jacobians_reach_the_finite_difference_optimum(model, paper_reference):

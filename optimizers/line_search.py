@@ -1,0 +1,173 @@
+"""The DDP forward pass and its line search on the step size ``alpha``.
+
+A trial step rolls the dynamics out in closed loop under the paper's control update (eq. 14,
+with eps = ``alpha``; Tassa, Erez and Todorov 2012, eq. 12),
+
+    u_i = clip(U_i + alpha k_i + K_i (x_i - X_i)),   x_0 = X_0,   x_{i+1} = F_i(x_i, u_i)
+
+(eqs. 15-16 for the paper's arm), and compares the actual cost reduction with the one the
+backward pass predicts, ``-(alpha dV1 + alpha**2 dV2)`` (Tassa 2012, eq. 13). The line search
+takes the first step of :attr:`DDPOptions.trial_steps` whose ratio of the two exceeds
+:attr:`DDPOptions.accept_ratio` (an Armijo condition); with ``fixed_step`` it takes that step
+whenever its trajectory is finite.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
+
+import numpy as np
+
+from mybot.optimizers.backward_pass import BackwardPass
+from mybot.optimizers.ddp_options import DDPOptions
+from mybot.optimizers.problem import ClosedLoopRollout, TrajectoryProblem
+
+Rollout = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None],
+    tuple[np.ndarray, np.ndarray],
+]
+"""``(X, feedforward, K, u_min, u_max) -> (X_new, U_new)``, as
+:meth:`ClosedLoopRollout.closed_loop_rollout`."""
+
+
+def closed_loop_rollout_of(problem: TrajectoryProblem) -> Rollout:
+    """The forward pass's rollout for ``problem``: its own
+    :meth:`~ClosedLoopRollout.closed_loop_rollout` where it implements
+    :class:`ClosedLoopRollout`, else :func:`step_by_step_rollout` over its ``step``."""
+    if isinstance(problem, ClosedLoopRollout):
+        return problem.closed_loop_rollout
+    return partial(step_by_step_rollout, problem)
+
+
+def step_by_step_rollout(
+    problem: TrajectoryProblem,
+    X: np.ndarray,
+    feedforward: np.ndarray,
+    K: np.ndarray,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The closed-loop rollout of the module docstring by N calls of ``problem.step`` in order
+    (for problems without :class:`ClosedLoopRollout`)."""
+    X_new, U_new = np.empty_like(X), np.empty_like(feedforward)
+    X_new[0] = X[0]
+    x = X_new[0]
+    for i in range(feedforward.shape[0]):
+        u = feedforward[i] + K[i] @ (x - X[i])
+        if u_min is not None:
+            u = np.clip(u, u_min, u_max)
+        U_new[i] = u
+        X_new[i + 1] = problem.step(i, x, u)
+        x = X_new[i + 1]
+    return X_new, U_new
+
+
+def forward_pass(
+    rollout: Rollout,
+    X: np.ndarray,
+    U: np.ndarray,
+    k: np.ndarray,
+    K: np.ndarray,
+    alpha: float,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """States and controls of the update of the module docstring (eq. 14) for step ``alpha``;
+    ``None`` if a state is not finite (checked once, after the rollout)."""
+    X_new, U_new = rollout(X, U + alpha * k, K, u_min, u_max)
+    return (X_new, U_new) if np.isfinite(X_new).all() else None
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One forward trial of :func:`try_step`.
+
+    Attributes
+    ----------
+    alpha : float
+        Its step size.
+    expected_reduction : float
+        ``-(alpha dV1 + alpha**2 dV2)``.
+    actual_reduction : float
+        Nominal cost minus the trial's cost; ``-inf`` if the trial is not finite.
+    X, U : ndarray or None
+        Its trajectory; ``None`` if a state is not finite.
+    cost : float
+        Its cost; ``inf`` if it is not finite.
+    """
+
+    alpha: float
+    expected_reduction: float
+    actual_reduction: float
+    X: np.ndarray | None
+    U: np.ndarray | None
+    cost: float
+
+    @property
+    def finite(self) -> bool:
+        """Whether the trajectory and its cost are finite."""
+        return bool(np.isfinite(self.cost))
+
+
+def try_step(
+    problem: TrajectoryProblem,
+    rollout: Rollout,
+    X: np.ndarray,
+    U: np.ndarray,
+    cost: float,
+    backward: BackwardPass,
+    alpha: float,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+) -> Trial:
+    """Roll out step ``alpha`` (:func:`forward_pass`) and measure its cost reduction against
+    the backward pass's prediction."""
+    expected = backward.expected_reduction(alpha)
+    trajectory = forward_pass(rollout, X, U, backward.k, backward.K, alpha, u_min, u_max)
+    trial_cost = np.inf if trajectory is None else float(problem.cost(*trajectory))
+    if not np.isfinite(trial_cost):
+        return Trial(alpha, expected, -np.inf, None, None, np.inf)
+    return Trial(alpha, expected, cost - trial_cost, *trajectory, trial_cost)
+
+
+def accepts(trial: Trial, options: DDPOptions) -> bool:
+    """The acceptance test of the module docstring: a finite trial whose actual / expected
+    reduction exceeds ``accept_ratio`` (any finite trial with ``fixed_step``). Where the
+    model predicts no decrease the ratio is the sign of the actual reduction."""
+    if not trial.finite:
+        return False
+    if options.fixed_step is not None:
+        return True
+    expected, actual = trial.expected_reduction, trial.actual_reduction
+    ratio = actual / expected if expected > 0 else np.sign(actual)
+    return bool(ratio > options.accept_ratio)
+
+
+@dataclass(frozen=True)
+class LineSearch:
+    """Outcome of :func:`line_search`: the last trial and whether it was accepted."""
+
+    trial: Trial
+    accepted: bool
+
+
+def line_search(
+    problem: TrajectoryProblem,
+    rollout: Rollout,
+    X: np.ndarray,
+    U: np.ndarray,
+    cost: float,
+    backward: BackwardPass,
+    options: DDPOptions,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+) -> LineSearch:
+    """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
+    :func:`accepts`; the last trial if none does."""
+    for alpha in options.trial_steps:
+        trial = try_step(problem, rollout, X, U, cost, backward, alpha, u_min, u_max)
+        if accepts(trial, options):
+            return LineSearch(trial, accepted=True)
+    return LineSearch(trial, accepted=False)
