@@ -24,6 +24,9 @@ adds to the last state's cost: a planning device for receding-horizon windows (a
 cost-to-go beyond the window's end, :mod:`agents.expert`). It enters the problem's cost and
 derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
 never sees it.
+
+:func:`plan` builds the problem of a task and solves it with a preset of
+:mod:`optimizers.mybot_presets` (solver settings and derivative provider).
 """
 
 from __future__ import annotations

@@ -192,8 +192,8 @@ class ClosedLoopRollout(Protocol):
         u_max: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """States (N+1, nx) and controls (N, nu) of u_i = feedforward_i + K_i (x_i - X_i),
-        clipped into [u_min, u_max] unless those are None, from x_0 = X_0: the same as
-        ``step`` applied for i = 0..N-1 (a problem can run the loop compiled)."""
+        clipped into [u_min, u_max] unless those are None, from x_0 = X_0: the states of
+        ``step`` applied for i = 0..N-1, to round-off (a problem can run the loop compiled)."""
         ...
 
 
