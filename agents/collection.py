@@ -1,10 +1,10 @@
 """Expert demonstrations: roll the DDP expert out and write each episode as it finishes.
 
 :func:`collect_demonstrations` writes with the lead's :class:`agents.demonstrations.
-DemonstrationWriter` (one atomic npz per episode), so an interrupted collection keeps every
-finished episode. Episode k of a set (k = 0, 1, ...) is always the one reset with seed
-``seed + k``: a second call on the same directory appends, continuing the seeds after the
-episodes already there.
+DemonstrationWriter` (one atomic npz per episode, with the DDP status of the expert's nominal
+plan), so an interrupted collection keeps every finished episode. Episode k of a set
+(k = 0, 1, ...) is always the one reset with seed ``seed + k``: a second call on the same
+directory appends, continuing the seeds after the episodes already there.
 """
 
 from __future__ import annotations
@@ -164,6 +164,7 @@ def _roll_out(
 
 def _episode(env: gym.Env, expert: DDPExpert, seed: int) -> Episode:
     observation, _ = env.reset(seed=seed)
+    first_observation = observation
     columns: dict[str, list] = {name: [] for name in EPISODE_ARRAYS}
     done, episode_start = False, True
     while not done:
@@ -181,4 +182,7 @@ def _episode(env: gym.Env, expert: DDPExpert, seed: int) -> Episode:
             values.append(transition[name])
         observation, episode_start, done = next_observation, False, terminated or truncated
     arrays = {name: np.array(values) for name, values in columns.items()}
-    return Episode(**arrays, seed=seed, cost=-float(arrays["rewards"].sum()))
+    status = expert.nominal_plan(first_observation).status  # cached: no second solve
+    return Episode(
+        **arrays, seed=seed, cost=-float(arrays["rewards"].sum()), solver_status=str(status)
+    )

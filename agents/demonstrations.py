@@ -22,6 +22,8 @@ terminated          (T,)          bool      env's ``terminated`` flag
 truncated           (T,)          bool      env's ``truncated`` flag
 seed                ()            int64     the ``reset(seed=...)`` of the episode
 cost                ()            float64   the episode's J of eq. (7) (= minus its return)
+solver_status       ()            str       optional: the DDP status of the expert's nominal
+                                            plan (e.g. ``"converged_gradient"``)
 ==================  ============  ========  ==================================================
 
 Because every episode is its own file, replaced atomically (written to a temporary name, then
@@ -73,6 +75,8 @@ class Episode:
     truncated: np.ndarray
     seed: int
     cost: float
+    solver_status: str | None = None
+    """The DDP status of the expert's nominal plan for this episode; None where unrecorded."""
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -142,10 +146,13 @@ class DemonstrationWriter:
     def write(self, episode: Episode) -> Path:
         """Validate and write one episode; returns its file."""
         arrays = {name: np.asarray(getattr(episode, name)) for name in EPISODE_ARRAYS}
-        _validate_episode_arrays(arrays, f"episode {self.count}")
+        validate_episode_arrays(arrays, f"episode {self.count}")
         path = self.directory / f"episode_{self.count:05d}.npz"
+        scalars = {"seed": np.int64(episode.seed), "cost": np.float64(episode.cost)}
+        if episode.solver_status is not None:
+            scalars["solver_status"] = np.str_(episode.solver_status)
         with tempfile.NamedTemporaryFile(dir=self.directory, suffix=".tmp", delete=False) as file:
-            np.savez(file, **arrays, seed=np.int64(episode.seed), cost=np.float64(episode.cost))
+            np.savez(file, **arrays, **scalars)
         os.replace(file.name, path)
         self.count += 1
         return path
@@ -189,11 +196,12 @@ def iter_episodes(directory: Path) -> Iterator[Episode]:
         missing = {*EPISODE_ARRAYS, "seed", "cost"} - contents.keys()
         if missing:
             raise DemonstrationFormatError(f"{path} lacks the arrays {sorted(missing)}")
-        _validate_episode_arrays(contents, str(path))
+        validate_episode_arrays(contents, str(path))
         yield Episode(
             **{name: contents[name] for name in EPISODE_ARRAYS},
             seed=int(contents["seed"]),
             cost=float(contents["cost"]),
+            solver_status=str(contents["solver_status"]) if "solver_status" in contents else None,
         )
 
 
@@ -203,9 +211,18 @@ def load_demonstrations(directory: Path) -> Demonstrations:
     episodes = list(iter_episodes(directory))
     if not episodes:
         raise DemonstrationFormatError(f"{directory} holds no episode files ({EPISODE_PATTERN})")
+    return concatenate_episodes(episodes, metadata, str(directory))
+
+
+def concatenate_episodes(
+    episodes: list[Episode], metadata: dict[str, Any], where: str
+) -> Demonstrations:
+    """Join episodes (in order) into one :class:`Demonstrations`; ``where`` names the source."""
+    if not episodes:
+        raise DemonstrationFormatError(f"{where} holds no episodes")
     dims = {e.observations.shape[1] for e in episodes}
     if len(dims) != 1:
-        raise DemonstrationFormatError(f"{directory}: episodes disagree on obs_dim: {sorted(dims)}")
+        raise DemonstrationFormatError(f"{where}: episodes disagree on obs_dim: {sorted(dims)}")
     starts = np.concatenate([np.arange(len(e)) == 0 for e in episodes])
     return Demonstrations(
         **{name: np.concatenate([getattr(e, name) for e in episodes]) for name in EPISODE_ARRAYS},
@@ -216,7 +233,8 @@ def load_demonstrations(directory: Path) -> Demonstrations:
     )
 
 
-def _validate_episode_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
+def validate_episode_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
+    """Check the per-transition arrays of one episode (:data:`EPISODE_ARRAYS`)."""
     length = len(arrays["actions"])
     if length == 0:
         raise DemonstrationFormatError(f"{where}: an episode needs at least one transition")

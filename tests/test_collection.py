@@ -7,7 +7,7 @@ import pytest
 
 from mybot.agents import collection
 from mybot.agents.collection import collect_demonstrations
-from mybot.agents.demonstrations import load_demonstrations
+from mybot.agents.demonstrations import iter_episodes, load_demonstrations
 from mybot.agents.expert import DDPExpert
 from mybot.experiments.cli import main
 
@@ -39,6 +39,12 @@ def test_collection_writes_episodes_with_their_costs_and_metadata(tmp_path):
     assert metadata["seed"] == 0 and metadata["expert"]["mode"] == "closed_loop"
     assert {"mybot-arm", "mujoco", "gymnasium", "numpy"} <= metadata["versions"].keys()
     assert "created" in metadata
+    statuses = {episode.solver_status for episode in iter_episodes(directory)}
+    assert statuses and statuses <= {
+        "converged_gradient",
+        "converged_expected_reduction",
+        "max_iterations",
+    }
 
 
 def test_appending_continues_the_seeds_and_checks_the_settings(tmp_path):

@@ -10,6 +10,7 @@ from mybot.agents.demonstrations import (
     DemonstrationWriter,
     Episode,
     episode_files,
+    iter_episodes,
     load_demonstrations,
 )
 
@@ -43,6 +44,14 @@ def test_round_trip_concatenates_episodes_in_order(tmp_path):
     np.testing.assert_array_equal(demos.episode_seeds, [0, 1, 2])
     assert demos.episode_costs[2] == pytest.approx(-episodes[2].rewards.sum())
     assert demos.metadata["env_kwargs"] == {"horizon": 5} and demos.metadata["version"] == 1
+
+
+def test_the_solver_status_is_kept_and_optional(tmp_path):
+    writer = DemonstrationWriter(tmp_path, METADATA)
+    writer.write(Episode(**{**make_episode(seed=0).__dict__, "solver_status": "max_iterations"}))
+    writer.write(make_episode(seed=1))
+    statuses = [episode.solver_status for episode in iter_episodes(tmp_path)]
+    assert statuses == ["max_iterations", None]
 
 
 def test_a_second_writer_appends(tmp_path):
