@@ -9,7 +9,7 @@ OUT ?= results
 
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev,minari]"
 	touch $@
 
 install: $(BIN)/mybot

@@ -29,6 +29,9 @@ solver_status       ()            str       optional: the DDP status of the expe
 Because every episode is its own file, replaced atomically (written to a temporary name, then
 renamed), a collection that is interrupted keeps every finished episode and never leaves a
 half-written one. Files are read with ``allow_pickle=False``: a data file never executes code.
+
+:func:`load_demonstrations` also reads a Minari dataset written by ``mybot demos --format
+minari`` (see :mod:`agents.minari_dataset`) into the same :class:`Demonstrations`.
 """
 
 from __future__ import annotations
@@ -206,7 +209,17 @@ def iter_episodes(directory: Path) -> Iterator[Episode]:
 
 
 def load_demonstrations(directory: Path) -> Demonstrations:
-    """Load a whole set; raises :class:`DemonstrationFormatError` on any format problem."""
+    """Load a whole set: a directory of this format, or a Minari dataset directory.
+
+    A Minari dataset (``ROOT/<dataset id>``, holding ``data/``, as ``mybot demos --format
+    minari --out ROOT`` writes it) is read by :func:`agents.minari_dataset.
+    load_minari_demonstrations`, which needs the ``minari`` extra. Raises
+    :class:`DemonstrationFormatError` on any format problem.
+    """
+    from mybot.agents import minari_dataset  # imports minari itself only when it reads one
+
+    if minari_dataset.is_minari_dataset(directory):
+        return minari_dataset.load_minari_demonstrations(directory)
     metadata = read_metadata(directory)
     episodes = list(iter_episodes(directory))
     if not episodes:

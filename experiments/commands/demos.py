@@ -9,6 +9,13 @@ By default (no ``--env``) two demonstration sets, in the :mod:`agents.demonstrat
 
 With ``--env ID`` a single set of ``--episodes N`` episodes of that env goes to ``DIR`` itself.
 Running again on the same directory appends, continuing the seeds.
+
+With ``--format minari``, ``DIR`` is a Minari datasets root (``MINARI_DATASETS_PATH``): each set
+becomes the local Minari dataset ``DIR/<id>`` (``mybot/paper/ddp-v0``, ``mybot/reach/ddp-v0``;
+``--dataset-id`` for ``--env``), built from the npz set ``DIR/npz/<id>``, which stays the
+durable store: an interrupted run keeps its finished episodes there, and a rerun appends to it
+and rebuilds the dataset from all of them. Load it with ``MINARI_DATASETS_PATH=DIR`` and
+``minari.load_dataset("mybot/reach/ddp-v0")``. Nothing is uploaded.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from pathlib import Path
 from mybot.agents.collection import collect_demonstrations
 from mybot.agents.demonstrations import load_demonstrations
 from mybot.agents.expert import EXPERT_MODES
+from mybot.agents.minari_dataset import dataset_id_for, write_minari_dataset
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
 REACH_ENV = "mybot_env:MyBotArmReach-v0"
@@ -56,6 +64,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="JSON",
         help="gym.make keywords for every set, e.g. '{\"reset_noise_scale\": 0.01}'",
     )
+    parser.add_argument(
+        "--format",
+        choices=("npz", "minari"),
+        default="npz",
+        help="npz demonstration sets (default), or local Minari datasets under DIR",
+    )
+    parser.add_argument(
+        "--dataset-id",
+        metavar="NAMESPACE/NAME-vN",
+        help="Minari dataset id of --env (default: from the env id and the expert mode)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -80,7 +99,13 @@ def run(args: argparse.Namespace) -> int:
         if episodes < 1:
             raise SystemExit(f"--episodes must be at least 1, got {episodes}")
         sets = [(args.env, episodes, args.out)]
+    if args.dataset_id is not None and (args.format != "minari" or args.env is None):
+        raise SystemExit("--dataset-id goes with --format minari and --env")
     for env_id, episodes, directory in sets:
+        target = directory
+        if args.format == "minari":
+            dataset_id = args.dataset_id or _dataset_id(env_id, args.mode)
+            directory, target = args.out / "npz" / dataset_id, args.out / dataset_id
         collect_demonstrations(
             env_id,
             episodes,
@@ -90,11 +115,22 @@ def run(args: argparse.Namespace) -> int:
             expert_mode=args.mode,
             progress=not args.no_progress,
         )
-        demonstrations = load_demonstrations(directory)
+        if args.format == "minari":
+            write_minari_dataset(directory, args.out, dataset_id)
+        demonstrations = load_demonstrations(target)
         costs = demonstrations.episode_costs
         print(
-            f"{directory}: {demonstrations.episodes} episodes of {env_id} "
+            f"{target}: {demonstrations.episodes} episodes of {env_id} "
             f"({len(demonstrations)} transitions), expert J mean {costs.mean():.6g}, "
             f"min {costs.min():.6g}, max {costs.max():.6g}"
         )
+    if args.format == "minari":
+        print(f"open with MINARI_DATASETS_PATH={args.out} and minari.load_dataset(ID)")
     return 0
+
+
+def _dataset_id(env_id: str, mode: str) -> str:
+    try:
+        return dataset_id_for(env_id, mode)
+    except ValueError as error:
+        raise SystemExit(str(error)) from error

@@ -1,0 +1,209 @@
+"""Expert demonstrations as local Minari datasets: round trip, recovered env, no network."""
+
+import json
+import socket
+import warnings
+
+import gymnasium as gym
+import minari
+import minari.namespace
+import minari.storage.hosting
+import numpy as np
+import pytest
+import torch
+from minari.data_collector.episode_buffer import EpisodeBuffer
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.env_util import make_vec_env
+
+from mybot.agents import minari_dataset
+from mybot.agents.behaviour_cloning import BehaviourCloningConfig, behaviour_clone
+from mybot.agents.collection import collect_demonstrations
+from mybot.agents.demonstrations import (
+    EPISODE_ARRAYS,
+    DemonstrationFormatError,
+    DemonstrationWriter,
+    load_demonstrations,
+)
+from mybot.agents.minari_dataset import (
+    dataset_id_for,
+    datasets_path,
+    is_minari_dataset,
+    write_minari_dataset,
+)
+from mybot.agents.replay_seeding import seed_replay_buffer
+from mybot.experiments.cli import main
+
+torch.set_num_threads(1)
+PAPER = "mybot_env:MyBotArm-v0"
+KWARGS = {"horizon": 20, "reset_noise_scale": 0.01}
+DATASET_ID = "mybot/paper/ddp-v0"
+
+
+def _offline(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make any remote call of Minari, and any socket connection, fail the test."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a code path tried to reach the network")
+
+    monkeypatch.setattr(minari.storage.hosting, "get_cloud_storage", refuse)
+    monkeypatch.setattr(minari.namespace, "get_cloud_storage", refuse)
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+
+
+@pytest.fixture(scope="module")
+def npz_set(tmp_path_factory):
+    directory = tmp_path_factory.mktemp("npz")
+    return collect_demonstrations(PAPER, 2, directory, env_kwargs=KWARGS, progress=False)
+
+
+@pytest.fixture(scope="module")
+def root(npz_set, tmp_path_factory):
+    root = tmp_path_factory.mktemp("minari")
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        _offline(monkeypatch)
+        assert write_minari_dataset(npz_set, root, DATASET_ID) == root / DATASET_ID
+    return root
+
+
+def test_the_minari_dataset_loads_as_the_npz_arrays(npz_set, root):
+    npz, loaded = load_demonstrations(npz_set), load_demonstrations(root / DATASET_ID)
+    assert loaded.episodes == 2 and len(loaded) == 40
+    for name in [*EPISODE_ARRAYS, "episode_starts", "episode_costs", "episode_seeds"]:
+        expected, actual = getattr(npz, name), getattr(loaded, name)
+        assert actual.dtype == expected.dtype, name
+        np.testing.assert_array_equal(actual, expected, err_msg=name)
+    assert loaded.metadata == {**npz.metadata, "minari_dataset_id": DATASET_ID}
+    assert load_demonstrations(root / DATASET_ID / "data").episodes == 2
+    assert is_minari_dataset(root / DATASET_ID) and not is_minari_dataset(npz_set)
+
+
+def test_reading_touches_neither_the_network_nor_the_default_minari_folder(
+    root, tmp_path, monkeypatch
+):
+    _offline(monkeypatch)
+    with pytest.raises(AssertionError, match="network"):  # the guard is in place
+        minari.list_remote_datasets()
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("MINARI_DATASETS_PATH", raising=False)
+    assert load_demonstrations(root / DATASET_ID).episodes == 2
+    assert not (tmp_path / ".minari").exists()
+
+
+def test_minari_opens_it_and_recovers_the_env_that_reproduces_it(root, monkeypatch):
+    _offline(monkeypatch)
+    with datasets_path(root):
+        assert DATASET_ID in minari.list_local_datasets()
+        dataset = minari.load_dataset(DATASET_ID)
+        env = dataset.recover_environment()
+    assert env.spec.id == "MyBotArm-v0" and env.spec.kwargs == KWARGS
+    metadata = dataset.storage.metadata
+    assert metadata["mybot"]["expert"]["mode"] == "closed_loop"
+    assert metadata["mybot"]["env_kwargs"] == KWARGS
+    assert f"mujoco=={metadata['mybot']['versions']['mujoco']}" in metadata["requirements"]
+    infos = list(dataset.storage.get_episode_metadata([0, 1]))
+    assert [info["seed"] for info in infos] == [0, 1]
+    assert {info["solver_status"] for info in infos} <= {
+        "converged_gradient",
+        "max_iterations",
+        "converged_expected_reduction",
+    }
+    for episode, info in zip(dataset.iterate_episodes(), infos, strict=True):
+        observation, _ = env.reset(seed=info["seed"])
+        observations, rewards = [observation], []
+        for action in episode.actions:
+            observation, reward, terminated, truncated, _ = env.step(action)
+            observations.append(observation)
+            rewards.append(reward)
+        np.testing.assert_array_equal(np.array(observations), episode.observations)
+        np.testing.assert_array_equal(np.array(rewards), episode.rewards)
+        assert truncated and not terminated and episode.truncations[-1]
+        np.testing.assert_allclose(info["cost"], -episode.rewards.sum(), rtol=1e-12)
+    env.close()
+
+
+def test_behaviour_cloning_and_replay_seeding_accept_a_minari_dataset(root):
+    demos = load_demonstrations(root / DATASET_ID)
+    env = make_vec_env(PAPER, 1, env_kwargs=KWARGS)
+    ppo = PPO("MlpPolicy", env, n_steps=64, seed=0, policy_kwargs={"net_arch": [16]})
+    config = BehaviourCloningConfig(epochs=20, batch_size=20, learning_rate=1e-3)
+    result = behaviour_clone(ppo, demos, config)
+    assert result.fit_sizes == [40] and result.losses[-1] < result.losses[0]
+    sac = SAC("MlpPolicy", env, seed=0, buffer_size=100, policy_kwargs={"net_arch": [16]})
+    assert seed_replay_buffer(sac, demos).transitions == 40
+    np.testing.assert_array_equal(sac.replay_buffer.observations[:40, 0], demos.observations)
+
+
+def test_a_failed_rebuild_keeps_the_previous_dataset(npz_set, root, monkeypatch):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(minari, "create_dataset_from_buffers", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_minari_dataset(npz_set, root, DATASET_ID)
+    assert load_demonstrations(root / DATASET_ID).episodes == 2
+    assert not [path.name for path in root.iterdir() if path.name.startswith(".")]
+    with pytest.raises(FileExistsError, match="replace=True"):
+        write_minari_dataset(npz_set, root, DATASET_ID, replace=False)
+
+
+def test_demos_command_writes_minari_datasets_and_a_rerun_appends(tmp_path, monkeypatch, capsys):
+    _offline(monkeypatch)
+    monkeypatch.chdir(tmp_path)  # a relative --out
+    argv = ["demos", "--out", "sets", "--format", "minari", "--paper-and-random", "1"]
+    argv += ["--env-kwargs", json.dumps({"horizon": 5}), "--no-progress"]
+    assert main(argv) == 0
+    assert "MINARI_DATASETS_PATH=sets" in capsys.readouterr().out
+    with datasets_path("sets"):
+        assert set(minari.list_local_datasets()) == {"mybot/paper/ddp-v0", "mybot/reach/ddp-v0"}
+        reach = minari.load_dataset("mybot/reach/ddp-v0")
+        assert reach.total_episodes == 1 and reach.recover_environment().spec.kwargs == {
+            "horizon": 5
+        }
+    # The npz store keeps the episodes; a rerun appends to it and rebuilds the dataset.
+    assert load_demonstrations(tmp_path / "sets/npz/mybot/reach/ddp-v0").episodes == 1
+    assert main(argv) == 0
+    reach = load_demonstrations("sets/mybot/reach/ddp-v0")
+    np.testing.assert_array_equal(reach.episode_seeds, [0, 1])
+    assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v0"
+
+
+def test_demos_command_checks_the_dataset_id(tmp_path):
+    with pytest.raises(SystemExit, match="--dataset-id goes with"):
+        main(["demos", "--out", str(tmp_path), "--dataset-id", "a/b-v0"])
+    with pytest.raises(ValueError, match="Malformed dataset ID"):
+        write_minari_dataset(tmp_path, tmp_path, "no version/")
+
+
+def test_dataset_ids_follow_env_and_expert_mode():
+    assert dataset_id_for(PAPER) == "mybot/paper/ddp-v0"
+    assert dataset_id_for("mybot_env:MyBotArmReach-v0", "mpc") == "mybot/reach/ddp-mpc-v0"
+    assert dataset_id_for("MyBotArm-v0", "open_loop", version=2) == "mybot/paper/ddp-open-loop-v2"
+    with pytest.raises(ValueError, match="--dataset-id"):
+        dataset_id_for("CartPole-v1")
+
+
+def test_unchained_episodes_and_foreign_datasets_are_refused(npz_set, tmp_path):
+    episode = next(minari_dataset.iter_episodes(npz_set))
+    shuffled = episode.__class__(
+        **{name: getattr(episode, name) for name in EPISODE_ARRAYS if name != "observations"},
+        observations=episode.observations[::-1].copy(),
+        seed=0,
+        cost=episode.cost,
+    )
+    DemonstrationWriter(tmp_path / "bad", {"env_id": PAPER, "env_kwargs": KWARGS}).write(shuffled)
+    with pytest.raises(DemonstrationFormatError, match="only chained episodes"):
+        write_minari_dataset(tmp_path / "bad", tmp_path / "root", DATASET_ID)
+    with datasets_path(tmp_path / "foreign"):
+        buffer = EpisodeBuffer(
+            observations=np.zeros((3, 46)),
+            actions=np.zeros((2, 7)),
+            rewards=[0.0, 0.0],
+            terminations=[False, False],
+            truncations=[False, True],
+            infos={},
+        )
+        with warnings.catch_warnings():  # Minari warns of the missing author, etc.
+            warnings.simplefilter("ignore")
+            minari.create_dataset_from_buffers("other/set-v0", [buffer], env=gym.make(PAPER))
+    with pytest.raises(DemonstrationFormatError, match="not written by `mybot demos"):
+        load_demonstrations(tmp_path / "foreign" / "other/set-v0")
