@@ -89,6 +89,18 @@ def dataset_id_for(env_id: str, expert_mode: str = "closed_loop", version: int =
     return f"{DATASET_IDS[name]}{mode}-v{version}"
 
 
+def check_dataset_id(dataset_id: str) -> str:
+    """Return ``dataset_id`` if Minari accepts it (``NAMESPACE/NAME-vN``); else ValueError."""
+    _import_minari()
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(dataset_id)
+    except ValueError as error:
+        raise ValueError(f"{error} e.g. mybot/reach/ddp-v0") from error
+    return dataset_id
+
+
 def is_minari_dataset(path: Path | str) -> bool:
     """Whether ``path`` is a Minari dataset folder (holding ``data/metadata.json``) or its
     ``data`` folder itself; only looks at files, imports nothing."""
@@ -131,9 +143,8 @@ def write_minari_dataset(
     """
     minari = _import_minari()
     from minari.data_collector.episode_buffer import EpisodeBuffer
-    from minari.dataset.minari_dataset import parse_dataset_id
 
-    parse_dataset_id(dataset_id)  # raises ValueError for a malformed id
+    check_dataset_id(dataset_id)
     root = Path(root).absolute()  # Minari resolves a relative data path twice
     target = root / dataset_id
     if target.exists() and not replace:

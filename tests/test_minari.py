@@ -170,8 +170,12 @@ def test_demos_command_writes_minari_datasets_and_a_rerun_appends(tmp_path, monk
 def test_demos_command_checks_the_dataset_id(tmp_path):
     with pytest.raises(SystemExit, match="--dataset-id goes with"):
         main(["demos", "--out", str(tmp_path), "--dataset-id", "a/b-v0"])
-    with pytest.raises(ValueError, match="Malformed dataset ID"):
-        write_minari_dataset(tmp_path, tmp_path, "no version/")
+    argv = ["demos", "--out", str(tmp_path), "--format", "minari", "--env", PAPER]
+    with pytest.raises(SystemExit, match="--dataset-id: Malformed dataset ID"):
+        main([*argv, "--dataset-id", "no version/"])
+    with pytest.raises(SystemExit, match="no dataset id is defined for 'CartPole-v1'"):
+        main([*argv[:-1], "CartPole-v1"])
+    assert not list(tmp_path.iterdir())  # refused before collecting anything
 
 
 def test_dataset_ids_follow_env_and_expert_mode():

@@ -27,7 +27,7 @@ from pathlib import Path
 from mybot.agents.collection import collect_demonstrations
 from mybot.agents.demonstrations import load_demonstrations
 from mybot.agents.expert import EXPERT_MODES
-from mybot.agents.minari_dataset import dataset_id_for, write_minari_dataset
+from mybot.agents.minari_dataset import check_dataset_id, dataset_id_for, write_minari_dataset
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
 REACH_ENV = "mybot_env:MyBotArmReach-v0"
@@ -101,10 +101,12 @@ def run(args: argparse.Namespace) -> int:
         sets = [(args.env, episodes, args.out)]
     if args.dataset_id is not None and (args.format != "minari" or args.env is None):
         raise SystemExit("--dataset-id goes with --format minari and --env")
-    for env_id, episodes, directory in sets:
+    ids = [None] * len(sets)
+    if args.format == "minari":
+        ids = [_dataset_id(args.dataset_id, env_id, args.mode) for env_id, _, _ in sets]
+    for (env_id, episodes, directory), dataset_id in zip(sets, ids, strict=True):
         target = directory
         if args.format == "minari":
-            dataset_id = args.dataset_id or _dataset_id(env_id, args.mode)
             directory, target = args.out / "npz" / dataset_id, args.out / dataset_id
         collect_demonstrations(
             env_id,
@@ -129,8 +131,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _dataset_id(env_id: str, mode: str) -> str:
+def _dataset_id(given: str | None, env_id: str, mode: str) -> str:
+    """The Minari id of a set, checked before any collection starts."""
     try:
-        return dataset_id_for(env_id, mode)
+        return check_dataset_id(given or dataset_id_for(env_id, mode))
     except ValueError as error:
-        raise SystemExit(str(error)) from error
+        raise SystemExit(f"--dataset-id: {error}") from error
