@@ -132,8 +132,8 @@ def write_minari_dataset(
     Returns
     -------
     Path
-        ``root/dataset_id`` (absolute), the folder :func:`load_minari_demonstrations` and ``minari``
-        read.
+        ``root/dataset_id`` (absolute), the folder that :func:`load_minari_demonstrations` and
+        ``minari`` read.
 
     Raises
     ------
@@ -166,6 +166,7 @@ def write_minari_dataset(
         )
         for k, episode in enumerate(episodes)
     ]
+    mode = metadata.get("expert", {}).get("mode", "unrecorded")
     env = gym.make(metadata["env_id"], **metadata["env_kwargs"])
     root.mkdir(parents=True, exist_ok=True)
     build = Path(tempfile.mkdtemp(prefix=".build-", dir=root))  # hidden: Minari skips it
@@ -176,9 +177,9 @@ def write_minari_dataset(
                 dataset_id,
                 buffers,
                 env=env,
-                algorithm_name=f"DDPExpert ({metadata['expert'].get('mode')})",
+                algorithm_name=f"DDPExpert ({mode})",
                 author="mybot-arm",
-                description=_description(metadata),
+                description=_description(metadata, mode),
                 requirements=[f"{n}=={v}" for n, v in metadata.get("versions", {}).items()],
                 jpeg_encoding=False,  # lossless for any space
             )
@@ -283,12 +284,12 @@ def _episode(data: Any, info: dict[str, Any], where: str) -> Episode:
     )
 
 
-def _description(metadata: dict[str, Any]) -> str:
+def _description(metadata: dict[str, Any], mode: str) -> str:
     kwargs = json.dumps(metadata["env_kwargs"], sort_keys=True)
     return (
-        f"DDP expert ({metadata['expert'].get('mode')}) demonstrations on {metadata['env_id']} "
-        f"with env kwargs {kwargs}; episode k is reset with seed {metadata['seed']} + k. "
-        "Rewards are minus the stage costs of the MyBot arm's quadratic cost (eq. 7)."
+        f"DDP expert ({mode}) demonstrations on {metadata['env_id']} with env kwargs {kwargs}; "
+        f"episode k is reset with seed {metadata.get('seed', 0)} + k. Rewards are minus the "
+        "stage costs of the MyBot arm's quadratic cost (eq. 7)."
     )
 
 

@@ -197,6 +197,11 @@ def test_unchained_episodes_and_foreign_datasets_are_refused(npz_set, tmp_path):
     DemonstrationWriter(tmp_path / "bad", {"env_id": PAPER, "env_kwargs": KWARGS}).write(shuffled)
     with pytest.raises(DemonstrationFormatError, match="only chained episodes"):
         write_minari_dataset(tmp_path / "bad", tmp_path / "root", DATASET_ID)
+    # A hand-written set (no expert metadata) whose episodes chain converts.
+    DemonstrationWriter(tmp_path / "plain", {"env_id": PAPER, "env_kwargs": KWARGS}).write(episode)
+    plain = load_demonstrations(write_minari_dataset(tmp_path / "plain", tmp_path, "plain/set-v1"))
+    np.testing.assert_array_equal(plain.observations, episode.observations)
+    assert plain.metadata["env_kwargs"] == KWARGS and "expert" not in plain.metadata
     with datasets_path(tmp_path / "foreign"):
         buffer = EpisodeBuffer(
             observations=np.zeros((3, 46)),
