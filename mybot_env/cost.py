@@ -9,32 +9,43 @@ ev_i = pdot_i - pdot*_i the pose-velocity error, both to the reference of Sec. I
 
 The environment's reward at step i is -l_i, and -l_N is added on the last step, so minus an
 episode's return equals J.
+
+Beyond the paper, l_i and l_N may carry a fourth term l^q_i(q_i) on the joint ranges
+(:mod:`mybot_env.joint_range_cost`, set by the task's ``joint_range_weight`` and
+``joint_range_margin``): zero inside a margin of the ranges, a quadratic barrier beyond it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
+from mybot_env.joint_range_cost import JointRangeBarrier
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.task import CostWeights
+
+if TYPE_CHECKING:
+    from mybot_env.reference import ReferenceTrajectory
 
 _NO_CONTROL = np.empty(0)
 
 
 @dataclass(frozen=True)
 class CostTerms:
-    """The three parts of eq. (7) for one step or summed over a trajectory."""
+    """The three parts of eq. (7) for one step or summed over a trajectory, and the joint-range
+    term (0 where the cost has none)."""
 
     pose: float
     velocity: float
     torque_rate: float
+    joint_range: float = 0.0
 
     @property
     def total(self) -> float:
-        return self.pose + self.velocity + self.torque_rate
+        return self.pose + self.velocity + self.torque_rate + self.joint_range
 
 
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
@@ -72,7 +83,10 @@ def stage_terms(half_ts, pose_error, velocity_error, torque_rate, w_pose, w_velo
 
 
 class TrackingCost:
-    """Eq. (7) around a reference pose trajectory p* (N+1, 6) and its velocity pdot* (N+1, 6)."""
+    """Eq. (7) around a reference pose trajectory p* (N+1, 6) and its velocity pdot* (N+1, 6),
+    plus the joint-range term ``joint_range`` where one is given (:meth:`for_reference` builds
+    it from the task). With it, every method that scores states needs their joint positions.
+    """
 
     def __init__(
         self,
@@ -80,8 +94,10 @@ class TrackingCost:
         reference_poses: np.ndarray,
         reference_pose_velocities: np.ndarray,
         timestep: float,
+        joint_range: JointRangeBarrier | None = None,
     ) -> None:
         self.weights = weights
+        self.joint_range = joint_range
         self.reference_poses = np.asarray(reference_poses, dtype=float)
         self.reference_pose_velocities = np.asarray(reference_pose_velocities, dtype=float)
         if self.reference_poses.shape != self.reference_pose_velocities.shape or (
@@ -94,6 +110,54 @@ class TrackingCost:
         self.timestep = timestep
         self.horizon = len(self.reference_poses) - 1
 
+    @classmethod
+    def for_reference(
+        cls, reference: ReferenceTrajectory, weights: CostWeights | None = None
+    ) -> TrackingCost:
+        """The cost of ``reference``'s task: eq. (7) around its poses (``weights``, the task's
+        by default) and, unless the task's ``joint_range_weight`` is 0, the joint-range term
+        with the task's margin around its start posture (the IK of p0, which every
+        :func:`~mybot.agents.expert.reference_tail` of the reference keeps)."""
+        task = reference.task
+        joint_range = None
+        if task.joint_range_weight > 0:
+            joint_range = JointRangeBarrier.for_start(
+                reference.start_ik.joint_positions,
+                task.joint_range_margin,
+                task.joint_range_weight,
+                task.timestep,
+            )
+        return cls(
+            task.weights if weights is None else weights,
+            reference.poses,
+            reference.pose_velocities,
+            task.timestep,
+            joint_range,
+        )
+
+    def _joint_positions(self, joint_positions: np.ndarray | None, count: int) -> np.ndarray:
+        """``joint_positions`` as ``count`` configurations (count, 7), checked."""
+        if joint_positions is None:
+            raise ValueError(
+                "this cost has a joint-range term (the task's joint_range_weight > 0): pass "
+                "joint_positions, the q of the states scored"
+            )
+        positions = np.asarray(joint_positions, dtype=float).reshape(
+            -1, len(self.joint_range.lower)
+        )
+        if len(positions) != count:
+            raise ValueError(
+                f"expected {count} joint configurations (7 positions each), got "
+                f"{np.shape(joint_positions)}"
+            )
+        return positions
+
+    def _joint_range_sum(self, joint_positions: np.ndarray | None, count: int) -> float:
+        """The joint-range term summed over ``count`` configurations; 0 where there is none."""
+        if self.joint_range is None:
+            return 0.0
+        return float(np.sum(self.joint_range.values(self._joint_positions(joint_positions, count))))
+
     def pose_errors(self, poses: np.ndarray, steps: np.ndarray | slice = slice(None)) -> np.ndarray:
         """p - p* for poses at the given steps, Euler-angle rows wrapped to (-pi, pi]."""
         error = poses - self.reference_poses[steps]
@@ -101,21 +165,32 @@ class TrackingCost:
         return error
 
     def stage(
-        self, i: int, pose: np.ndarray, pose_velocity: np.ndarray, torque_rate: np.ndarray
+        self,
+        i: int,
+        pose: np.ndarray,
+        pose_velocity: np.ndarray,
+        torque_rate: np.ndarray,
+        joint_positions: np.ndarray | None = None,
     ) -> CostTerms:
-        """l_i: the stage cost of step i (0 <= i < N) with its three terms."""
+        """l_i: the stage cost of step i (0 <= i < N) with its terms (``joint_positions`` q_i
+        is needed where the cost has a joint-range term)."""
         return self.stage_from_errors(
             self.pose_errors(pose, i),
             pose_velocity - self.reference_pose_velocities[i],
             torque_rate,
+            joint_positions,
         )
 
     def stage_from_errors(
-        self, pose_error: np.ndarray, velocity_error: np.ndarray, torque_rate: np.ndarray
+        self,
+        pose_error: np.ndarray,
+        velocity_error: np.ndarray,
+        torque_rate: np.ndarray,
+        joint_positions: np.ndarray | None = None,
     ) -> CostTerms:
         """l_i from the errors e_i = p_i - p*_i (wrapped, :meth:`pose_errors`) and
         ev_i = pdot_i - pdot*_i, for callers that have them already (the environment observes
-        them)."""
+        them), and q_i for the joint-range term."""
         w = self.weights
         return CostTerms(
             *stage_terms(
@@ -126,22 +201,31 @@ class TrackingCost:
                 w.pose,
                 w.velocity,
                 w.torque_rate,
-            )
+            ),
+            joint_range=self._joint_range_sum(joint_positions, 1),
         )
 
-    def terminal(self, pose: np.ndarray, pose_velocity: np.ndarray) -> CostTerms:
+    def terminal(
+        self, pose: np.ndarray, pose_velocity: np.ndarray, joint_positions: np.ndarray | None = None
+    ) -> CostTerms:
         """l_N: the terminal cost (no torque-rate term)."""
         n = self.horizon
         return self.stage_from_errors(
             self.pose_errors(pose, n),
             pose_velocity - self.reference_pose_velocities[n],
             _NO_CONTROL,
+            joint_positions,
         )
 
     def trajectory_terms(
-        self, poses: np.ndarray, pose_velocities: np.ndarray, torque_rates: np.ndarray
+        self,
+        poses: np.ndarray,
+        pose_velocities: np.ndarray,
+        torque_rates: np.ndarray,
+        joint_positions: np.ndarray | None = None,
     ) -> CostTerms:
-        """The terms of J summed over a whole trajectory (poses (N+1, 6), controls (N, 7))."""
+        """The terms of J summed over a whole trajectory (poses (N+1, 6), controls (N, 7),
+        joint positions (N+1, 7) where the cost has a joint-range term)."""
         self._check_lengths(poses, torque_rates)
         w, half_ts = self.weights, 0.5 * self.timestep
         pose_error = self.pose_errors(poses)
@@ -150,17 +234,23 @@ class TrackingCost:
             pose=half_ts * float(np.sum(w.pose * pose_error**2)),
             velocity=half_ts * float(np.sum(w.velocity * velocity_error**2)),
             torque_rate=half_ts * float(np.sum(w.torque_rate * torque_rates**2)),
+            joint_range=self._joint_range_sum(joint_positions, len(poses)),
         )
 
     def derivatives(
-        self, kinematics: dict[str, np.ndarray], torque_rates: np.ndarray
+        self,
+        kinematics: dict[str, np.ndarray],
+        torque_rates: np.ndarray,
+        joint_positions: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """Gradients and Gauss-Newton Hessians of l_0..l_N with respect to x = [q, qd, tau], u.
 
         ``kinematics`` is :meth:`ArmKinematics.trajectory_derivatives` along the N+1 states.
         The residuals r = [e, ev] have Jacobians dr/dq = [d_pose_dq; d_velocity_dq] and
         dr/dqd = [0; J]; the Hessian is Ts (dr/dx)' W (dr/dx), the residuals' own curvature
-        omitted (Gauss-Newton, as Crocoddyl does for residual costs). Returns ``lx`` (N+1, 21),
+        omitted (Gauss-Newton, as Crocoddyl does for residual costs). The joint-range term
+        (which needs ``joint_positions`` (N+1, 7)) adds its exact gradient to the q rows of
+        ``lx`` and its exact, diagonal Hessian to ``lxx``. Returns ``lx`` (N+1, 21),
         ``lxx`` (N+1, 21, 21), ``lu`` (N, 7), ``luu`` (N, 7, 7), ``lux`` (N, 7, 21).
         """
         poses = kinematics["pose"]
@@ -182,6 +272,11 @@ class TrackingCost:
         lx[:, : 2 * nv] = (weighted_transpose @ residual[..., None])[..., 0]
         lxx = np.zeros((count, 3 * nv, 3 * nv))
         lxx[:, : 2 * nv, : 2 * nv] = weighted_transpose @ residual_jacobian
+        if self.joint_range is not None:
+            positions = self._joint_positions(joint_positions, count)
+            lx[:, :nv] += self.joint_range.gradient(positions)
+            diagonal = np.arange(nv)
+            lxx[:, diagonal, diagonal] += self.joint_range.hessian_diagonal(positions)
         w3 = self.timestep * self.weights.torque_rate
         return {
             "lx": lx,
@@ -202,7 +297,8 @@ class TrackingCost:
 def trajectory_cost(
     cost: TrackingCost, kinematics: ArmKinematics, states: np.ndarray, torque_rates: np.ndarray
 ) -> CostTerms:
-    """J of eq. (7) for states (N+1, 21) and controls (N, 7), with its three terms."""
+    """J of eq. (7) for states (N+1, 21) and controls (N, 7), with its terms (the joint-range
+    term's included where ``cost`` has one)."""
     nv = kinematics.model.nv
     poses, pose_velocities = kinematics.trajectory(states[:, :nv], states[:, nv : 2 * nv])
-    return cost.trajectory_terms(poses, pose_velocities, torque_rates)
+    return cost.trajectory_terms(poses, pose_velocities, torque_rates, states[:, :nv])

@@ -53,7 +53,7 @@ def trajectory_metrics(
     """Measure states (N+1, 21) reached under torque rates (N, 7) against ``cost``'s reference."""
     nv = kinematics.model.nv
     poses, pose_velocities = kinematics.trajectory(states[:, :nv], states[:, nv : 2 * nv])
-    terms = cost.trajectory_terms(poses, pose_velocities, torque_rates)
+    terms = cost.trajectory_terms(poses, pose_velocities, torque_rates, states[:, :nv])
     return TrajectoryMetrics(
         cost=terms.total,
         pose_cost=terms.pose,

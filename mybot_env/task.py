@@ -42,6 +42,12 @@ class Task:
     Z-Y-X Euler convention of :mod:`mybot_env.kinematics`), ``horizon`` N samples of
     ``timestep`` Ts seconds, the weights of eq. (7), the damped-least-squares IK settings
     (eq. 3) and the computed-torque gains (eq. 5). :meth:`paper` is Table II with eq. (17).
+
+    ``joint_range_weight`` w (1/rad^2) and ``joint_range_margin`` (rad) set the joint-range term
+    that the cost adds to eq. (7) (:mod:`mybot_env.joint_range_cost`): a quadratic barrier
+    ``margin`` inside the joint ranges, which keeps plans where MuJoCo's limit constraint does
+    not act. It is zero along any trajectory that keeps that clear of the ranges, as the paper
+    task's reference and optimum do, so their J is eq. (7)'s; w = 0 turns it off.
     """
 
     start_pose: np.ndarray = field(default_factory=lambda: _array([0.0, 0.1, -0.45, 0, 0, 0]))
@@ -54,6 +60,8 @@ class Task:
     ik_tolerance: float = 1e-6
     kp: float = 100.0
     kv: float = 10.0
+    joint_range_weight: float = 1e3
+    joint_range_margin: float = 0.05
 
     def __post_init__(self) -> None:
         for name in ("start_pose", "target_pose"):
@@ -69,6 +77,13 @@ class Task:
         for name in ("timestep", "ik_damping", "ik_tolerance", "kp", "kv"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"Task.{name} must be positive, got {getattr(self, name)!r}")
+        for name in ("joint_range_weight", "joint_range_margin"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"Task.{name} must be finite and >= 0 (0 turns the joint-range term off), "
+                    f"got {value!r}"
+                )
 
     @property
     def duration(self) -> float:

@@ -122,12 +122,7 @@ class MyBotProblem:
         self.model = model
         self.reference = reference
         self.horizon = horizon
-        self.cost_model = TrackingCost(
-            weights if weights is not None else reference.task.weights,
-            reference.poses,
-            reference.pose_velocities,
-            model.opt.timestep,
-        )
+        self.cost_model = TrackingCost.for_reference(reference, weights)
         self.kinematics = ArmKinematics(model)
         if provider is not None and not isinstance(provider, DynamicsDerivativeProvider):
             raise TypeError(
@@ -276,7 +271,7 @@ class MyBotProblem:
         (eq. 7 alone, without the terminal cost)."""
         nv = self.model.nv
         kinematics = self.kinematics.trajectory_derivatives(X[:, :nv], X[:, nv : 2 * nv])
-        return self.cost_model.derivatives(kinematics, U)
+        return self.cost_model.derivatives(kinematics, U, X[:, :nv])
 
     def _check_controls(self, U: np.ndarray) -> np.ndarray:
         U = np.asarray(U, dtype=float)

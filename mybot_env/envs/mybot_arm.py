@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike
 from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
 from mybot_env.cost import TrackingCost, pose_error_into, stage_terms
 from mybot_env.dynamics import get_state, set_state, step
+from mybot_env.joint_range_cost import joint_range_term
 from mybot_env.kinematics import ArmKinematics, _fill_jacobian_columns, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
@@ -231,8 +232,10 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     in. The last step also gives -l_N(x_N). So minus the return of an episode is exactly the
     J of its controls (:func:`mybot_env.cost.trajectory_cost`). ``info`` holds:
 
-    - ``reward_pose``, ``reward_velocity``, ``reward_torque_rate``: minus the W1, W2 and W3
-      terms of this step (on the last step, with l_N's terms added); they sum to the reward;
+    - ``reward_pose``, ``reward_velocity``, ``reward_torque_rate``, ``reward_joint_range``:
+      minus the W1, W2 and W3 terms and the joint-range term (:mod:`mybot_env.joint_range_cost`,
+      zero while x_i keeps the task's margin inside the ranges) of this step (on the last step,
+      with l_N's terms added); they sum to the reward;
     - ``position_error``: |position of x_{i+1} - p*_{i+1}| in m (reset's info gives it for x_0:
       together the curve of the paper's Fig. 4);
     - ``torque_change``: |tau_{i+1} - tau_i| = Ts |u_i| in Nm (Euclidean norm);
@@ -419,8 +422,12 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         """Make ``reference`` (and its task) the one the cost and the observation track."""
         self.reference = reference
         self.task = reference.task
-        self.cost = TrackingCost(
-            self.task.weights, reference.poses, reference.pose_velocities, self.task.timestep
+        self.cost = TrackingCost.for_reference(reference)
+        barrier = self.cost.joint_range
+        self._joint_range_args = (  # Ts w / 2 = 0 where the task has no joint-range term
+            (0.0, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
+            if barrier is None
+            else (barrier.half_ts_weight, barrier.lower, barrier.upper)
         )
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
@@ -501,6 +508,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
         torque_rate, clipped = self._torque_rate(action)
         i = self.step_index
+        joint_range = joint_range_term(self._obs[:7], *self._joint_range_args)  # l_i's, at x_i
         step(self.model, self.data, torque_rate, self._timestep)  # eqs. (15)-(16)
         # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
         diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
@@ -522,11 +530,14 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
                 torque_rate,
             )
         truncated = not diverged and i == self.cost.horizon
+        if truncated:  # l_N's joint-range term, at x_N
+            joint_range += joint_range_term(self._obs[:7], *self._joint_range_args)
         self._needs_reset = diverged or truncated
         info = {
             "reward_pose": -pose,
             "reward_velocity": -velocity,
             "reward_torque_rate": -torque,
+            "reward_joint_range": -joint_range,
             "position_error": float(position_error),
             "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
             "torque_rate": torque_rate,
@@ -535,7 +546,13 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         }
         if self.render_mode == "human":
             self.render()
-        return self._obs.copy(), -(pose + velocity + torque), diverged, truncated, info
+        return (
+            self._obs.copy(),
+            -(pose + velocity + torque + joint_range),
+            diverged,
+            truncated,
+            info,
+        )
 
     # ------------------------------------------------------------------------- hot path
     def _torque_rate(self, action: ArrayLike) -> tuple[np.ndarray, bool]:
