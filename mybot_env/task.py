@@ -60,7 +60,7 @@ class Task:
     ik_tolerance: float = 1e-6
     kp: float = 100.0
     kv: float = 10.0
-    joint_range_weight: float = 1e3
+    joint_range_weight: float = 100.0
     joint_range_margin: float = 0.05
 
     def __post_init__(self) -> None:
