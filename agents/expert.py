@@ -106,7 +106,15 @@ loose enough for a float32 copy of the observation."""
 _STATE = slice(0, STATE_DIM)
 _PHASE = OBSERVATION_LAYOUT["phase"].start
 _POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
-_FAILED = (DDPStatus.REGULARIZATION_EXCEEDED, DDPStatus.LINE_SEARCH_FAILED)
+_FAILED = {
+    DDPStatus.REGULARIZATION_EXCEEDED: "Q_uu stayed indefinite up to the largest regularization",
+    DDPStatus.LINE_SEARCH_FAILED: (
+        "no step reduced the cost up to the largest regularization (the derivatives do not "
+        "predict the step)"
+    ),
+    DDPStatus.MAX_ITERATIONS: "the iteration limit (options.max_iterations) was reached",
+}
+"""Statuses of a nominal plan that did not converge, and why, for the expert's warning."""
 
 
 def reference_tail(
@@ -488,9 +496,13 @@ class DDPExpert:
         result = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
         plan = Plan.from_result(0, result)
         if plan.status in _FAILED:
+            task = reference.task
             warnings.warn(
-                f"the nominal DDP plan stopped with status {plan.status.value!r} (cost "
-                f"{plan.cost:.6g}); the expert uses the best trajectory found",
+                f"the nominal DDP plan of the task from p0 = {np.round(task.start_pose, 4)} "
+                f"to pN = {np.round(task.target_pose, 4)} did not converge: status "
+                f"{plan.status.value!r} after {result.iterations} iterations, "
+                f"{_FAILED[plan.status]} (cost {plan.cost:.6g}); the expert uses the best "
+                "trajectory found",
                 RuntimeWarning,
                 stacklevel=3,
             )

@@ -150,7 +150,7 @@ class DDPOptions:
     max_iterations: int = 100
     fixed_step: float | None = None
     line_search_steps: tuple[float, ...] = tuple(0.5**j for j in range(11))
-    accept_ratio: float = 1e-4
+    accept_ratio: float = 0.1
     reg_init: float = 0.0
     reg_min: float = 1e-8
     reg_max: float = 1e10

@@ -195,14 +195,14 @@ def test_return_is_minus_cost_and_states_are_the_model_rollout(env_class):
         model_states, cost = episode_cost(env, states, infos)
         np.testing.assert_array_equal(states, model_states)
         assert -rewards.sum() == pytest.approx(cost.total, rel=1e-9)
-        for name in ("pose", "velocity", "torque_rate"):
+        for name in ("pose", "velocity", "torque_rate", "joint_range"):
             total = -sum(info[f"reward_{name}"] for info in infos)
             assert total == pytest.approx(getattr(cost, name), rel=1e-9)
         applied = np.array([info["torque_rate"] for info in infos])
         np.testing.assert_array_equal(applied, np.clip(actions, -1, 1) * env.action_scale)
         for reward, info in zip(rewards, infos, strict=True):
             parts = info["reward_pose"] + info["reward_velocity"] + info["reward_torque_rate"]
-            assert reward == parts
+            assert reward == parts + info["reward_joint_range"]
 
 
 def test_info_reports_position_error_and_torque_change(paper_env):

@@ -514,7 +514,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
         if diverged:  # l_i at x_i, whose errors to the reference the last observation holds
             stage = self.cost.stage_from_errors(
-                self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate
+                self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate, self._obs[:7]
             )
             pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
             error = self._obs[_POSE_ERROR]

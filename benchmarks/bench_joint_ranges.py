@@ -1,0 +1,154 @@
+"""Random reaches against the joint ranges: convergence, margins, solve times, replay.
+
+Plans the task of each reset of ``MyBotArmReach-v0`` (one seed per reset) with
+``plan(task=env.unwrapped.task, preset="default")``, the way every command that plans does,
+and prints
+
+- the solver's status counts (every one should be a convergence status),
+- the joint margins of the planned states (min over steps and tasks of the distance to the
+  nearest range end; negative = outside), beside the reference's,
+- the solve-time distribution (median / p90 / p99 / max, each solve timed alone) beside the
+  paper task's solve time, measured in the same workers, interleaved with the reaches,
+- the replay check: the plan's controls stepped through ``env.step``, minus the return
+  against the plan's J (relative difference).
+
+Each worker process is pinned to one core (so the derivative provider runs one thread) and
+solves the paper task after every ``--paper-every`` reaches. Run:
+
+    python benchmarks/bench_joint_ranges.py --first-seed 2000 --count 240
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections import Counter
+from multiprocessing import Pool, Value
+from multiprocessing.sharedctypes import Synchronized
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import mybot_env  # noqa: F401  (registers the ids)
+from mybot.optimizers.mybot_problem import plan
+from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.task import Task
+
+PAPER = -1
+"""Work item of the paper task (seeds are >= 0)."""
+
+_worker_envs: dict[str, gym.Env] = {}
+
+
+def joint_margin(states: np.ndarray) -> float:
+    """min over steps and joints of the distance of q to the nearest end of its range (rad)."""
+    q = states[:, : len(JOINT_RANGES)]
+    return float(np.min(np.minimum(q - JOINT_RANGES[:, 0], JOINT_RANGES[:, 1] - q)))
+
+
+def _pin(cores: list[int], started: Synchronized) -> None:
+    """Pool initializer: pin the n-th worker started to core ``cores[n]``."""
+    with started.get_lock():
+        identity = started.value
+        started.value += 1
+    os.sched_setaffinity(0, {cores[identity % len(cores)]})
+    plan(task=Task.paper())  # compile and warm the caches before anything is timed
+
+
+def _run(item: int) -> dict:
+    """Plan one task (a reach seed, or the paper task for :data:`PAPER`), timed alone, and
+    replay its controls through the env."""
+    env_id = "mybot_env:MyBotArm-v0" if item == PAPER else "mybot_env:MyBotArmReach-v0"
+    env = _worker_envs.get(env_id)
+    if env is None:
+        env = _worker_envs[env_id] = gym.make(env_id)
+    env.reset(seed=max(item, 0))
+    task = env.unwrapped.task
+    begin = time.perf_counter()
+    result = plan(task=task, preset="default")
+    seconds = time.perf_counter() - begin
+    episode_return = 0.0
+    for u in result.U:
+        episode_return += env.step(env.unwrapped.action_from_torque_rate(u))[1]
+    return {
+        "item": item,
+        "status": str(result.status),
+        "iterations": result.iterations,
+        "seconds": seconds,
+        "margin": joint_margin(result.X[1:]),
+        "reference_margin": joint_margin(env.unwrapped.reference.states),
+        "replay": abs(-episode_return - result.cost) / result.cost,
+    }
+
+
+def _quantiles(values: list[float]) -> str:
+    v = np.asarray(values)
+    return (
+        f"median {1e3 * np.median(v):7.1f} ms  p90 {1e3 * np.quantile(v, 0.9):7.1f} ms  "
+        f"p99 {1e3 * np.quantile(v, 0.99):7.1f} ms  max {1e3 * v.max():7.1f} ms"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--first-seed", type=int, default=2000)
+    parser.add_argument("--count", type=int, default=240, help="number of reaches (seeds)")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--paper-every", type=int, default=10)
+    args = parser.parse_args()
+    seeds = list(range(args.first_seed, args.first_seed + args.count))
+    items: list[int] = []
+    for start in range(0, len(seeds), args.paper_every):
+        items += [PAPER] + seeds[start : start + args.paper_every]
+    items.append(PAPER)
+    cores = sorted(os.sched_getaffinity(0))
+    workers = min(args.workers, len(cores))
+    records = []
+    with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0))) as pool:
+        for record in tqdm(pool.imap_unordered(_run, items), total=len(items), desc="plans"):
+            records.append(record)
+    paper = [r for r in records if r["item"] == PAPER]
+    reaches = [r for r in records if r["item"] != PAPER]
+    statuses = Counter(r["status"] for r in reaches)
+    worst = min(reaches, key=lambda r: r["margin"])
+    slowest = max(reaches, key=lambda r: r["seconds"])
+    paper_time = statistics.median(r["seconds"] for r in paper)
+    p99 = float(np.quantile([r["seconds"] for r in reaches], 0.99))
+    print(
+        f"{len(reaches)} reaches of MyBotArmReach-v0, seeds {seeds[0]}-{seeds[-1]}, "
+        f"{workers} workers (one core each), plan(preset='default')"
+    )
+    print("status counts: " + ", ".join(f"{s} {n}" for s, n in statuses.most_common()))
+    print(
+        f"joint margin of planned states, min over tasks: {1e3 * worst['margin']:.4f} mrad "
+        f"(seed {worst['item']}; its reference's {1e3 * worst['reference_margin']:.1f} mrad); "
+        f"states outside a range by > 1e-6 rad: "
+        f"{sum(r['margin'] < -1e-6 for r in reaches)} tasks"
+    )
+    print(
+        f"joint margin of the references, min over tasks: "
+        f"{1e3 * min(r['reference_margin'] for r in reaches):.4f} mrad"
+    )
+    print(f"reach solve: {_quantiles([r['seconds'] for r in reaches])}")
+    print(
+        f"iterations: median {statistics.median(r['iterations'] for r in reaches)}, "
+        f"max {max(r['iterations'] for r in reaches)} (slowest: seed {slowest['item']}, "
+        f"{slowest['iterations']} iterations)"
+    )
+    print(
+        f"paper task solve ({len(paper)} solves interleaved): median {1e3 * paper_time:.1f} ms "
+        f"(min {1e3 * min(r['seconds'] for r in paper):.1f}), status {paper[0]['status']}, "
+        f"{paper[0]['iterations']} iterations"
+    )
+    print(f"p99 reach / paper task solve: {p99 / paper_time:.2f}x")
+    print(
+        f"replay through env.step, |(-return) - J| / J: max {max(r['replay'] for r in records):.1e}"
+        f" over {len(records)} plans (paper task included)"
+    )
+
+
+if __name__ == "__main__":
+    main()

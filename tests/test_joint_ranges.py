@@ -1,0 +1,193 @@
+"""The joint-range term: its derivatives, plans that keep inside the ranges, exact replay."""
+
+import warnings
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from mybot.agents.expert import DDPExpert
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
+from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.cost import TrackingCost, trajectory_cost
+from mybot_env.joint_range_cost import JointRangeBarrier, joint_range_term
+from mybot_env.kinematics import ArmKinematics
+from mybot_env.task import Task
+
+REACH_ID = "mybot_env:MyBotArmReach-v0"
+FAILED_BEFORE = 1003
+"""A reach whose plan ran into SHX's range and stopped with line_search_failed without the
+term (its reference keeps 271 mrad from every range end)."""
+
+
+def joint_margin(states):
+    q = states[:, :7]
+    return np.min(np.minimum(q - JOINT_RANGES[:, 0], JOINT_RANGES[:, 1] - q))
+
+
+def replayed_cost(env, result):
+    """Minus the return of ``result.U`` stepped through ``env`` (reset by the caller), and the
+    joint-range part of it."""
+    total = joint_range = 0.0
+    for u in result.U:
+        _, reward, _, _, info = env.step(env.unwrapped.action_from_torque_rate(u))
+        total -= reward
+        joint_range -= info["reward_joint_range"]
+    return total, joint_range
+
+
+@pytest.fixture(scope="module")
+def barrier():
+    start = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 1.0, 0.0])  # ELY on its upper end (q4 = 0)
+    return JointRangeBarrier.for_start(start, margin=0.05, weight=100.0, timestep=0.01)
+
+
+def test_thresholds_keep_the_margin_except_where_the_start_lies_inside_it(barrier):
+    np.testing.assert_allclose(barrier.lower, JOINT_RANGES[:, 0] + 0.05)
+    expected_upper = JOINT_RANGES[:, 1] - 0.05
+    expected_upper[3] = 0.0  # the start's q4: the start pays nothing
+    np.testing.assert_allclose(barrier.upper, expected_upper)
+    assert barrier.values(np.array([[0.0, 0.2, 0.0, 0.0, 0.0, 1.0, 0.0]]))[0] == 0.0
+
+
+def test_gradient_and_hessian_match_finite_differences(barrier):
+    rng = np.random.default_rng(0)
+    # Configurations on both sides of every threshold, kept 1e-3 rad off the kinks.
+    offsets = rng.choice([-1, 1], (40, 7)) * rng.uniform(1e-3, 0.1, (40, 7))
+    ends = np.where(rng.random((40, 7)) < 0.5, barrier.lower, barrier.upper)
+    q = ends + offsets
+    assert np.count_nonzero(barrier.hessian_diagonal(q)) > 100  # the barrier acts often
+    h = 1e-6
+    gradient = barrier.gradient(q)
+    hessian = barrier.hessian_diagonal(q)
+    for j in range(7):
+        step = np.zeros(7)
+        step[j] = h
+        fd_gradient = (barrier.values(q + step) - barrier.values(q - step)) / (2 * h)
+        np.testing.assert_allclose(gradient[:, j], fd_gradient, rtol=1e-6, atol=1e-10)
+        fd_hessian = (barrier.gradient(q + step) - barrier.gradient(q - step)) / (2 * h)
+        expected = np.zeros((40, 7))
+        expected[:, j] = hessian[:, j]
+        np.testing.assert_allclose(fd_hessian, expected, rtol=1e-6, atol=1e-8)
+    compiled = [
+        joint_range_term(row, barrier.half_ts_weight, barrier.lower, barrier.upper) for row in q
+    ]
+    np.testing.assert_allclose(compiled, barrier.values(q), rtol=1e-14, atol=0)
+
+
+def test_cost_derivatives_carry_the_term_into_lx_and_lxx(model, paper_reference):
+    """TrackingCost.derivatives' l_x, l_xx with the term minus without it are the finite
+    differences of the term's part of J in each q_i, along a trajectory that crosses thresholds."""
+    task = replace(paper_reference.task, joint_range_margin=0.3)
+    reference = replace(paper_reference, task=task)
+    with_term = TrackingCost.for_reference(reference)
+    without = TrackingCost.for_reference(
+        replace(reference, task=replace(task, joint_range_weight=0))
+    )
+    X = reference.states.copy()
+    X[:, 5] += 0.4  # WRY past its threshold at 2.3 rad along part of the motion
+    kinematics = ArmKinematics(model)
+    nv = model.nv
+    frames = kinematics.trajectory_derivatives(X[:, :nv], X[:, nv : 2 * nv])
+    U = reference.actions
+    d_with = with_term.derivatives(frames, U, X[:, :nv])
+    d_without = without.derivatives(frames, U)
+    extra_lx = d_with["lx"] - d_without["lx"]
+    extra_lxx = d_with["lxx"] - d_without["lxx"]
+    assert np.count_nonzero(extra_lx) > 20
+    h, barrier, q = 1e-6, with_term.joint_range, X[:, :nv]
+    for j in range(nv):
+        step = np.zeros(nv)
+        step[j] = h
+        # Away from the kinks (the paper's q4 starts on its threshold, 0).
+        kink = np.minimum(np.abs(q[:, j] - barrier.lower[j]), np.abs(q[:, j] - barrier.upper[j]))
+        smooth = kink > 10 * h
+        fd_gradient = (barrier.values(q + step) - barrier.values(q - step)) / (2 * h)
+        np.testing.assert_allclose(extra_lx[smooth, j], fd_gradient[smooth], rtol=1e-6, atol=1e-10)
+        fd_hessian = (barrier.gradient(q + step) - barrier.gradient(q - step)) / (2 * h)
+        np.testing.assert_allclose(
+            extra_lxx[smooth, :nv, j], fd_hessian[smooth], rtol=1e-6, atol=1e-8
+        )
+    np.testing.assert_array_equal(extra_lx[:, nv:], 0.0)
+    np.testing.assert_array_equal(extra_lxx[:, nv:, :], 0.0)
+    with pytest.raises(ValueError, match="joint_positions"):
+        with_term.derivatives(frames, U)
+
+
+def test_a_reach_that_failed_converges_inside_the_ranges_and_replays_exactly():
+    env = gym.make(REACH_ID)
+    env.reset(seed=FAILED_BEFORE)
+    task = env.unwrapped.task
+    result = plan(task=task, preset="default")
+    assert result.converged, result.status
+    assert joint_margin(result.X) > 0.04  # the task's 50 mrad margin, up to the barrier's give
+    env.reset(seed=FAILED_BEFORE)
+    replayed, joint_range = replayed_cost(env, result)
+    assert replayed == pytest.approx(result.cost, rel=1e-9)
+    # Without the term the same reach runs into the range (and the solver into its kink).
+    bare = plan(task=replace(task, joint_range_weight=0.0), preset="default", max_iterations=15)
+    assert joint_margin(bare.X) < 0.01
+
+
+def test_the_expert_plans_the_reach_with_the_term_and_no_warning():
+    env = gym.make(REACH_ID)
+    obs, _ = env.reset(seed=FAILED_BEFORE)
+    expert = DDPExpert(REACH_ID, mode="closed_loop")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        nominal = expert.nominal_plan(obs)
+    expert.close()
+    assert nominal.status.startswith("converged")
+    assert joint_margin(nominal.X) > 0.04
+
+
+def test_the_paper_task_keeps_its_optimum_and_replays_exactly(model, paper_reference):
+    problem = MyBotProblem(model, paper_reference)
+    barrier = problem.cost_model.joint_range
+    assert barrier is not None and barrier.upper[3] == 0.0  # p0's elbow lies on ELY's limit
+    result = plan(task=Task.paper(), preset="default")
+    assert result.converged
+    assert result.cost == pytest.approx(0.006675, abs=5e-7)
+    assert barrier.values(result.X[:, :7]).sum() == 0.0  # the term never acts on it
+    env = gym.make("mybot_env:MyBotArm-v0")
+    env.reset(seed=0)
+    replayed, joint_range = replayed_cost(env, result)
+    assert joint_range == 0.0
+    assert replayed == pytest.approx(result.cost, rel=1e-9)
+
+
+def test_the_env_scores_the_term_as_the_cost_does_where_it_acts(model):
+    """Push every joint hard: the env's per-step joint-range rewards and its return equal the
+    shared cost's terms of the same states and torque rates."""
+    env = gym.make("mybot_env:MyBotArm-v0")
+    env.reset(seed=0)
+    actions = np.tile(np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, -1.0]), (200, 1))
+    states, applied, total, joint_range = [env.unwrapped.state], [], 0.0, 0.0
+    for action in actions:
+        _, reward, _, _, info = env.step(action)
+        parts = sum(
+            info[f"reward_{name}"] for name in ("pose", "velocity", "torque_rate", "joint_range")
+        )
+        assert reward == pytest.approx(parts, rel=1e-14)
+        states.append(env.unwrapped.state)
+        applied.append(info["torque_rate"])
+        total -= reward
+        joint_range -= info["reward_joint_range"]
+    cost = trajectory_cost(
+        env.unwrapped.cost, ArmKinematics(model), np.array(states), np.array(applied)
+    )
+    assert cost.joint_range > 0.01 * cost.total  # the term acts
+    assert joint_range == pytest.approx(cost.joint_range, rel=1e-12)
+    assert total == pytest.approx(cost.total, rel=1e-12)
+
+
+def test_bad_settings_are_rejected_with_the_reason():
+    with pytest.raises(ValueError, match="joint_range_margin"):
+        Task(joint_range_margin=-0.1)
+    with pytest.raises(ValueError, match="joint_range_weight"):
+        Task(joint_range_weight=float("nan"))
+    with pytest.raises(ValueError, match="no free range"):
+        JointRangeBarrier.for_start(np.zeros(7), margin=1.5, weight=1.0, timestep=0.01)
+    with pytest.raises(ValueError, match="inside the ranges"):
+        JointRangeBarrier.for_start(np.full(7, 0.5), margin=0.05, weight=1.0, timestep=0.01)
