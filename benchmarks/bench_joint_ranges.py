@@ -15,7 +15,7 @@ and prints
 Each worker process is pinned to one core (so the derivative provider runs one thread) and
 solves the paper task after every ``--paper-every`` reaches. Run:
 
-    python benchmarks/bench_joint_ranges.py --first-seed 2000 --count 240
+    python benchmarks/bench_joint_ranges.py --first-seed 2000 --count 240 --repeats 3
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import os
 import statistics
 import time
 from collections import Counter
+from functools import partial
 from multiprocessing import Pool, Value
 from multiprocessing.sharedctypes import Synchronized
 
@@ -58,18 +59,21 @@ def _pin(cores: list[int], started: Synchronized) -> None:
     plan(task=Task.paper())  # compile and warm the caches before anything is timed
 
 
-def _run(item: int) -> dict:
-    """Plan one task (a reach seed, or the paper task for :data:`PAPER`), timed alone, and
-    replay its controls through the env."""
+def _run(item: int, repeats: int) -> dict:
+    """Plan one task (a reach seed, or the paper task for :data:`PAPER`) ``repeats`` times,
+    each solve timed alone (the fastest counts: the least disturbed by other load), and replay
+    its controls through the env."""
     env_id = "mybot_env:MyBotArm-v0" if item == PAPER else "mybot_env:MyBotArmReach-v0"
     env = _worker_envs.get(env_id)
     if env is None:
         env = _worker_envs[env_id] = gym.make(env_id)
     env.reset(seed=max(item, 0))
     task = env.unwrapped.task
-    begin = time.perf_counter()
-    result = plan(task=task, preset="default")
-    seconds = time.perf_counter() - begin
+    seconds = np.inf
+    for _ in range(repeats):
+        begin = time.perf_counter()
+        result = plan(task=task, preset="default")
+        seconds = min(seconds, time.perf_counter() - begin)
     episode_return = 0.0
     for u in result.U:
         episode_return += env.step(env.unwrapped.action_from_torque_rate(u))[1]
@@ -98,6 +102,9 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=240, help="number of reaches (seeds)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--paper-every", type=int, default=10)
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="solves per task; the fastest is its time"
+    )
     args = parser.parse_args()
     seeds = list(range(args.first_seed, args.first_seed + args.count))
     items: list[int] = []
@@ -108,7 +115,8 @@ def main() -> None:
     workers = min(args.workers, len(cores))
     records = []
     with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0))) as pool:
-        for record in tqdm(pool.imap_unordered(_run, items), total=len(items), desc="plans"):
+        runs = pool.imap_unordered(partial(_run, repeats=args.repeats), items)
+        for record in tqdm(runs, total=len(items), desc="plans"):
             records.append(record)
     paper = [r for r in records if r["item"] == PAPER]
     reaches = [r for r in records if r["item"] != PAPER]
@@ -119,7 +127,8 @@ def main() -> None:
     p99 = float(np.quantile([r["seconds"] for r in reaches], 0.99))
     print(
         f"{len(reaches)} reaches of MyBotArmReach-v0, seeds {seeds[0]}-{seeds[-1]}, "
-        f"{workers} workers (one core each), plan(preset='default')"
+        f"{workers} workers (one core each), plan(preset='default'), fastest of "
+        f"{args.repeats} solves per task"
     )
     print("status counts: " + ", ".join(f"{s} {n}" for s, n in statuses.most_common()))
     print(
@@ -133,10 +142,11 @@ def main() -> None:
         f"{1e3 * min(r['reference_margin'] for r in reaches):.4f} mrad"
     )
     print(f"reach solve: {_quantiles([r['seconds'] for r in reaches])}")
+    iterations = np.array([r["iterations"] for r in reaches])
     print(
-        f"iterations: median {statistics.median(r['iterations'] for r in reaches)}, "
-        f"max {max(r['iterations'] for r in reaches)} (slowest: seed {slowest['item']}, "
-        f"{slowest['iterations']} iterations)"
+        f"iterations: median {np.median(iterations):.0f}  p90 {np.quantile(iterations, 0.9):.0f}  "
+        f"p99 {np.quantile(iterations, 0.99):.0f}  max {iterations.max()} (slowest solve: seed "
+        f"{slowest['item']}, {slowest['iterations']} iterations)"
     )
     print(
         f"paper task solve ({len(paper)} solves interleaved): median {1e3 * paper_time:.1f} ms "
@@ -144,6 +154,13 @@ def main() -> None:
         f"{paper[0]['iterations']} iterations"
     )
     print(f"p99 reach / paper task solve: {p99 / paper_time:.2f}x")
+    slowest_five = sorted(reaches, key=lambda r: -r["seconds"])[:5]
+    print(
+        "slowest reaches (seed: iterations, ms): "
+        + ", ".join(
+            f"{r['item']}: {r['iterations']}, {1e3 * r['seconds']:.0f}" for r in slowest_five
+        )
+    )
     print(
         f"replay through env.step, |(-return) - J| / J: max {max(r['replay'] for r in records):.1e}"
         f" over {len(records)} plans (paper task included)"

@@ -127,7 +127,9 @@ class DDPOptions:
         Step sizes tried in order; the first that satisfies the acceptance test is taken.
     accept_ratio : float in [0, 1)
         A step is accepted if ``actual / expected reduction > accept_ratio`` (Tassa 2012's
-        ``c_1``, an Armijo condition).
+        ``c_1``, an Armijo condition). The default 0.1 is Crocoddyl's ``th_acceptstep``: a
+        smaller one accepts full steps whose quadratic model overshoots badly, iteration after
+        iteration (a random reach crawled through 100 iterations at a ratio of about 0.03).
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``

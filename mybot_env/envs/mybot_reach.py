@@ -60,6 +60,15 @@ class MyBotArmReachEnv(MyBotArmEnv):
     All draws use the generator seeded by ``reset(seed=...)``. A reset takes about 17 ms
     here (the paper env's: 40 us), mostly the computed-torque reference.
 
+    ## Joint ranges
+
+    Random targets and starts come closer to the joint ranges than the paper task does, and a
+    plan that presses against a range meets MuJoCo's non-smooth limit constraint. The task's
+    joint-range term (``Task.joint_range_weight``, ``Task.joint_range_margin``, on by default,
+    :mod:`mybot_env.joint_range_cost`) is part of each episode's cost and of the reward
+    (``info["reward_joint_range"]``): it keeps plans a margin inside the ranges, or no closer
+    to a range than the start posture where that lies inside the margin.
+
     ## Reset options
 
     ``reset(options={"start_pose": p0, "target_pose": pN})`` sets either pose or both
