@@ -199,7 +199,12 @@ def test_cost_gradients_match_finite_differences_of_cost(problem, perturbed):
         Xp[i, a] += h
         Xm[i, a] -= h
         numeric = (problem.cost(Xp, U) - problem.cost(Xm, U)) / (2 * h)
-        assert abs(numeric - d.lx[i, a]) < 1e-6 * scale, (i, a)
+        # x_0's q4 = 0 lies on the joint-range term's threshold, where its curvature jumps
+        # from 0 to Ts w: there the central difference is off by Ts w h / 4.
+        barrier = problem.cost_model.joint_range
+        on_threshold = a < 7 and X[i, a] in (barrier.lower[a], barrier.upper[a])
+        slack = 0.25 * problem.model.opt.timestep * barrier.weight * h if on_threshold else 0.0
+        assert abs(numeric - d.lx[i, a]) < 1e-6 * scale + slack, (i, a)
     for i, b in [(0, 0), (99, 3), (199, 6)]:
         Up, Um = U.copy(), U.copy()
         Up[i, b] += h
@@ -238,9 +243,14 @@ def test_full_cost_hessian_matches_second_differences_of_cost(problem, perturbed
 def test_full_cost_hessian_is_gauss_newton_at_zero_residual(problem, paper_reference):
     X, U = paper_reference.states, paper_reference.actions
     gauss_newton = problem.derivatives(X, U, second_order=False).lxx
-    assert (
-        np.abs(problem.cost_hessian(X, U) - gauss_newton).max() < 1e-8 * np.abs(gauss_newton).max()
-    )
+    full = problem.cost_hessian(X, U)
+    # x_0 and x_1 have q4 = 0, on the joint-range term's threshold at ELY's end: there the
+    # central difference of its gradient is the mean of the one-sided curvatures, Ts w / 2.
+    barrier = problem.cost_model.joint_range
+    steps, joints = np.nonzero((X[:, :7] == barrier.lower) | (X[:, :7] == barrier.upper))
+    assert steps.tolist() == [0, 1] and joints.tolist() == [3, 3]
+    full[steps, joints, joints] -= 0.5 * barrier.timestep * barrier.weight
+    assert np.abs(full - gauss_newton).max() < 1e-8 * np.abs(gauss_newton).max()
 
 
 def test_second_order_derivatives_on_a_short_task(model):
@@ -276,7 +286,7 @@ def test_cost_derivatives_equal_the_dense_gauss_newton_products(problem, perturb
     X, U = perturbed
     cost = problem.cost_model
     kinematics = problem.kinematics.trajectory_derivatives(X[:, :7], X[:, 7:14])
-    d = cost.derivatives(kinematics, U)
+    d = cost.derivatives(kinematics, U, X[:, :7])
     residual = np.concatenate(
         [
             cost.pose_errors(kinematics["pose"]),
@@ -291,6 +301,8 @@ def test_cost_derivatives_equal_the_dense_gauss_newton_products(problem, perturb
     weight = cost.timestep * np.concatenate([cost.weights.pose, cost.weights.velocity])
     lx = np.einsum("trx,r,tr->tx", jacobian, weight, residual)
     lxx = np.einsum("trx,r,try->txy", jacobian, weight, jacobian)
+    lx[:, :7] += cost.joint_range.gradient(X[:, :7])  # the joint-range term's exact parts
+    lxx[:, range(7), range(7)] += cost.joint_range.hessian_diagonal(X[:, :7])
     np.testing.assert_allclose(d["lx"], lx, rtol=0, atol=1e-12 * np.abs(lx).max())
     np.testing.assert_allclose(d["lxx"], lxx, rtol=0, atol=1e-12 * np.abs(lxx).max())
     np.testing.assert_array_equal(d["lu"], cost.timestep * cost.weights.torque_rate * U)
