@@ -84,6 +84,7 @@ def _run(item: int, repeats: int) -> dict:
         "seconds": seconds,
         "margin": joint_margin(result.X[1:]),
         "reference_margin": joint_margin(env.unwrapped.reference.states),
+        "excess": float(np.max(np.abs(env.unwrapped.cost.joint_range.excess(result.X[:, :7])))),
         "replay": abs(-episode_return - result.cost) / result.cost,
     }
 
@@ -136,6 +137,12 @@ def main() -> None:
         f"(seed {worst['item']}; its reference's {1e3 * worst['reference_margin']:.1f} mrad); "
         f"states outside a range by > 1e-6 rad: "
         f"{sum(r['margin'] < -1e-6 for r in reaches)} tasks"
+    )
+    deepest = max(reaches, key=lambda r: r["excess"])
+    print(
+        f"deepest planned state beyond the joint-range term's threshold: "
+        f"{1e3 * deepest['excess']:.4f} mrad (seed {deepest['item']}; the margin: "
+        f"{1e3 * Task().joint_range_margin:.0f} mrad)"
     )
     print(
         f"joint margin of the references, min over tasks: "

@@ -117,21 +117,21 @@ class JointRangeBarrier:
         """Ts w / 2, the factor of :func:`joint_range_term`."""
         return 0.5 * self.timestep * self.weight
 
-    def _excess(self, positions: np.ndarray) -> np.ndarray:
-        """How far each q lies beyond its threshold: negative below ``lower``, positive above
-        ``upper``, zero between, shape of ``positions`` (..., 7)."""
+    def excess(self, positions: np.ndarray) -> np.ndarray:
+        """How far each q lies beyond its threshold (rad): negative below ``lower``, positive
+        above ``upper``, zero between, shape of ``positions`` (..., 7)."""
         positions = np.asarray(positions, dtype=float)
         return np.minimum(positions - self.lower, 0.0) + np.maximum(positions - self.upper, 0.0)
 
     def values(self, positions: np.ndarray) -> np.ndarray:
         """l^q of each configuration in ``positions`` (T, 7), shape (T,)."""
-        return self.half_ts_weight * np.sum(self._excess(positions) ** 2, axis=-1)
+        return self.half_ts_weight * np.sum(self.excess(positions) ** 2, axis=-1)
 
     def gradient(self, positions: np.ndarray) -> np.ndarray:
         """dl^q/dq, shape (T, 7): Ts w times the excess."""
-        return 2.0 * self.half_ts_weight * self._excess(positions)
+        return 2.0 * self.half_ts_weight * self.excess(positions)
 
     def hessian_diagonal(self, positions: np.ndarray) -> np.ndarray:
         """The diagonal of d^2 l^q/dq^2 (it has no other entries), shape (T, 7): Ts w where a
         joint lies beyond its threshold, else 0 (the one-sided value at a threshold is 0)."""
-        return 2.0 * self.half_ts_weight * (self._excess(positions) != 0.0)
+        return 2.0 * self.half_ts_weight * (self.excess(positions) != 0.0)
