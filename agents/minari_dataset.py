@@ -102,7 +102,7 @@ def check_dataset_id(dataset_id: str) -> str:
 
 
 def is_minari_dataset(path: Path | str) -> bool:
-    """Whether ``path`` is a Minari dataset folder (holding ``data/metadata.json``) or its
+    """Whether ``path`` is a Minari dataset folder (holding ``DATASET/data/metadata.json``) or its
     ``data`` folder itself; only looks at files, imports nothing."""
     path = Path(path)
     return (path / DATA_FOLDER / "metadata.json").is_file() or (

@@ -69,7 +69,7 @@ class RunRecord:
     wall_time_s: float = 0.0
 
     def write(self, out: Path) -> None:
-        """Write ``out/run.json`` atomically."""
+        """Write ``OUT/run.json`` atomically."""
         write_json(Path(out) / RUN_FILE, asdict(self))
 
     @classmethod
