@@ -13,31 +13,39 @@ on the same dynamics. (MuJoCo's own RK4 with ctrl = u would ramp the torque insi
 
 from __future__ import annotations
 
-import ctypes
-from pathlib import Path
+from typing import NamedTuple
 
 import mujoco
 import numba
 import numpy as np
 
 from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.native_step import NativeStep, native_step
 
 
-def _load_mj_step() -> ctypes._CFuncPtr:
-    """MuJoCo's C ``mj_step(const mjModel*, mjData*)`` from the library the bindings load, for
-    compiled loops (:func:`rollout`, :func:`closed_loop_rollout`): numba calls it without the
-    Python round trip of ``mujoco.mj_step``, on the ``mujoco.MjModel``/``MjData``'s C structs
-    (``_address``), so the step is MuJoCo's own."""
-    (library,) = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))[-1:] or (None,)
-    if library is None:  # pragma: no cover - other platforms name it differently
-        raise ImportError(f"no libmujoco.so* beside {mujoco.__file__}")
-    function = ctypes.CDLL(str(library)).mj_step
-    function.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    function.restype = None
-    return function
+class ControlLaw(NamedTuple):
+    """u_i = feedforward_i (+ gains_i (x_i - nominal_states_i) where ``gains`` is not empty),
+    clipped into [lower, upper] where they are not empty (the compiled loop's controls)."""
+
+    feedforward: np.ndarray
+    """(N, nu)."""
+    nominal_states: np.ndarray
+    """(N + 1, nx), or any array where ``gains`` is empty."""
+    gains: np.ndarray
+    """(N, nu, nx), or (0, 0, 0) for open loop."""
+    lower: np.ndarray
+    """(nu,), or (0,) for no bounds."""
+    upper: np.ndarray
+    """(nu,), or (0,) for no bounds."""
 
 
-_MJ_STEP = _load_mj_step()
+class StateBuffers(NamedTuple):
+    """Views of ``MjData``'s qpos, qvel, act and ctrl."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    act: np.ndarray
+    ctrl: np.ndarray
 
 
 def get_state(data: mujoco.MjData) -> np.ndarray:
@@ -92,7 +100,7 @@ def rollout(
         )
     states = np.empty((len(torque_rates) + 1, STATE_DIM))
     states[0] = initial_state
-    _run(model, data, torque_rates, states, np.empty((0, 0, 0)), states, torque_rates, None)
+    _run(model, data, torque_rates, states, np.empty((0, 0, 0)), states, None)
     return states
 
 
@@ -134,14 +142,13 @@ def closed_loop_rollout(
             )
     states = np.empty_like(nominal_states)
     states[0] = nominal_states[0]
-    controls = np.empty_like(feedforward)
     bounds = None
     if u_min is not None or u_max is not None:
         bounds = (
             np.broadcast_to(-np.inf if u_min is None else u_min, (CONTROL_DIM,)).astype(float),
             np.broadcast_to(np.inf if u_max is None else u_max, (CONTROL_DIM,)).astype(float),
         )
-    _run(model, data, feedforward, nominal_states, gains, states, controls, bounds)
+    controls = _run(model, data, feedforward, nominal_states, gains, states, bounds)
     return states, controls
 
 
@@ -152,53 +159,41 @@ def _run(
     nominal_states: np.ndarray,
     gains: np.ndarray,
     states: np.ndarray,
-    controls: np.ndarray,
     bounds: tuple[np.ndarray, np.ndarray] | None,
-) -> None:
-    """Reset ``data`` and run :func:`_steps` on it (``states[0]`` holds x_0)."""
+) -> np.ndarray:
+    """Reset ``data``, run :func:`_steps` on it into ``states`` (``states[0]`` holds x_0) and
+    return the controls (N, nu) it applied."""
     data = mujoco.MjData(model) if data is None else data
     mujoco.mj_resetData(model, data)
     lower, upper = bounds if bounds is not None else (np.empty(0), np.empty(0))
-    _steps(
-        _MJ_STEP,
-        model._address,
-        data._address,
-        data.qpos,
-        data.qvel,
-        data.act,
-        data.ctrl,
-        model.opt.timestep,
-        np.ascontiguousarray(feedforward, dtype=float),
+    feedforward = np.ascontiguousarray(feedforward, dtype=float)
+    law = ControlLaw(
+        feedforward,
         np.ascontiguousarray(nominal_states, dtype=float),
         np.ascontiguousarray(gains, dtype=float),
         lower,
         upper,
-        states,
-        controls,
     )
+    controls = np.empty_like(feedforward)
+    buffers = StateBuffers(data.qpos, data.qvel, data.act, data.ctrl)
+    _steps(native_step(model, data), buffers, model.opt.timestep, law, states, controls)
+    return controls
 
 
 @numba.njit(cache=True)
 def _steps(
-    mj_step,
-    model_address,
-    data_address,
-    qpos,
-    qvel,
-    act,
-    ctrl,
-    timestep,
-    feedforward,
-    nominal_states,
-    gains,
-    lower,
-    upper,
-    states,
-    controls,
-):
-    """x_{i+1} = step(x_i, u_i) for i < N with u_i = feedforward_i (+ gains_i (x_i - X_i) if
-    ``gains`` is not empty, clipped into [lower, upper] if they are not empty), written into
-    ``states[1:]`` and ``controls``: set (qpos, qvel, act), ctrl = 0, mj_step, act += u Ts."""
+    mj_step: NativeStep,
+    buffers: StateBuffers,
+    timestep: float,
+    law: ControlLaw,
+    states: np.ndarray,
+    controls: np.ndarray,
+) -> None:
+    """x_{i+1} = step(x_i, u_i) for i < N with u_i of ``law``, written into ``states[1:]`` and
+    ``controls``: set (qpos, qvel, act), ctrl = 0, mj_step, act += u Ts."""
+    qpos, qvel, act, ctrl = buffers.qpos, buffers.qvel, buffers.act, buffers.ctrl
+    feedforward, nominal_states, gains = law.feedforward, law.nominal_states, law.gains
+    lower, upper = law.lower, law.upper
     n, nu = feedforward.shape
     nq = qpos.shape[0]
     feedback, bounded = gains.shape[0] > 0, lower.shape[0] > 0
@@ -217,7 +212,7 @@ def _steps(
             qpos[j] = states[i, j]
             qvel[j] = states[i, nq + j]
             act[j] = states[i, 2 * nq + j]
-        mj_step(model_address, data_address)
+        mj_step.function(mj_step.model, mj_step.data)
         for j in range(nq):
             states[i + 1, j] = qpos[j]
             states[i + 1, nq + j] = qvel[j]

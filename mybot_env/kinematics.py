@@ -16,25 +16,22 @@ the base frame (not the Euler-angle rates).
 Trajectories
 ------------
 :meth:`ArmKinematics.trajectory` and :meth:`ArmKinematics.trajectory_derivatives` (the cost's and
-the DDP's hot path, N + 1 = 201 states per call) run compiled loops (numba) over the states:
-MuJoCo's own forward kinematics of the serial hinge chain, repeated operation for operation, then
-eq. (1) and its derivatives. About 0.15 and 0.3 ms per call here, against 5 and 7 ms for a
-Python loop of ``mj_kinematics`` / ``mj_jacSite`` calls. The loops are compiled at first use
-and cached beside this file (a few seconds once per machine).
+the DDP's hot path, N + 1 states per call) run compiled loops (numba) over the states: the
+chain's forward kinematics of :mod:`mybot_env.frames` (MuJoCo's, operation for operation), then
+eq. (1) and its derivatives. The loops are compiled at first use and cached beside the modules.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numba
 import numpy as np
 
+from mybot_env.chain import serial_chain, site_offset
+from mybot_env.frames import TrajectoryFrames, trajectory_frames
 from mybot_env.model import END_EFFECTOR_SITE
-
-_MINVAL = mujoco.mjMINVAL
-"""MuJoCo's ``mjMINVAL``, the threshold of ``mju_normalize4``."""
 
 
 def euler_to_rotation(angles: np.ndarray) -> np.ndarray:
@@ -107,15 +104,16 @@ class ArmKinematics:
     Every method takes joint positions ``q`` (nq,) and leaves the caller's data untouched. The
     single-configuration methods run MuJoCo (``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``);
     :meth:`trajectory` and :meth:`trajectory_derivatives` run the same forward kinematics for all
-    T configurations in one compiled loop (:class:`_SerialChain`), with MuJoCo's operation order,
+    T configurations in one compiled loop (:func:`mybot_env.frames.trajectory_frames`), with
+    MuJoCo's operation order,
     so their site positions and orientations are MuJoCo's bit for bit (tested); their Jacobians
     J = [z_i x (p_e - p_i); z_i] equal ``mj_jacSite``'s to round-off.
 
     Raises
     ------
     ValueError
-        If the model is not a serial chain of bodies with one hinge each at the body origin and
-        the site on the last body (the arm's structure, which the batched kinematics assume).
+        If the model is not a serial chain of bodies with one hinge each at the body origin
+        (:func:`mybot_env.chain.serial_chain`) or the site is not on the last body.
     """
 
     def __init__(self, model: mujoco.MjModel, site: str = END_EFFECTOR_SITE) -> None:
@@ -124,7 +122,8 @@ class ArmKinematics:
         self.site_id = model.site(site).id
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
-        self._chain = _SerialChain(model, self.site_id)
+        self.chain = serial_chain(model, "ArmKinematics")
+        self.site = site_offset(model, self.site_id)
 
     def _update(self, q: np.ndarray) -> None:
         self.data.qpos[:] = q
@@ -169,15 +168,14 @@ class ArmKinematics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Poses (T, 6) and pose velocities (T, 6) along joint positions and velocities (T, nv).
 
-        Vectorized over the T states: the site frame of :meth:`_SerialChain.frames` and
+        Vectorized over the T states: the site frame of :meth:`frames` and
         pdot = sum_i qd_i [z_i x (p_e - p_i); z_i] (eq. 1 for a chain of hinges, joint axes z_i
         through the anchors p_i, p_e the end effector).
         """
-        frames = self._chain.frames(positions)
-        pose = _pose(frames)
-        pose_velocity = np.empty((len(pose), 6))
-        _jacobian_columns(velocities, frames, pose[:, 3:], pose_velocity)
-        return pose, pose_velocity
+        frames = self.frames(positions)
+        pose_velocity = np.empty((len(positions), 6))
+        _pose_velocities_into(_velocities(velocities, positions), frames, pose_velocity)
+        return _pose(frames), pose_velocity
 
     def trajectory_derivatives(
         self, positions: np.ndarray, velocities: np.ndarray
@@ -199,253 +197,104 @@ class ArmKinematics:
             d v / dq_k     = z_k x sum_{i>k} qd_i Jv_i + (sum_{i<=k} qd_i z_i) x Jv_k,
             d omega / dq_k = z_k x sum_{i>k} qd_i z_i.
         """
-        frames = self._chain.frames(positions)
+        frames = self.frames(positions)
+        velocities = _velocities(velocities, positions)
         pose = _pose(frames)
-        count, n = len(pose), self.model.nv
+        count, n = velocities.shape
         pose_velocity = np.empty((count, 6))
-        jacobians = {name: np.empty((count, 6, n)) for name in _JACOBIANS}
-        _jacobian_columns(velocities, frames, pose[:, 3:], pose_velocity, *jacobians.values())
-        return {"pose": pose, "pose_velocity": pose_velocity} | jacobians
+        _pose_velocities_into(velocities, frames, pose_velocity)
+        jacobians = PoseJacobians(*(np.empty((count, 6, n)) for _ in PoseJacobians._fields))
+        _jacobians_into(velocities, frames, np.ascontiguousarray(pose[:, 3:]), jacobians)
+        return {"pose": pose, "pose_velocity": pose_velocity} | jacobians._asdict()
+
+    def frames(self, positions: np.ndarray) -> TrajectoryFrames:
+        """Site frames, joint axes and anchors (world) of joint positions ``positions`` (T, nv),
+        MuJoCo's ``site_xpos``, ``site_xmat``, ``xaxis`` and ``xanchor`` bit for bit, from the
+        model's current frames."""
+        return trajectory_frames(self.chain.geometry, self.site, positions)
 
 
-@dataclass(frozen=True)
-class _Frames:
-    """Batched kinematics of T configurations (see :meth:`_SerialChain.frames`)."""
-
-    site_position: np.ndarray  # (T, 3)
-    site_rotation: np.ndarray  # (T, 3, 3)
-    axes: np.ndarray  # (n, T, 3): joint axes z_i, world frame
-    anchors: np.ndarray  # (n, T, 3): joint anchors p_i, world frame
-
-
-class _SerialChain:
-    """MuJoCo's ``mj_kinematics`` for a serial chain of hinges, for many configurations at once.
-
-    Body b = 1..n hangs from body b - 1 at (``body_pos``, ``body_quat``) and turns about its hinge
-    (``jnt_axis``, at the body origin) by q_b - ``qpos0``. With unit quaternions x_b, the pre-joint
-    orientation is y_b = x_{b-1} * body_quat_b and
-
-        z_b = rot(y_b) jnt_axis_b,   x_b = normalize(y_b * [cos(q/2), sin(q/2) jnt_axis_b]),
-        p_b = R(x_{b-1}) body_pos_b + p_{b-1},   site: R(x_n) site_pos + p_n, R(x_n * site_quat),
-
-    compiled (:func:`_chain_frames`) and written as MuJoCo 4.0's engine computes each step
-    (``mju_mulQuat``, ``mju_rotVecQuat``, ``mju_normalize4``, ``mju_quat2Mat``,
-    ``mju_mulMatVec3``, in the same operation order), so the results are MuJoCo's to the last
-    bit. Compiled once per machine and cached beside this file (a few seconds at first use).
-    """
-
-    def __init__(self, model: mujoco.MjModel, site_id: int) -> None:
-        n = model.njnt
-        hinge = mujoco.mjtJoint.mjJNT_HINGE
-        serial = (
-            model.nbody == n + 1
-            and model.nq == model.nv == n
-            and np.array_equal(model.body_parentid[1:], np.arange(n))
-            and np.array_equal(model.jnt_bodyid, np.arange(1, n + 1))
-            and np.array_equal(model.jnt_qposadr, np.arange(n))
-            and np.all(model.jnt_type == hinge)
-            and not np.any(model.jnt_pos)
-            and np.all(model.body_mocapid == -1)
-            and model.site_bodyid[site_id] == n
+def _velocities(velocities: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """``velocities`` as float64 C-contiguous, checked against the shape of ``positions``."""
+    velocities = np.ascontiguousarray(velocities, dtype=float)
+    if velocities.shape != np.shape(positions):
+        raise ValueError(
+            f"velocities has shape {velocities.shape}, positions {np.shape(positions)}: "
+            "one joint velocity per joint position"
         )
-        if not serial:
-            raise ValueError(
-                "ArmKinematics needs a serial chain of bodies with one hinge each at the body "
-                "origin (body b's parent is b - 1) and the site on the last body"
-            )
-        self.model, self.site_id = model, site_id
-
-    def frames(self, positions: np.ndarray) -> _Frames:
-        """Site frame, joint axes and anchors of joint positions ``positions`` (T, n), from the
-        model's current parameters."""
-        positions = np.ascontiguousarray(positions, dtype=float)
-        count, n = positions.shape
-        m, site = self.model, self.site_id
-        outputs = (
-            np.empty((count, 3)),
-            np.empty((count, 3, 3)),
-            np.empty((n, count, 3)),
-            np.empty((n, count, 3)),
-        )
-        _chain_frames(
-            positions,
-            m.qpos0,
-            m.body_pos[1:],
-            m.body_quat[1:],
-            m.jnt_axis,
-            m.site_pos[site],
-            m.site_quat[site],
-            *outputs,
-        )
-        return _Frames(*outputs)
+    return velocities
 
 
-@numba.njit(cache=True)
-def _chain_frames(
-    positions,
-    qpos0,
-    body_pos,
-    body_quat,
-    axis,
-    site_pos,
-    site_quat,
-    site_xpos,
-    site_xmat,
-    xaxis,
-    xanchor,
-):
-    """The loops of :class:`_SerialChain`, filling the last four (output) arrays."""
-    count, n = positions.shape
-    quat, pre, local = np.empty(4), np.empty(4), np.empty(4)
-    xmat, xpos, offset = np.empty(9), np.empty(3), np.empty(3)
-    for t in range(count):
-        for b in range(n):
-            if b == 0:  # the world's child: MuJoCo copies body_pos and body_quat
-                xpos[:] = body_pos[0]
-                pre[:] = body_quat[0]
-            else:
-                _mul_mat_vec(offset, xmat, body_pos[b])
-                for c in range(3):
-                    xpos[c] = offset[c] + xpos[c]
-                _mul_quat(pre, quat, body_quat[b])
-            _rotate_vector(xaxis[b, t], axis[b], pre)
-            xanchor[b, t] = xpos
-            half = (positions[t, b] - qpos0[b]) * 0.5
-            sine = np.sin(half)
-            local[0] = np.cos(half)
-            for c in range(3):
-                local[c + 1] = axis[b, c] * sine
-            _mul_quat(quat, pre, local)
-            _normalize_quat(quat)
-            _quat_to_mat(xmat, quat)
-        _mul_mat_vec(offset, xmat, site_pos)
-        for c in range(3):
-            site_xpos[t, c] = offset[c] + xpos[c]
-        _mul_quat(local, quat, site_quat)
-        _quat_to_mat(site_xmat[t].reshape(9), local)
+class PoseJacobians(NamedTuple):
+    """The Jacobians of :meth:`ArmKinematics.trajectory_derivatives`, each (T, 6, n)."""
+
+    jacobian: np.ndarray
+    d_pose_dq: np.ndarray
+    d_velocity_dq: np.ndarray
 
 
-@numba.njit(cache=True)
-def _mul_quat(res, a, b):
-    """``mju_mulQuat``: res = a * b."""
-    res[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    res[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    res[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    res[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
-
-
-@numba.njit(cache=True)
-def _normalize_quat(q):
-    """``mju_normalize4``: scale by 1/|q| where |q| differs from 1 by more than ``mjMINVAL``."""
-    norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if norm < _MINVAL:
-        q[0], q[1], q[2], q[3] = 1.0, 0.0, 0.0, 0.0
-    elif abs(norm - 1.0) > _MINVAL:
-        inverse = 1.0 / norm
-        for c in range(4):
-            q[c] *= inverse
-
-
-@numba.njit(cache=True)
-def _quat_to_mat(res, q):
-    """``mju_quat2Mat``, the diagonal summed in MuJoCo 4.0's order (its build reassociates it)."""
-    q00, q01, q02, q03 = q[0] * q[0], q[0] * q[1], q[0] * q[2], q[0] * q[3]
-    q11, q12, q13 = q[1] * q[1], q[1] * q[2], q[1] * q[3]
-    q22, q23, q33 = q[2] * q[2], q[2] * q[3], q[3] * q[3]
-    res[0] = (q00 - q22) + (q11 - q33)
-    res[4] = (q00 + q22) - (q11 + q33)
-    res[8] = (q00 - q22) - (q11 - q33)
-    res[1] = 2 * (q12 - q03)
-    res[2] = 2 * (q13 + q02)
-    res[3] = 2 * (q12 + q03)
-    res[5] = 2 * (q23 - q01)
-    res[6] = 2 * (q13 - q02)
-    res[7] = 2 * (q23 + q01)
-
-
-@numba.njit(cache=True)
-def _rotate_vector(res, v, q):
-    """``mju_rotVecQuat``: res = rot(q) v."""
-    t0 = q[0] * v[0] + q[2] * v[2] - q[3] * v[1]
-    t1 = q[0] * v[1] + q[3] * v[0] - q[1] * v[2]
-    t2 = q[0] * v[2] + q[1] * v[1] - q[2] * v[0]
-    res[0] = v[0] + 2 * (q[2] * t2 - q[3] * t1)
-    res[1] = v[1] + 2 * (q[3] * t0 - q[1] * t2)
-    res[2] = v[2] + 2 * (q[1] * t1 - q[2] * t0)
-
-
-@numba.njit(cache=True)
-def _mul_mat_vec(res, m, v):
-    """``mju_mulMatVec3``: res = m v with m (9,) row-major."""
-    for r in range(3):
-        res[r] = m[3 * r] * v[0] + m[3 * r + 1] * v[1] + m[3 * r + 2] * v[2]
-
-
-def _pose(frames: _Frames) -> np.ndarray:
+def _pose(frames: TrajectoryFrames) -> np.ndarray:
     """Poses (T, 6) [site position, Z-Y-X Euler angles of the site rotation]."""
     return np.concatenate([frames.site_position, rotation_to_euler(frames.site_rotation)], axis=1)
 
 
-_JACOBIANS = ("jacobian", "d_pose_dq", "d_velocity_dq")
-_NO_JACOBIAN = np.empty((0, 6, 0))
-
-
-def _jacobian_columns(
-    velocities: np.ndarray,
-    frames: _Frames,
-    angles: np.ndarray,
-    pose_velocity: np.ndarray,
-    jacobian: np.ndarray = _NO_JACOBIAN,
-    d_pose_dq: np.ndarray = _NO_JACOBIAN,
-    d_velocity_dq: np.ndarray = _NO_JACOBIAN,
+@numba.njit(cache=True)
+def linear_columns_into(
+    site_xpos: np.ndarray, xaxis: np.ndarray, xanchor: np.ndarray, columns: np.ndarray
 ) -> None:
-    """Fill pdot (T, 6) and, if given, the (T, 6, n) Jacobians of
-    :meth:`ArmKinematics.trajectory_derivatives` (Euler angles ``angles`` (T, 3))."""
-    _fill_jacobian_columns(
-        np.ascontiguousarray(velocities, dtype=float),
-        frames.site_position,
-        frames.axes,
-        frames.anchors,
-        np.ascontiguousarray(angles),
-        pose_velocity,
-        jacobian,
-        d_pose_dq,
-        d_velocity_dq,
-    )
+    """The linear rows of eq. (1)'s Jacobian, Jv_i = z_i x (p_e - p_i), into ``columns`` (n, 3),
+    from the site position p_e (3,), joint axes z_i and anchors p_i (n, 3)."""
+    lever = np.empty(3)
+    for i in range(xaxis.shape[0]):
+        for c in range(3):
+            lever[c] = site_xpos[c] - xanchor[i, c]
+        _cross(columns[i], xaxis[i], lever)
 
 
 @numba.njit(cache=True)
-def _fill_jacobian_columns(
-    velocities, site_xpos, xaxis, xanchor, angles, pose_velocity, jacobian, d_pose_dq, d_velocity_dq
-):
-    """The loops of :func:`_jacobian_columns`: per state, Jv_i = z_i x (p_e - p_i), the sums of
-    eq. (1), the Euler rows E^-1 z_i and the prefix/suffix sums of d(J qdot)/dq.
+def pose_velocity_into(
+    qdot: np.ndarray, xaxis: np.ndarray, columns: np.ndarray, pose_velocity: np.ndarray
+) -> None:
+    """pdot = [v; omega] = sum_i qdot_i [Jv_i; z_i] (eq. 1) into ``pose_velocity`` (6,), with
+    ``columns`` the Jv_i of :func:`linear_columns_into`."""
+    pose_velocity[:] = 0.0
+    for i in range(qdot.shape[0]):
+        qd = qdot[i]
+        for c in range(3):
+            pose_velocity[c] += qd * columns[i, c]
+            pose_velocity[3 + c] += qd * xaxis[i, c]
+
+
+@numba.njit(cache=True)
+def _pose_velocities_into(velocities, frames, pose_velocity):
+    """Eq. (1) at each of the T states of ``frames`` into ``pose_velocity`` (T, 6)."""
+    columns = np.empty((velocities.shape[1], 3))
+    for t in range(velocities.shape[0]):
+        linear_columns_into(frames.site_position[t], frames.axes[t], frames.anchors[t], columns)
+        pose_velocity_into(velocities[t], frames.axes[t], columns, pose_velocity[t])
+
+
+@numba.njit(cache=True)
+def _jacobians_into(velocities, frames, angles, out):
+    """Per state: J = [Jv_i; z_i], the Euler rows E^-1 z_i of d pose / dq and the prefix/suffix
+    sums of d(J qdot)/dq (:meth:`ArmKinematics.trajectory_derivatives`) into ``out``.
 
     E^-1 inverts ``euler_rate_matrix``: with a = cos(psi) w_x + sin(psi) w_y,
     psi_dot = a tan(theta) + w_z, theta_dot = cos(psi) w_y - sin(psi) w_x, phi_dot = a / cos(theta).
     """
     count, n = velocities.shape
-    derivatives = jacobian.shape[0] > 0
-    linear, lever, term = np.empty((n, 3)), np.empty(3), np.empty(3)
+    jacobian, d_pose_dq, d_velocity_dq = out.jacobian, out.d_pose_dq, out.d_velocity_dq
+    linear, term = np.empty((n, 3)), np.empty(3)
     earlier = np.empty(3)  # sum_{i<=k} qd_i z_i
     later_linear, later_axes = np.empty(3), np.empty(3)  # sum_{i>k} qd_i Jv_i, qd_i z_i
     for t in range(count):
-        pose_velocity[t] = 0.0
-        for i in range(n):
-            z, qd = xaxis[i, t], velocities[t, i]
-            for c in range(3):
-                lever[c] = site_xpos[t, c] - xanchor[i, t, c]
-            _cross(linear[i], z, lever)
-            for c in range(3):
-                pose_velocity[t, c] += qd * linear[i, c]
-                pose_velocity[t, 3 + c] += qd * z[c]
-        if not derivatives:
-            continue
+        xaxis = frames.axes[t]
+        linear_columns_into(frames.site_position[t], xaxis, frames.anchors[t], linear)
         cz, sz = np.cos(angles[t, 0]), np.sin(angles[t, 0])
         tangent, secant = np.tan(angles[t, 1]), 1.0 / np.cos(angles[t, 1])
         earlier[:] = 0.0
         for i in range(n):
-            z, qd = xaxis[i, t], velocities[t, i]
+            z, qd = xaxis[i], velocities[t, i]
             a = cz * z[0] + sz * z[1]
             d_pose_dq[t, 3, i] = a * tangent + z[2]
             d_pose_dq[t, 4, i] = cz * z[1] - sz * z[0]
@@ -459,7 +308,7 @@ def _fill_jacobian_columns(
         later_linear[:] = 0.0
         later_axes[:] = 0.0
         for k in range(n - 1, -1, -1):
-            z, qd = xaxis[k, t], velocities[t, k]
+            z, qd = xaxis[k], velocities[t, k]
             _cross(term, z, later_linear)
             d_velocity_dq[t, :3, k] += term
             _cross(term, z, later_axes)

@@ -9,7 +9,8 @@ without finite differences: it differentiates exactly the step of :func:`mybot_e
 
 with the analytic derivatives d qdd / dq, d qdd / dqdot and M^-1 = d qdd / dtau of the arm's
 forward dynamics pushed through the four RK4 stages, all in compiled loops spread over the
-cores (:mod:`optimizers.chain_dynamics`, which states the equations). The tau rows are exact,
+cores (:mod:`mybot_env.rk4` on :mod:`mybot_env.rigid_body_dynamics`, which state the
+equations). The tau rows are exact,
 d tau_{i+1}/dx = [0, 0, I] and F_u = [[0], [Ts I]] (the (q, qdot) rows do not depend on u).
 
 The arm's parameters are read from the ``mujoco.MjModel`` given to the constructor (body
@@ -74,7 +75,6 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from mybot.optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
 from mybot.optimizers.derivatives import (
     FiniteDifferenceProvider,
     check_finite,
@@ -82,7 +82,10 @@ from mybot.optimizers.derivatives import (
     step_hessians,
     step_jacobians,
 )
+from mybot_env.chain import SerialChain, serial_chain
 from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.rigid_body_dynamics import forward_dynamics
+from mybot_env.rk4 import rk4_step
 
 NV = STATE_DIM // 3
 """Joints of the arm: x = [q, qdot, tau] has 3 NV components."""
@@ -122,11 +125,11 @@ class AnalyticRK4Provider:
     threads : int, optional
         Threads of numba's parallel layer that share each batch of steps; by default the
         number of cores this process may run on (a forked child runs on one:
-        :func:`optimizers.chain_dynamics.rk4_step`).
+        :func:`mybot_env.rk4.rk4_step`).
 
     Attributes
     ----------
-    chain : optimizers.chain_dynamics.ChainModel
+    chain : mybot_env.chain.SerialChain
         The arm's parameters as the compiled kernels read them.
     last_limit_steps : ndarray of int
         Steps i of the last :meth:`jacobians` or :meth:`second_order` call (rows of the last
@@ -317,8 +320,8 @@ def _steps_of(
     return states[np.append(steps, steps[-1])], np.asarray(U, dtype=float)[steps]
 
 
-def _chain_model(model: mujoco.MjModel) -> ChainModel:
-    """The arm's :class:`ChainModel`, after checking the x = [qpos, qvel, act] layout and RK4.
+def _chain_model(model: mujoco.MjModel) -> SerialChain:
+    """The arm's :class:`SerialChain`, after checking the x = [qpos, qvel, act] layout and RK4.
 
     Raises
     ------
@@ -339,11 +342,11 @@ def _chain_model(model: mujoco.MjModel) -> ChainModel:
             "AnalyticRK4Provider differentiates MuJoCo's RK4 step; the model's integrator is "
             f"{mujoco.mjtIntegrator(model.opt.integrator).name}"
         )
-    return ChainModel.from_mujoco(model)
+    return serial_chain(model, "AnalyticRK4Provider")
 
 
 def _check_forward_dynamics(
-    model: mujoco.MjModel, chain: ChainModel, lower: np.ndarray, upper: np.ndarray
+    model: mujoco.MjModel, chain: SerialChain, lower: np.ndarray, upper: np.ndarray
 ) -> None:
     """Raise ``ValueError`` unless the compiled qdd equals MuJoCo's qacc (act = tau) at a few
     states."""

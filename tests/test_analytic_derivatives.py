@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
-from mybot.optimizers.chain_dynamics import ChainModel, forward_dynamics, rk4_step
 from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot_env.chain import serial_chain
 from mybot_env.dynamics import get_state, rollout, set_state, step
 from mybot_env.model import load_model, model_path
+from mybot_env.rigid_body_dynamics import forward_dynamics
+from mybot_env.rk4 import rk4_step
 
 FD_STEP = 1e-5
 """alpha of eq. (13) (Table II)."""
@@ -128,7 +130,7 @@ def test_rigid_body_derivatives_equal_pinocchio(model):
     pin = pytest.importorskip("pinocchio")
     pinocchio_model = build_pinocchio_model(model)
     data = pinocchio_model.createData()
-    chain = ChainModel.from_mujoco(model)
+    chain = serial_chain(model)
     rng = np.random.default_rng(3)
     for _ in range(30):
         q = rng.uniform(-3.0, 3.0, 7)
@@ -147,7 +149,7 @@ def test_rigid_body_derivatives_equal_pinocchio(model):
 
 def test_rigid_body_derivatives_equal_finite_differences(model):
     """The same derivatives against central differences of the compiled qdd (no Pinocchio)."""
-    chain = ChainModel.from_mujoco(model)
+    chain = serial_chain(model)
     rng = np.random.default_rng(4)
     h = 1e-6
     for _ in range(5):
@@ -168,7 +170,7 @@ def test_rigid_body_derivatives_equal_finite_differences(model):
 def test_forward_dynamics_equal_mujoco_qacc(model):
     rng = np.random.default_rng(1)
     low, high = model.jnt_range[:, 0], model.jnt_range[:, 1]
-    data, chain = mujoco.MjData(model), ChainModel.from_mujoco(model)
+    data, chain = mujoco.MjData(model), serial_chain(model)
     for _ in range(20):
         q = low + (high - low) * rng.uniform(0.05, 0.95, model.nv)
         qdot, tau = rng.normal(0.0, 1.0, model.nv), rng.normal(0.0, 2.0, model.nv)
@@ -181,7 +183,7 @@ def test_forward_dynamics_equal_mujoco_qacc(model):
 
 def test_rk4_step_is_thread_count_independent(model, paper_reference):
     """The batch is split over threads: one thread and several give the same bits."""
-    chain, states = ChainModel.from_mujoco(model), paper_reference.states
+    chain, states = serial_chain(model), paper_reference.states
     bounds = np.full(7, -np.inf), np.full(7, np.inf)
     serial = rk4_step(chain, states, model.opt.timestep, *bounds, True, threads=1)
     for threads in (2, 3, 250):
@@ -204,7 +206,7 @@ def test_provider_works_in_a_forked_child(model, paper_reference):
     np.testing.assert_array_equal(child, expected)
 
 
-def test_chain_model_rejects_a_tree():
+def test_serial_chain_rejects_a_tree():
     tree = mujoco.MjModel.from_xml_string(
         """<mujoco><worldbody>
         <body name="a"><joint name="j1" type="hinge"/><geom size=".1" mass="1"/>
@@ -213,7 +215,7 @@ def test_chain_model_rejects_a_tree():
         </body></worldbody></mujoco>"""
     )
     with pytest.raises(ValueError, match="serial chain"):
-        ChainModel.from_mujoco(tree)
+        serial_chain(tree)
 
 
 def test_step_equals_mujoco_step(model, provider, paper_reference, random_trajectory):

@@ -8,6 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.chain import serial_chain, site_offset
+from mybot_env.frames import allocate_body_frames, body_frames, site_frame
 from mybot_env.kinematics import (
     ArmKinematics,
     euler_rate_matrix,
@@ -120,7 +122,7 @@ def test_batched_kinematics_are_mujocos_bit_for_bit(model, kinematics):
     positions = rng.uniform(-np.pi, np.pi, size=(400, 7))
     positions[:3] = 0.0  # identity rotations take MuJoCo's special cases
     positions[3:6, ::2] = 0.0
-    frames = kinematics._chain.frames(positions)
+    frames = kinematics.frames(positions)
     data = mujoco.MjData(model)
     for t, q in enumerate(positions):
         data.qpos[:] = q
@@ -128,8 +130,43 @@ def test_batched_kinematics_are_mujocos_bit_for_bit(model, kinematics):
         site = kinematics.site_id
         np.testing.assert_array_equal(frames.site_position[t], data.site_xpos[site])
         np.testing.assert_array_equal(frames.site_rotation[t].ravel(), data.site_xmat[site])
-        np.testing.assert_array_equal(frames.axes[:, t], data.xaxis)
-        np.testing.assert_array_equal(frames.anchors[:, t], data.xanchor)
+        np.testing.assert_array_equal(frames.axes[t], data.xaxis)
+        np.testing.assert_array_equal(frames.anchors[t], data.xanchor)
+
+
+def test_frames_kernel_is_mj_kinematics_bit_for_bit(model):
+    """The one frames kernel, which the dynamics runs too: every body's position, quaternion,
+    rotation matrix and joint axis and the end-effector site frame equal mj_kinematics' at
+    random postures over and beyond the joint ranges."""
+    chain, site_id = serial_chain(model), model.site("end_effector").id
+    site = site_offset(model, site_id)
+    frames = allocate_body_frames(model.nv)
+    site_xpos, site_xmat = np.empty(3), np.empty(9)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(12)
+    for q in np.vstack([random_configurations(50, seed=13), rng.uniform(-4, 4, (50, 7))]):
+        body_frames(chain.geometry, q, frames)
+        site_frame(site, frames, site_xpos, site_xmat)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_array_equal(frames.xpos, data.xpos[1:])
+        np.testing.assert_array_equal(frames.xquat, data.xquat[1:])
+        np.testing.assert_array_equal(frames.xmat, data.xmat[1:])
+        np.testing.assert_array_equal(frames.xaxis, data.xaxis)
+        np.testing.assert_array_equal(frames.xpos, data.xanchor)
+        np.testing.assert_array_equal(site_xpos, data.site_xpos[site_id])
+        np.testing.assert_array_equal(site_xmat, data.site_xmat[site_id])
+
+
+def test_site_must_be_on_the_last_body():
+    chain = mujoco.MjModel.from_xml_string(
+        "<mujoco><worldbody>"
+        "<body><joint type='hinge'/><geom size='0.1'/><site name='end_effector'/>"
+        "<body><joint type='hinge'/><geom size='0.1'/></body></body>"
+        "</worldbody></mujoco>"
+    )
+    with pytest.raises(ValueError, match="last body"):
+        ArmKinematics(chain)
 
 
 def test_batched_trajectory_matches_mujoco_jacobian(kinematics):

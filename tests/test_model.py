@@ -179,3 +179,21 @@ def test_closed_loop_rollout_rejects_mismatched_shapes(model, paper_reference):
         closed_loop_rollout(model, None, X, U, gains[:, :, :14])
     with pytest.raises(ValueError, match=r"nominal_states has shape \(200, 21\)"):
         closed_loop_rollout(model, None, X[:-1], U, gains)
+
+
+def test_rollouts_leave_their_inputs_alone(model, paper_reference):
+    """The compiled loops write only their own outputs: read-only inputs are accepted and
+    keep their values, and the returned controls are a new array."""
+    X, U = paper_reference.states, paper_reference.actions
+    frozen_U, frozen_X = U.copy(), X.copy()
+    gains = np.zeros((len(U), 7, 21))
+    for array in (frozen_U, frozen_X, gains):
+        array.flags.writeable = False
+    states = rollout(model, frozen_X[0], frozen_U)
+    np.testing.assert_array_equal(states, rollout(model, X[0], U))
+    closed, controls = closed_loop_rollout(model, None, frozen_X, frozen_U, gains)
+    np.testing.assert_array_equal(closed, states)
+    np.testing.assert_array_equal(controls, U)
+    assert not np.shares_memory(controls, frozen_U)
+    np.testing.assert_array_equal(frozen_U, U)
+    np.testing.assert_array_equal(frozen_X, X)

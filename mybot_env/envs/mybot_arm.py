@@ -14,7 +14,6 @@ from typing import Any
 
 import gymnasium as gym
 import mujoco
-import numba
 import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
@@ -22,9 +21,16 @@ from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike
 
 from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
-from mybot_env.cost import TrackingCost, pose_error_into, stage_terms
+from mybot_env.cost import TrackingCost
 from mybot_env.dynamics import get_state, set_state, step
-from mybot_env.kinematics import ArmKinematics, _fill_jacobian_columns, rotation_to_euler
+from mybot_env.envs.step_kernels import (
+    StageWeights,
+    StepBuffers,
+    TrackedReference,
+    advance,
+    observe,
+)
+from mybot_env.kinematics import ArmKinematics, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
@@ -82,90 +88,6 @@ def _diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
         return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
-
-
-@numba.njit(cache=True)
-def _observe(
-    obs, frame, qpos, qvel, act, site_xpos, xaxis, xanchor, poses, velocities, horizon, i, angles
-):
-    """Fill ``frame`` with the pose [site_xpos, angles] and pose velocity J qdot (eq. 1, the
-    batched kinematics' own loop on MuJoCo's joint axes and anchors) and ``obs`` with the state
-    and its errors to the reference at step i (the cost's compiled pose error); returns the
-    position error's norm."""
-    n = len(qvel)
-    pose, pose_velocity = frame[:6], frame[6:]
-    pose[:3] = site_xpos
-    pose[3:] = angles
-    none = np.empty((0, 6, 0))
-    _fill_jacobian_columns(
-        qvel.reshape((1, n)),
-        site_xpos.reshape((1, 3)),
-        xaxis.reshape((n, 1, 3)),
-        xanchor.reshape((n, 1, 3)),
-        angles.reshape((1, 3)),
-        pose_velocity.reshape((1, 6)),
-        none,
-        none,
-        none,
-    )
-    obs[0:7] = qpos
-    obs[7:14] = qvel
-    obs[14:21] = act
-    pose_error_into(obs[21:27], pose, poses[i])
-    for k in range(6):
-        obs[27 + k] = pose_velocity[k] - velocities[i, k]
-    obs[33] = i / horizon
-    return np.hypot(np.hypot(obs[21], obs[22]), obs[23])
-
-
-@numba.njit(cache=True)
-def _advance(
-    obs,
-    frame,
-    qpos,
-    qvel,
-    act,
-    site_xpos,
-    xaxis,
-    xanchor,
-    poses,
-    velocities,
-    horizon,
-    i,
-    angles,
-    half_ts,
-    w_pose,
-    w_velocity,
-    w_torque,
-    torque_rate,
-):
-    """The eq.-(7) terms of l_{i-1} from the errors ``obs`` holds and ``torque_rate``, then
-    :func:`_observe` of step i, with l_N's terms added where i = N; and the position error."""
-    pose, velocity, torque = stage_terms(
-        half_ts, obs[21:27], obs[27:33], torque_rate, w_pose, w_velocity, w_torque
-    )
-    position_error = _observe(
-        obs,
-        frame,
-        qpos,
-        qvel,
-        act,
-        site_xpos,
-        xaxis,
-        xanchor,
-        poses,
-        velocities,
-        horizon,
-        i,
-        angles,
-    )
-    if i == horizon:
-        terminal_pose, terminal_velocity, _ = stage_terms(
-            half_ts, obs[21:27], obs[27:33], torque_rate[:0], w_pose, w_velocity, w_torque
-        )
-        pose += terminal_pose
-        velocity += terminal_velocity
-    return pose, velocity, torque, position_error
 
 
 class MyBotArmEnv(MujocoEnv, utils.EzPickle):
@@ -425,21 +347,24 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
         data, cost, weights = self.data, self.cost, self.task.weights
-        # The compiled kernels' arguments that stay put over an episode.
-        self._observe_args = (
-            self._obs,
-            self._frame,
-            self._qpos,
-            self._qvel,
-            self._act,
-            self._site_position,
-            data.xaxis,
-            data.xanchor,
-            cost.reference_poses,
-            cost.reference_pose_velocities,
-            cost.horizon,
+        # The compiled step kernels' arrays, which stay put over an episode.
+        self._buffers = StepBuffers(
+            obs=self._obs,
+            frame=self._frame,
+            columns=np.empty((self.model.nv, 3)),
+            qpos=self._qpos,
+            qvel=self._qvel,
+            act=self._act,
+            site_xpos=self._site_position,
+            xaxis=data.xaxis,
+            xanchor=data.xanchor,
         )
-        self._cost_args = (0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate)
+        self._tracked = TrackedReference(
+            cost.reference_poses, cost.reference_pose_velocities, cost.horizon
+        )
+        self._weights = StageWeights(
+            0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
+        )
 
     # ------------------------------------------------------------------------ public API
     @property
@@ -514,11 +439,12 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            pose, velocity, torque, position_error = _advance(
-                *self._observe_args,
+            pose, velocity, torque, position_error = advance(
+                self._buffers,
+                self._tracked,
+                self._weights,
                 i,
                 rotation_to_euler(self._site_rotation),
-                *self._cost_args,
                 torque_rate,
             )
         truncated = not diverged and i == self.cost.horizon
@@ -573,8 +499,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     def _update_observation(self) -> float:
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
         position error's norm."""
-        return _observe(
-            *self._observe_args, self.step_index, rotation_to_euler(self._site_rotation)
+        return observe(
+            self._buffers, self._tracked, self.step_index, rotation_to_euler(self._site_rotation)
         )
 
     # -------------------------------------------------------------------------- pickling
