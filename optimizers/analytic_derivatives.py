@@ -58,12 +58,11 @@ are exactly zero (the control enters only through the linear tau rows).
 
 Cost
 ----
-``python benchmarks/bench_derivatives.py`` prints it side by side with the finite differences;
-at N = 200 on one core of this project's machine :meth:`AnalyticRK4Provider.jacobians` takes
-about 4 ms (800 evaluations of the forward dynamics and its derivatives, about 4 us each, and
-the chain rule), against about 45 ms for FiniteDifferenceProvider's central differences on
-2 threads. The work is split over ``threads`` threads (by default the cores this process may
-run on, ``os.sched_getaffinity``: under ``taskset -c 0`` one).
+One call evaluates the forward dynamics and its derivatives 4 N times (each RK4 stage of each
+step) and the chain rule; ``python benchmarks/bench_derivatives.py`` times it side by side with
+FiniteDifferenceProvider's central differences. The work is split over ``threads`` threads (by
+default the cores this process may run on, ``os.sched_getaffinity``: under ``taskset -c 0``
+one).
 """
 
 from __future__ import annotations

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -20,9 +19,19 @@ from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike
 
-from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
+from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import TrackingCost
 from mybot_env.dynamics import get_state, set_state, step
+from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's public constants)
+    DEFAULT_ACTION_SCALE,
+    DIVERGENCE_JOINT_SPEED,
+    OBSERVATION_DIM,
+    OBSERVATION_LAYOUT,
+    configured_task,
+    validated_torque_rate,
+)
+from mybot_env.envs.arguments import check_display as _check_display
+from mybot_env.envs.arguments import diagonal as _diagonal
 from mybot_env.envs.step_kernels import (
     StageWeights,
     StepBuffers,
@@ -33,61 +42,12 @@ from mybot_env.envs.step_kernels import (
 from mybot_env.kinematics import ArmKinematics, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
-from mybot_env.task import CostWeights, Task
-
-DEFAULT_ACTION_SCALE = 64.0
-"""Torque rate (Nm/s) of a unit action. A power of two, so that ``a = u / scale`` and
-``u = a * scale`` round-trip exactly in binary floating point (for |u| > 1e-305 Nm/s, where
-u / 64 is not subnormal): the DDP's torque rates pass through
-:meth:`MyBotArmEnv.action_from_torque_rate` and ``step`` bit for bit. The paper task's
-reference needs at most 5.1 Nm/s (SHY), an action of 0.08: a 12x margin for optimized controls."""
-
-DIVERGENCE_JOINT_SPEED = 1e3
-"""Joint-velocity norm (rad/s) above which the simulation counts as diverged. Joint limits keep
-the arm far below it (under 160 rad/s even at about 80x the default action bound)."""
-
-OBSERVATION_LAYOUT: dict[str, slice] = {
-    "qpos": slice(0, 7),
-    "qvel": slice(7, 14),
-    "torque": slice(14, 21),
-    "pose_error": slice(21, 27),
-    "pose_velocity_error": slice(27, 33),
-    "phase": slice(33, 34),
-    "start_pose": slice(34, 40),
-    "target_pose": slice(40, 46),
-}
-"""Where each part of the observation lies (see :class:`MyBotArmEnv`)."""
-OBSERVATION_DIM = 46
+from mybot_env.task import Task
 
 _POSE_ERROR, _VELOCITY_ERROR, _START, _TARGET = (
     OBSERVATION_LAYOUT[name]
     for name in ("pose_error", "pose_velocity_error", "start_pose", "target_pose")
 )
-
-
-def _check_display() -> None:
-    """Fail with a clear error, before GLFW can abort the process, where no window can open."""
-    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    if not display:
-        raise RuntimeError(
-            'render_mode="human" needs a display, but neither DISPLAY nor WAYLAND_DISPLAY is '
-            'set. Use render_mode="rgb_array" on a headless machine (offscreen, MUJOCO_GL=egl '
-            "or osmesa)."
-        )
-    import glfw
-
-    if not glfw.init():
-        raise RuntimeError(
-            f'render_mode="human": GLFW cannot open the display {display!r}. Check that the '
-            'display server runs, or use render_mode="rgb_array".'
-        )
-
-
-def _diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
-    try:
-        return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
 
 
 class MyBotArmEnv(MujocoEnv, utils.EzPickle):
@@ -306,24 +266,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         velocity_weight: ArrayLike | None,
         torque_rate_weight: ArrayLike | None,
     ) -> Task:
-        task = Task.paper() if task is None else task
-        if not isinstance(task, Task):
-            raise ValueError(f"task must be a mybot_env.Task, got {type(task).__name__}")
-        weights = task.weights
-        weights = CostWeights(
-            pose=weights.pose if pose_weight is None else _diagonal(pose_weight, 6, "pose_weight"),
-            velocity=weights.velocity
-            if velocity_weight is None
-            else _diagonal(velocity_weight, 6, "velocity_weight"),
-            torque_rate=weights.torque_rate
-            if torque_rate_weight is None
-            else _diagonal(torque_rate_weight, CONTROL_DIM, "torque_rate_weight"),
-        )
-        return replace(
-            task,
-            horizon=task.horizon if horizon is None else horizon,
-            timestep=task.timestep if timestep is None else timestep,
-            weights=weights,
+        return configured_task(
+            task, horizon, timestep, pose_weight, velocity_weight, torque_rate_weight
         )
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -466,31 +410,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     # ------------------------------------------------------------------------- hot path
     def _torque_rate(self, action: ArrayLike) -> tuple[np.ndarray, bool]:
         """Validate, clip to [-1, 1] and scale an action; whether it was clipped."""
-        if type(action) is not np.ndarray:
-            try:
-                action = np.asarray(action)
-            except (TypeError, ValueError) as error:
-                raise ValueError(
-                    f"action must be a numeric array of shape ({CONTROL_DIM},), got {action!r}"
-                ) from error
-        if action.dtype.kind not in "fiu":
-            raise ValueError(
-                f"action must hold real numbers (a float or integer dtype), got dtype "
-                f"{action.dtype}: {action!r}"
-            )
-        if action.shape != (CONTROL_DIM,):
-            raise ValueError(
-                f"action must have shape ({CONTROL_DIM},), one torque rate per joint "
-                f"{JOINT_NAMES}, got shape {action.shape}"
-            )
-        values = action.tolist()
-        # A Python float sum is inf or NaN if any entry is; a finite overflow is rechecked.
-        if not math.isfinite(sum(values)) and not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        clipped = max(values) > 1.0 or min(values) < -1.0
-        if clipped:
-            action = np.clip(action, -1.0, 1.0)
-        return action * self.action_scale, clipped
+        return validated_torque_rate(action, self.action_scale)
 
     def _update_kinematics(self) -> None:
         """Forward kinematics of the current state (site frame, joint axes and anchors)."""
