@@ -105,9 +105,8 @@ class ArmKinematics:
     single-configuration methods run MuJoCo (``mj_kinematics``, ``mj_comPos``, ``mj_jacSite``);
     :meth:`trajectory` and :meth:`trajectory_derivatives` run the same forward kinematics for all
     T configurations in one compiled loop (:func:`mybot_env.frames.trajectory_frames`), with
-    MuJoCo's operation order,
-    so their site positions and orientations are MuJoCo's bit for bit (tested); their Jacobians
-    J = [z_i x (p_e - p_i); z_i] equal ``mj_jacSite``'s to round-off.
+    MuJoCo's operation order, so their site positions and orientations are MuJoCo's bit for bit
+    (tested); their Jacobians J = [z_i x (p_e - p_i); z_i] equal ``mj_jacSite``'s to round-off.
 
     Raises
     ------

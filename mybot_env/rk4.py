@@ -3,9 +3,8 @@
 The step of :func:`mybot_env.dynamics.step` advances (q, qdot) by one classical RK4 step of
 f(q, qdot; tau) = [qdot, qdd(q, qdot, tau)] with tau held (eqs. 6, 15). This module evaluates it
 and its Jacobian with the compiled forward dynamics and derivatives of
-:mod:`mybot_env.rigid_body_dynamics`, for many states at once, spread over the cores.
-:class:`mybot.optimizers.analytic_derivatives.AnalyticRK4Provider` builds the DDP's F_x, F_u on
-it.
+:mod:`mybot_env.rigid_body_dynamics`, for many states at once, spread over the cores: the
+(q, qdot) rows of the step Jacobians F_x, F_u of the DDP's analytic derivative provider.
 
 With z = (q, qdot, tau), stage j evaluates f(q, qdot; tau) = [qdot, qdd] at
 X_j = (q, qdot) + c_j k_{j-1} (c = 0, h/2, h/2, h; k_0 = 0), and with G_j = [d qdd/dq,

@@ -1,4 +1,4 @@
-"""The MJCF model against Table I, the frame layout of DESIGN.md and the paper's state."""
+"""The MJCF model against Table I, its documented frame layout and the paper's state."""
 
 import mujoco
 import numpy as np
