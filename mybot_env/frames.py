@@ -46,9 +46,6 @@ class BodyFrames(NamedTuple):
     """(n, 9) body rotation matrices R(x_b), row-major."""
     xaxis: np.ndarray
     """(n, 3) world joint axes z_b."""
-    scratch: np.ndarray
-    """(3, 4) the quaternions y_b and [cos(q/2), sin(q/2) axis_b], then the rotated offset
-    (first 3 entries)."""
 
 
 class TrajectoryFrames(NamedTuple):
@@ -67,9 +64,7 @@ class TrajectoryFrames(NamedTuple):
 @numba.njit(cache=True)
 def allocate_body_frames(n: int) -> BodyFrames:
     """Uninitialised :class:`BodyFrames` for a chain of n bodies (callable in compiled code)."""
-    return BodyFrames(
-        np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)), np.empty((3, 4))
-    )
+    return BodyFrames(np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 9)), np.empty((n, 3)))
 
 
 @numba.njit(cache=True)
@@ -81,28 +76,26 @@ def body_frames(geometry: ChainGeometry, q: np.ndarray, frames: BodyFrames) -> N
         geometry.axis,
         geometry.qpos0,
     )
-    xpos, xquat, xmat = frames.xpos, frames.xquat, frames.xmat
-    pre, local, offset = frames.scratch[0], frames.scratch[1], frames.scratch[2, :3]
+    xpos, xquat, xmat, xaxis = frames.xpos, frames.xquat, frames.xmat, frames.xaxis
     for b in range(q.shape[0]):
         if b == 0:  # the world's child: MuJoCo copies body_pos and body_quat
-            for c in range(3):
-                xpos[0, c] = body_pos[0, c]
-            for c in range(4):
-                pre[c] = body_quat[0, c]
+            px, py, pz = body_pos[0, 0], body_pos[0, 1], body_pos[0, 2]
+            y0, y1, y2, y3 = body_quat[0, 0], body_quat[0, 1], body_quat[0, 2], body_quat[0, 3]
         else:
-            _mul_mat_vec(offset, xmat[b - 1], body_pos[b])
-            for c in range(3):
-                xpos[b, c] = offset[c] + xpos[b - 1, c]
-            _mul_quat(pre, xquat[b - 1], body_quat[b])
-        _rotate_vector(frames.xaxis[b], axis[b], pre)
+            ox, oy, oz = _mul_mat_vec(xmat[b - 1], body_pos[b, 0], body_pos[b, 1], body_pos[b, 2])
+            px, py, pz = ox + xpos[b - 1, 0], oy + xpos[b - 1, 1], oz + xpos[b - 1, 2]
+            x, rel = xquat[b - 1], body_quat[b]
+            y0, y1, y2, y3 = _mul_quat(x[0], x[1], x[2], x[3], rel[0], rel[1], rel[2], rel[3])
+        xpos[b, 0], xpos[b, 1], xpos[b, 2] = px, py, pz
+        ax, ay, az = axis[b, 0], axis[b, 1], axis[b, 2]
+        xaxis[b, 0], xaxis[b, 1], xaxis[b, 2] = _rotate_vector(ax, ay, az, y0, y1, y2, y3)
         half = (q[b] - qpos0[b]) * 0.5
         sine = np.sin(half)
-        local[0] = np.cos(half)
-        for c in range(3):
-            local[c + 1] = axis[b, c] * sine
-        _mul_quat(xquat[b], pre, local)
-        _normalize_quat(xquat[b])
-        _quat_to_mat(xmat[b], xquat[b])
+        x0, x1, x2, x3 = _normalize_quat(
+            *_mul_quat(y0, y1, y2, y3, np.cos(half), ax * sine, ay * sine, az * sine)
+        )
+        xquat[b, 0], xquat[b, 1], xquat[b, 2], xquat[b, 3] = x0, x1, x2, x3
+        _quat_to_mat(xmat[b], x0, x1, x2, x3)
 
 
 @numba.njit(cache=True)
@@ -111,12 +104,14 @@ def site_frame(
 ) -> None:
     """Position (3,) and row-major rotation (9,) of a site on the last body of ``frames``."""
     last = frames.xpos.shape[0] - 1
-    quat, offset = frames.scratch[1], frames.scratch[2, :3]
-    _mul_mat_vec(offset, frames.xmat[last], site.pos)
-    for c in range(3):
-        site_xpos[c] = offset[c] + frames.xpos[last, c]
-    _mul_quat(quat, frames.xquat[last], site.quat)
-    _quat_to_mat(site_xmat, quat)
+    pos, quat, xpos, x = site.pos, site.quat, frames.xpos, frames.xquat[last]
+    ox, oy, oz = _mul_mat_vec(frames.xmat[last], pos[0], pos[1], pos[2])
+    site_xpos[0], site_xpos[1], site_xpos[2] = (
+        ox + xpos[last, 0],
+        oy + xpos[last, 1],
+        oz + xpos[last, 2],
+    )
+    _quat_to_mat(site_xmat, *_mul_quat(x[0], x[1], x[2], x[3], quat[0], quat[1], quat[2], quat[3]))
 
 
 def trajectory_frames(
@@ -152,32 +147,35 @@ def _trajectory_frames_into(geometry, site, positions, out):
 
 
 @numba.njit(cache=True)
-def _mul_quat(res, a, b):
-    """``mju_mulQuat``: res = a * b."""
-    res[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    res[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    res[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    res[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+def _mul_quat(a0, a1, a2, a3, b0, b1, b2, b3):
+    """``mju_mulQuat``: a * b."""
+    return (
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    )
 
 
 @numba.njit(cache=True)
-def _normalize_quat(q):
-    """``mju_normalize4``: scale by 1/|q| where |q| differs from 1 by more than ``mjMINVAL``."""
-    norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+def _normalize_quat(q0, q1, q2, q3):
+    """``mju_normalize4``: scaled by 1/|q| where |q| differs from 1 by more than ``mjMINVAL``."""
+    norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     if norm < _MINVAL:
-        q[0], q[1], q[2], q[3] = 1.0, 0.0, 0.0, 0.0
-    elif abs(norm - 1.0) > _MINVAL:
+        return 1.0, 0.0, 0.0, 0.0
+    if abs(norm - 1.0) > _MINVAL:
         inverse = 1.0 / norm
-        for c in range(4):
-            q[c] *= inverse
+        return q0 * inverse, q1 * inverse, q2 * inverse, q3 * inverse
+    return q0, q1, q2, q3
 
 
 @numba.njit(cache=True)
-def _quat_to_mat(res, q):
-    """``mju_quat2Mat``, the diagonal summed in MuJoCo's order (its build reassociates it)."""
-    q00, q01, q02, q03 = q[0] * q[0], q[0] * q[1], q[0] * q[2], q[0] * q[3]
-    q11, q12, q13 = q[1] * q[1], q[1] * q[2], q[1] * q[3]
-    q22, q23, q33 = q[2] * q[2], q[2] * q[3], q[3] * q[3]
+def _quat_to_mat(res, w, x, y, z):
+    """``mju_quat2Mat`` into ``res`` (9,), the diagonal summed in MuJoCo's order (its build
+    reassociates it)."""
+    q00, q01, q02, q03 = w * w, w * x, w * y, w * z
+    q11, q12, q13 = x * x, x * y, x * z
+    q22, q23, q33 = y * y, y * z, z * z
     res[0] = (q00 - q22) + (q11 - q33)
     res[4] = (q00 + q22) - (q11 + q33)
     res[8] = (q00 - q22) - (q11 - q33)
@@ -190,18 +188,23 @@ def _quat_to_mat(res, q):
 
 
 @numba.njit(cache=True)
-def _rotate_vector(res, v, q):
-    """``mju_rotVecQuat``: res = rot(q) v."""
-    t0 = q[0] * v[0] + q[2] * v[2] - q[3] * v[1]
-    t1 = q[0] * v[1] + q[3] * v[0] - q[1] * v[2]
-    t2 = q[0] * v[2] + q[1] * v[1] - q[2] * v[0]
-    res[0] = v[0] + 2 * (q[2] * t2 - q[3] * t1)
-    res[1] = v[1] + 2 * (q[3] * t0 - q[1] * t2)
-    res[2] = v[2] + 2 * (q[1] * t1 - q[2] * t0)
+def _rotate_vector(v0, v1, v2, q0, q1, q2, q3):
+    """``mju_rotVecQuat``: rot(q) v."""
+    t0 = q0 * v0 + q2 * v2 - q3 * v1
+    t1 = q0 * v1 + q3 * v0 - q1 * v2
+    t2 = q0 * v2 + q1 * v1 - q2 * v0
+    return (
+        v0 + 2 * (q2 * t2 - q3 * t1),
+        v1 + 2 * (q3 * t0 - q1 * t2),
+        v2 + 2 * (q1 * t1 - q2 * t0),
+    )
 
 
 @numba.njit(cache=True)
-def _mul_mat_vec(res, m, v):
-    """``mju_mulMatVec3``: res = m v with m (9,) row-major."""
-    for r in range(3):
-        res[r] = m[3 * r] * v[0] + m[3 * r + 1] * v[1] + m[3 * r + 2] * v[2]
+def _mul_mat_vec(m, v0, v1, v2):
+    """``mju_mulMatVec3``: m v with m (9,) row-major."""
+    return (
+        m[0] * v0 + m[1] * v1 + m[2] * v2,
+        m[3] * v0 + m[4] * v1 + m[5] * v2,
+        m[6] * v0 + m[7] * v1 + m[8] * v2,
+    )

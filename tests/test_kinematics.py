@@ -41,6 +41,7 @@ angles = st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3
 
 
 @given(angles)
+@settings(deadline=None)  # the first example compiles rotation_to_euler
 def test_euler_convention_is_z_y_x(euler):
     psi, theta, phi = euler
     expected = elementary(2, psi) @ elementary(1, theta) @ elementary(0, phi)
