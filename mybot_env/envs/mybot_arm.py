@@ -33,11 +33,10 @@ from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's pu
 from mybot_env.envs.arguments import check_display as _check_display
 from mybot_env.envs.arguments import diagonal as _diagonal
 from mybot_env.envs.step_kernels import (
+    BoundStepKernels,
     StageWeights,
     StepBuffers,
     TrackedReference,
-    advance,
-    observe,
 )
 from mybot_env.kinematics import ArmKinematics, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
@@ -291,8 +290,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
         data, cost, weights = self.data, self.cost, self.task.weights
-        # The compiled step kernels' arrays, which stay put over an episode.
-        self._buffers = StepBuffers(
+        # The compiled step kernels on the arrays that stay put over an episode.
+        buffers = StepBuffers(
             obs=self._obs,
             frame=self._frame,
             columns=np.empty((self.model.nv, 3)),
@@ -303,12 +302,13 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             xaxis=data.xaxis,
             xanchor=data.xanchor,
         )
-        self._tracked = TrackedReference(
+        tracked = TrackedReference(
             cost.reference_poses, cost.reference_pose_velocities, cost.horizon
         )
-        self._weights = StageWeights(
+        weights = StageWeights(
             0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
         )
+        self._kernels = BoundStepKernels(buffers, tracked, weights)
 
     # ------------------------------------------------------------------------ public API
     @property
@@ -383,13 +383,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            pose, velocity, torque, position_error = advance(
-                self._buffers,
-                self._tracked,
-                self._weights,
-                i,
-                rotation_to_euler(self._site_rotation),
-                torque_rate,
+            pose, velocity, torque, position_error = self._kernels.advance(
+                i, rotation_to_euler(self._site_rotation), torque_rate
             )
         truncated = not diverged and i == self.cost.horizon
         self._needs_reset = diverged or truncated
@@ -419,9 +414,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     def _update_observation(self) -> float:
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
         position error's norm."""
-        return observe(
-            self._buffers, self._tracked, self.step_index, rotation_to_euler(self._site_rotation)
-        )
+        return self._kernels.observe(self.step_index, rotation_to_euler(self._site_rotation))
 
     # -------------------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:

@@ -5,6 +5,9 @@ velocity (eq. 1), the observation's errors to the reference and the eq.-(7) term
 The kernels take three named groups of arrays, built once per episode by the environment:
 :class:`StepBuffers` (what the kernels read from MuJoCo and write), :class:`TrackedReference`
 (the reference the errors are taken to) and :class:`StageWeights` (eq. 7's weights).
+:class:`BoundStepKernels` holds them and calls the kernels' compiled entry points for their
+types: numba's per-call type dispatch inspects every array of a named tuple, which would cost
+more than the kernels themselves.
 """
 
 from __future__ import annotations
@@ -116,3 +119,31 @@ def advance(
         pose += terminal_pose
         velocity += terminal_velocity
     return pose, velocity, torque, position_error
+
+
+class BoundStepKernels:
+    """:func:`observe` and :func:`advance` on one episode's arrays, through the entry points
+    compiled (or loaded from numba's cache) for their types.
+
+    The entry points skip numba's type dispatch and convert their arguments by the compiled
+    signature: ``i`` an int, ``angles`` (3,) and ``torque_rate`` (nu,) C-contiguous float64.
+    """
+
+    def __init__(
+        self, buffers: StepBuffers, reference: TrackedReference, weights: StageWeights
+    ) -> None:
+        self.buffers, self.reference, self.weights = buffers, reference, weights
+        groups = [numba.typeof(group) for group in (buffers, reference, weights)]
+        vector = numba.float64[::1]
+        self._observe = observe.compile((groups[0], groups[1], numba.int64, vector))
+        self._advance = advance.compile((*groups, numba.int64, vector, vector))
+
+    def observe(self, i: int, angles: np.ndarray) -> float:
+        """:func:`observe` of step i with the site's Euler ``angles``."""
+        return self._observe(self.buffers, self.reference, i, angles)
+
+    def advance(
+        self, i: int, angles: np.ndarray, torque_rate: np.ndarray
+    ) -> tuple[float, float, float, float]:
+        """:func:`advance` to step i with the site's Euler ``angles`` under ``torque_rate``."""
+        return self._advance(self.buffers, self.reference, self.weights, i, angles, torque_rate)
