@@ -77,15 +77,17 @@ def body_frames(geometry: ChainGeometry, q: np.ndarray, frames: BodyFrames) -> N
         geometry.qpos0,
     )
     xpos, xquat, xmat, xaxis = frames.xpos, frames.xquat, frames.xmat, frames.xaxis
+    # the world's child: MuJoCo copies body_pos and body_quat
+    px, py, pz = body_pos[0, 0], body_pos[0, 1], body_pos[0, 2]
+    y0, y1, y2, y3 = body_quat[0, 0], body_quat[0, 1], body_quat[0, 2], body_quat[0, 3]
+    x0, x1, x2, x3 = 1.0, 0.0, 0.0, 0.0  # x_{b-1} and R(x_{b-1}), carried over the loop
+    m = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     for b in range(q.shape[0]):
-        if b == 0:  # the world's child: MuJoCo copies body_pos and body_quat
-            px, py, pz = body_pos[0, 0], body_pos[0, 1], body_pos[0, 2]
-            y0, y1, y2, y3 = body_quat[0, 0], body_quat[0, 1], body_quat[0, 2], body_quat[0, 3]
-        else:
-            ox, oy, oz = _mul_mat_vec(xmat[b - 1], body_pos[b, 0], body_pos[b, 1], body_pos[b, 2])
-            px, py, pz = ox + xpos[b - 1, 0], oy + xpos[b - 1, 1], oz + xpos[b - 1, 2]
-            x, rel = xquat[b - 1], body_quat[b]
-            y0, y1, y2, y3 = _mul_quat(x[0], x[1], x[2], x[3], rel[0], rel[1], rel[2], rel[3])
+        if b > 0:
+            ox, oy, oz = _mul_mat_vec(m, body_pos[b, 0], body_pos[b, 1], body_pos[b, 2])
+            px, py, pz = ox + px, oy + py, oz + pz
+            rel = body_quat[b]
+            y0, y1, y2, y3 = _mul_quat(x0, x1, x2, x3, rel[0], rel[1], rel[2], rel[3])
         xpos[b, 0], xpos[b, 1], xpos[b, 2] = px, py, pz
         ax, ay, az = axis[b, 0], axis[b, 1], axis[b, 2]
         xaxis[b, 0], xaxis[b, 1], xaxis[b, 2] = _rotate_vector(ax, ay, az, y0, y1, y2, y3)
@@ -95,7 +97,9 @@ def body_frames(geometry: ChainGeometry, q: np.ndarray, frames: BodyFrames) -> N
             *_mul_quat(y0, y1, y2, y3, np.cos(half), ax * sine, ay * sine, az * sine)
         )
         xquat[b, 0], xquat[b, 1], xquat[b, 2], xquat[b, 3] = x0, x1, x2, x3
-        _quat_to_mat(xmat[b], x0, x1, x2, x3)
+        m = _quat_to_mat(x0, x1, x2, x3)
+        for k in range(9):
+            xmat[b, k] = m[k]
 
 
 @numba.njit(cache=True)
@@ -111,7 +115,9 @@ def site_frame(
         oy + xpos[last, 1],
         oz + xpos[last, 2],
     )
-    _quat_to_mat(site_xmat, *_mul_quat(x[0], x[1], x[2], x[3], quat[0], quat[1], quat[2], quat[3]))
+    matrix = _quat_to_mat(*_mul_quat(x[0], x[1], x[2], x[3], quat[0], quat[1], quat[2], quat[3]))
+    for k in range(9):
+        site_xmat[k] = matrix[k]
 
 
 def trajectory_frames(
@@ -170,21 +176,23 @@ def _normalize_quat(q0, q1, q2, q3):
 
 
 @numba.njit(cache=True)
-def _quat_to_mat(res, w, x, y, z):
-    """``mju_quat2Mat`` into ``res`` (9,), the diagonal summed in MuJoCo's order (its build
+def _quat_to_mat(w, x, y, z):
+    """``mju_quat2Mat`` (9,) row-major, the diagonal summed in MuJoCo's order (its build
     reassociates it)."""
     q00, q01, q02, q03 = w * w, w * x, w * y, w * z
     q11, q12, q13 = x * x, x * y, x * z
     q22, q23, q33 = y * y, y * z, z * z
-    res[0] = (q00 - q22) + (q11 - q33)
-    res[4] = (q00 + q22) - (q11 + q33)
-    res[8] = (q00 - q22) - (q11 - q33)
-    res[1] = 2 * (q12 - q03)
-    res[2] = 2 * (q13 + q02)
-    res[3] = 2 * (q12 + q03)
-    res[5] = 2 * (q23 - q01)
-    res[6] = 2 * (q13 - q02)
-    res[7] = 2 * (q23 + q01)
+    return (
+        (q00 - q22) + (q11 - q33),
+        2 * (q12 - q03),
+        2 * (q13 + q02),
+        2 * (q12 + q03),
+        (q00 + q22) - (q11 + q33),
+        2 * (q23 - q01),
+        2 * (q13 - q02),
+        2 * (q23 + q01),
+        (q00 - q22) - (q11 - q33),
+    )
 
 
 @numba.njit(cache=True)

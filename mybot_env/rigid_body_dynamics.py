@@ -139,37 +139,34 @@ def _world_inertias(inertia: ChainInertia, workspace: DynamicsWorkspace) -> None
     pos, rot, axes = workspace.frames.xpos, workspace.frames.xmat, workspace.frames.xaxis
     mass, com, body_inertia = inertia.mass, inertia.com, inertia.inertia
     for i in range(pos.shape[0]):
-        for r in range(3):
-            V[i, r] = axes[i, r]
+        R = rot[i]
+        rows = ((R[0], R[1], R[2]), (R[3], R[4], R[5]), (R[6], R[7], R[8]))
         px, py, pz = pos[i, 0], pos[i, 1], pos[i, 2]
-        zx, zy, zz = V[i, 0], V[i, 1], V[i, 2]
+        zx, zy, zz = axes[i, 0], axes[i, 1], axes[i, 2]
+        V[i, 0], V[i, 1], V[i, 2] = zx, zy, zz
         V[i, 3] = py * zz - pz * zy
         V[i, 4] = pz * zx - px * zz
         V[i, 5] = px * zy - py * zx
+        c0, c1, c2 = com[i, 0], com[i, 1], com[i, 2]
+        J = body_inertia[i]
         for r in range(3):
+            row = rows[r]
             first[i, r] = pos[i, r] + (  # the centre c for now, m c below
-                rot[i, 3 * r] * com[i, 0]
-                + rot[i, 3 * r + 1] * com[i, 1]
-                + rot[i, 3 * r + 2] * com[i, 2]
+                row[0] * c0 + row[1] * c1 + row[2] * c2
             )
             for c in range(3):
-                tensor[r, c] = (
-                    rot[i, 3 * r] * body_inertia[i, 0, c]
-                    + rot[i, 3 * r + 1] * body_inertia[i, 1, c]
-                    + rot[i, 3 * r + 2] * body_inertia[i, 2, c]
-                )
+                tensor[r, c] = row[0] * J[0, c] + row[1] * J[1, c] + row[2] * J[2, c]
+        m = mass[i]
         cx, cy, cz = first[i, 0], first[i, 1], first[i, 2]
+        centre = (cx, cy, cz)
         squared = cx * cx + cy * cy + cz * cz
         for r in range(3):
-            cr = first[i, r]
+            cr = centre[r]
+            t0, t1, t2 = tensor[r, 0], tensor[r, 1], tensor[r, 2]
             for c in range(3):
-                value = (
-                    tensor[r, 0] * rot[i, 3 * c]
-                    + tensor[r, 1] * rot[i, 3 * c + 1]
-                    + tensor[r, 2] * rot[i, 3 * c + 2]
-                    - mass[i] * cr * first[i, c]
-                )
-                rotational[i, r, c] = value + (mass[i] * squared if r == c else 0.0)
+                other = rows[c]
+                value = t0 * other[0] + t1 * other[1] + t2 * other[2] - m * cr * centre[c]
+                rotational[i, r, c] = value + (m * squared if r == c else 0.0)
         for r in range(3):
             first[i, r] *= mass[i]
 
