@@ -9,164 +9,45 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
 import mujoco
-import numba
 import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike
 
-from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
-from mybot_env.cost import TrackingCost, pose_error_into, stage_terms
+from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.cost import TrackingCost
 from mybot_env.dynamics import get_state, set_state, step
+from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's public constants)
+    DEFAULT_ACTION_SCALE,
+    DIVERGENCE_JOINT_SPEED,
+    OBSERVATION_DIM,
+    OBSERVATION_LAYOUT,
+    configured_task,
+    validated_torque_rate,
+)
+from mybot_env.envs.arguments import check_display as _check_display
+from mybot_env.envs.arguments import diagonal as _diagonal
+from mybot_env.envs.step_kernels import (
+    BoundStepKernels,
+    StageWeights,
+    StepBuffers,
+    TrackedReference,
+)
 from mybot_env.joint_range_cost import joint_range_term
-from mybot_env.kinematics import ArmKinematics, _fill_jacobian_columns, rotation_to_euler
+from mybot_env.kinematics import ArmKinematics, rotation_to_euler
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
-from mybot_env.task import CostWeights, Task
-
-DEFAULT_ACTION_SCALE = 64.0
-"""Torque rate (Nm/s) of a unit action. A power of two, so that ``a = u / scale`` and
-``u = a * scale`` round-trip exactly in binary floating point (for |u| > 1e-305 Nm/s, where
-u / 64 is not subnormal): the DDP's torque rates pass through
-:meth:`MyBotArmEnv.action_from_torque_rate` and ``step`` bit for bit. The paper task's
-reference needs at most 5.1 Nm/s (SHY), an action of 0.08: a 12x margin for optimized controls."""
-
-DIVERGENCE_JOINT_SPEED = 1e3
-"""Joint-velocity norm (rad/s) above which the simulation counts as diverged. Joint limits keep
-the arm far below it (under 160 rad/s even at about 80x the default action bound)."""
-
-OBSERVATION_LAYOUT: dict[str, slice] = {
-    "qpos": slice(0, 7),
-    "qvel": slice(7, 14),
-    "torque": slice(14, 21),
-    "pose_error": slice(21, 27),
-    "pose_velocity_error": slice(27, 33),
-    "phase": slice(33, 34),
-    "start_pose": slice(34, 40),
-    "target_pose": slice(40, 46),
-}
-"""Where each part of the observation lies (see :class:`MyBotArmEnv`)."""
-OBSERVATION_DIM = 46
+from mybot_env.task import Task
 
 _POSE_ERROR, _VELOCITY_ERROR, _START, _TARGET = (
     OBSERVATION_LAYOUT[name]
     for name in ("pose_error", "pose_velocity_error", "start_pose", "target_pose")
 )
-
-
-def _check_display() -> None:
-    """Fail with a clear error, before GLFW can abort the process, where no window can open."""
-    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    if not display:
-        raise RuntimeError(
-            'render_mode="human" needs a display, but neither DISPLAY nor WAYLAND_DISPLAY is '
-            'set. Use render_mode="rgb_array" on a headless machine (offscreen, MUJOCO_GL=egl '
-            "or osmesa)."
-        )
-    import glfw
-
-    if not glfw.init():
-        raise RuntimeError(
-            f'render_mode="human": GLFW cannot open the display {display!r}. Check that the '
-            'display server runs, or use render_mode="rgb_array".'
-        )
-
-
-def _diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
-    try:
-        return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
-
-
-@numba.njit(cache=True)
-def _observe(
-    obs, frame, qpos, qvel, act, site_xpos, xaxis, xanchor, poses, velocities, horizon, i, angles
-):
-    """Fill ``frame`` with the pose [site_xpos, angles] and pose velocity J qdot (eq. 1, the
-    batched kinematics' own loop on MuJoCo's joint axes and anchors) and ``obs`` with the state
-    and its errors to the reference at step i (the cost's compiled pose error); returns the
-    position error's norm."""
-    n = len(qvel)
-    pose, pose_velocity = frame[:6], frame[6:]
-    pose[:3] = site_xpos
-    pose[3:] = angles
-    none = np.empty((0, 6, 0))
-    _fill_jacobian_columns(
-        qvel.reshape((1, n)),
-        site_xpos.reshape((1, 3)),
-        xaxis.reshape((n, 1, 3)),
-        xanchor.reshape((n, 1, 3)),
-        angles.reshape((1, 3)),
-        pose_velocity.reshape((1, 6)),
-        none,
-        none,
-        none,
-    )
-    obs[0:7] = qpos
-    obs[7:14] = qvel
-    obs[14:21] = act
-    pose_error_into(obs[21:27], pose, poses[i])
-    for k in range(6):
-        obs[27 + k] = pose_velocity[k] - velocities[i, k]
-    obs[33] = i / horizon
-    return np.hypot(np.hypot(obs[21], obs[22]), obs[23])
-
-
-@numba.njit(cache=True)
-def _advance(
-    obs,
-    frame,
-    qpos,
-    qvel,
-    act,
-    site_xpos,
-    xaxis,
-    xanchor,
-    poses,
-    velocities,
-    horizon,
-    i,
-    angles,
-    half_ts,
-    w_pose,
-    w_velocity,
-    w_torque,
-    torque_rate,
-):
-    """The eq.-(7) terms of l_{i-1} from the errors ``obs`` holds and ``torque_rate``, then
-    :func:`_observe` of step i, with l_N's terms added where i = N; and the position error."""
-    pose, velocity, torque = stage_terms(
-        half_ts, obs[21:27], obs[27:33], torque_rate, w_pose, w_velocity, w_torque
-    )
-    position_error = _observe(
-        obs,
-        frame,
-        qpos,
-        qvel,
-        act,
-        site_xpos,
-        xaxis,
-        xanchor,
-        poses,
-        velocities,
-        horizon,
-        i,
-        angles,
-    )
-    if i == horizon:
-        terminal_pose, terminal_velocity, _ = stage_terms(
-            half_ts, obs[21:27], obs[27:33], torque_rate[:0], w_pose, w_velocity, w_torque
-        )
-        pose += terminal_pose
-        velocity += terminal_velocity
-    return pose, velocity, torque, position_error
 
 
 class MyBotArmEnv(MujocoEnv, utils.EzPickle):
@@ -397,24 +278,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         velocity_weight: ArrayLike | None,
         torque_rate_weight: ArrayLike | None,
     ) -> Task:
-        task = Task.paper() if task is None else task
-        if not isinstance(task, Task):
-            raise ValueError(f"task must be a mybot_env.Task, got {type(task).__name__}")
-        weights = task.weights
-        weights = CostWeights(
-            pose=weights.pose if pose_weight is None else _diagonal(pose_weight, 6, "pose_weight"),
-            velocity=weights.velocity
-            if velocity_weight is None
-            else _diagonal(velocity_weight, 6, "velocity_weight"),
-            torque_rate=weights.torque_rate
-            if torque_rate_weight is None
-            else _diagonal(torque_rate_weight, CONTROL_DIM, "torque_rate_weight"),
-        )
-        return replace(
-            task,
-            horizon=task.horizon if horizon is None else horizon,
-            timestep=task.timestep if timestep is None else timestep,
-            weights=weights,
+        return configured_task(
+            task, horizon, timestep, pose_weight, velocity_weight, torque_rate_weight
         )
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -442,21 +307,25 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
         data, cost, weights = self.data, self.cost, self.task.weights
-        # The compiled kernels' arguments that stay put over an episode.
-        self._observe_args = (
-            self._obs,
-            self._frame,
-            self._qpos,
-            self._qvel,
-            self._act,
-            self._site_position,
-            data.xaxis,
-            data.xanchor,
-            cost.reference_poses,
-            cost.reference_pose_velocities,
-            cost.horizon,
+        # The compiled step kernels on the arrays that stay put over an episode.
+        buffers = StepBuffers(
+            obs=self._obs,
+            frame=self._frame,
+            columns=np.empty((self.model.nv, 3)),
+            qpos=self._qpos,
+            qvel=self._qvel,
+            act=self._act,
+            site_xpos=self._site_position,
+            xaxis=data.xaxis,
+            xanchor=data.xanchor,
         )
-        self._cost_args = (0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate)
+        tracked = TrackedReference(
+            cost.reference_poses, cost.reference_pose_velocities, cost.horizon
+        )
+        weights = StageWeights(
+            0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
+        )
+        self._kernels = BoundStepKernels(buffers, tracked, weights)
 
     # ------------------------------------------------------------------------ public API
     @property
@@ -559,12 +428,8 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            pose, velocity, torque, position_error = _advance(
-                *self._observe_args,
-                i,
-                rotation_to_euler(self._site_rotation),
-                *self._cost_args,
-                torque_rate,
+            pose, velocity, torque, position_error = self._kernels.advance(
+                i, rotation_to_euler(self._site_rotation), torque_rate
             )
         truncated = not diverged and i == self.cost.horizon
         if truncated:  # l_N's joint-range term, at x_N
@@ -594,31 +459,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     # ------------------------------------------------------------------------- hot path
     def _torque_rate(self, action: ArrayLike) -> tuple[np.ndarray, bool]:
         """Validate, clip to [-1, 1] and scale an action; whether it was clipped."""
-        if type(action) is not np.ndarray:
-            try:
-                action = np.asarray(action)
-            except (TypeError, ValueError) as error:
-                raise ValueError(
-                    f"action must be a numeric array of shape ({CONTROL_DIM},), got {action!r}"
-                ) from error
-        if action.dtype.kind not in "fiu":
-            raise ValueError(
-                f"action must hold real numbers (a float or integer dtype), got dtype "
-                f"{action.dtype}: {action!r}"
-            )
-        if action.shape != (CONTROL_DIM,):
-            raise ValueError(
-                f"action must have shape ({CONTROL_DIM},), one torque rate per joint "
-                f"{JOINT_NAMES}, got shape {action.shape}"
-            )
-        values = action.tolist()
-        # A Python float sum is inf or NaN if any entry is; a finite overflow is rechecked.
-        if not math.isfinite(sum(values)) and not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action!r}")
-        clipped = max(values) > 1.0 or min(values) < -1.0
-        if clipped:
-            action = np.clip(action, -1.0, 1.0)
-        return action * self.action_scale, clipped
+        return validated_torque_rate(action, self.action_scale)
 
     def _update_kinematics(self) -> None:
         """Forward kinematics of the current state (site frame, joint axes and anchors).
@@ -643,9 +484,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
     def _update_observation(self) -> float:
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
         position error's norm."""
-        return _observe(
-            *self._observe_args, self.step_index, rotation_to_euler(self._site_rotation)
-        )
+        return self._kernels.observe(self.step_index, rotation_to_euler(self._site_rotation))
 
     # -------------------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:
