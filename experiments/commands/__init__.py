@@ -1,14 +1,18 @@
 """Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
 
 from mybot.experiments.commands import (
+    benchmark,
     compare,
     ddp,
     demos,
     evaluate,
+    optimum,
     reference,
     reproduce,
     sweep,
     train,
 )
 
-COMMANDS = [reference, ddp, reproduce, sweep, demos, evaluate, train, compare]
+COMMANDS = [
+    reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
+]  # fmt: skip

@@ -1,0 +1,244 @@
+"""Learned versus optimal on the reach task family: each task's cost over its DDP optimum.
+
+:func:`benchmark_policy` rolls a policy (anything with SB3's ``predict``) through each task of
+a split (:mod:`mybot.agents.task_splits`) and divides its cost J (eq. 7) by the stored DDP
+optimum of that task (:mod:`mybot.agents.optimum`), so no planning happens while scoring:
+
+- ``ratio`` = J_policy / J_DDP (1 is optimal; the DDP expert itself scores about 1),
+- ``success``: the final end-effector position error is at most :data:`SUCCESS_RADIUS`,
+- ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's.
+
+The summary is the mean, median and 90th percentile of the ratios and the success rate.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import mybot_env  # noqa: F401  (registers the ids)
+from mybot.agents.evaluation import Policy, evaluate_policy_cost
+from mybot.agents.optimum import OptimumTable, load_optimum
+from mybot.agents.parallel import map_units
+
+SUCCESS_RADIUS = 0.01
+"""Final position error (m) up to which a reach counts as a success."""
+
+BENCHMARK_FILE = "benchmark.json"
+CSV_FILE = "benchmark.csv"
+PLOT_FILE = "ratios.png"
+
+
+@dataclass(frozen=True)
+class TaskScore:
+    """One task of the benchmark: the policy's numbers beside the optimum's."""
+
+    seed: int
+    ratio: float
+    cost: float
+    optimum_cost: float
+    final_error: float
+    optimum_final_error: float
+    torque_change: float
+    optimum_torque_change: float
+    success: bool
+
+
+@dataclass(frozen=True)
+class BenchmarkResult:
+    """The scores of one policy on one split."""
+
+    split: str
+    policy: dict[str, Any]
+    tasks: list[TaskScore]
+
+    @property
+    def ratios(self) -> np.ndarray:
+        return np.array([task.ratio for task in self.tasks])
+
+    def summary(self) -> dict[str, float]:
+        ratios = self.ratios
+        return {
+            "mean_ratio": float(np.mean(ratios)),
+            "median_ratio": float(np.median(ratios)),
+            "p90_ratio": float(np.quantile(ratios, 0.9)),
+            "max_ratio": float(np.max(ratios)),
+            "success_rate": float(np.mean([task.success for task in self.tasks])),
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "split": self.split,
+            "policy": self.policy,
+            "success_radius_m": SUCCESS_RADIUS,
+            "tasks_count": len(self.tasks),
+            **self.summary(),
+            "tasks": [asdict(task) for task in self.tasks],
+        }
+
+    def line(self) -> str:
+        s = self.summary()
+        return (
+            f"{len(self.tasks)} {self.split} tasks: mean ratio {s['mean_ratio']:.4f}, median "
+            f"{s['median_ratio']:.4f}, p90 {s['p90_ratio']:.4f}, "
+            f"success {100 * s['success_rate']:.0f} %"
+        )
+
+    def write(self, out: Path) -> list[Path]:
+        """``benchmark.json``, ``benchmark.csv`` and the ratio histogram ``ratios.png``."""
+        out.mkdir(parents=True, exist_ok=True)
+        (out / BENCHMARK_FILE).write_text(json.dumps(self.to_json(), indent=1) + "\n")
+        with (out / CSV_FILE).open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(asdict(self.tasks[0])))
+            writer.writeheader()
+            writer.writerows(asdict(task) for task in self.tasks)
+        plot_ratio_distribution({self.policy.get("label", "policy"): self}, out / PLOT_FILE)
+        return [out / BENCHMARK_FILE, out / CSV_FILE, out / PLOT_FILE]
+
+
+PolicyFactory = Callable[[], tuple[Policy, Callable[[np.ndarray], np.ndarray] | None]]
+"""Builds a policy (and its observation normalization, or None) inside a worker."""
+
+
+@dataclass(frozen=True)
+class _Unit:
+    seeds: list[int]
+    make_policy: PolicyFactory
+    env_id: str
+    env_kwargs: dict[str, Any]
+    optimum: OptimumTable
+
+
+class GivenPolicy:
+    """A :data:`PolicyFactory` that hands out one existing (picklable) policy."""
+
+    def __init__(self, policy: Policy) -> None:
+        if not callable(getattr(policy, "predict", None)):
+            raise ValueError(
+                "policy must have SB3's predict(observation, state, episode_start, "
+                f"deterministic), got {type(policy).__name__}"
+            )
+        self.policy = policy
+
+    def __call__(self) -> tuple[Policy, None]:
+        return self.policy, None
+
+
+def benchmark_policy(
+    policy: Policy | PolicyFactory,
+    split: str = "test",
+    count: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    workers: int = 1,
+    optimum: OptimumTable | None = None,
+    progress: bool = True,
+    label: str | None = None,
+) -> BenchmarkResult:
+    """Score ``policy`` on the tasks of ``split`` against their stored DDP optimum.
+
+    Parameters
+    ----------
+    policy : Policy or PolicyFactory
+        Anything with SB3's ``predict`` (an SB3 model, a :class:`~mybot.agents.training.
+        TrainedAgent`, the DDP expert), or a picklable factory returning ``(policy,
+        normalize_observation)``, which each worker calls once (so ``workers`` > 1 needs no
+        picklable policy, e.g. :func:`mybot.agents.training.load_trained` of a run directory).
+    split : str
+        ``"test"`` (default) or another split that has a stored optimum.
+    count : int, optional
+        Score only the first ``count`` tasks of the split.
+    env_kwargs : dict, optional
+        ``gym.make`` keywords of the reach env the policy acts in (for example those of its
+        training run); they must not change the task a seed draws, which is checked.
+    workers : int
+        Processes to spread the tasks over (1: this process).
+    optimum : OptimumTable, optional
+        Instead of the stored one.
+    label : str, optional
+        The policy's name in the JSON and the plot.
+
+    Raises
+    ------
+    ValueError
+        If ``count`` exceeds the stored tasks, or a task drawn now differs from the stored one.
+    """
+    optimum = load_optimum(split) if optimum is None else optimum
+    stored = [task.seed for task in optimum.tasks]
+    if count is not None and not 1 <= count <= len(stored):
+        raise ValueError(f"count must be between 1 and {len(stored)}, got {count}")
+    seeds = stored if count is None else stored[:count]
+    make_policy = policy if not hasattr(policy, "predict") else GivenPolicy(policy)
+    kwargs = {**optimum.env_kwargs, **(env_kwargs or {})}
+    chunks = _chunks(seeds, workers)
+    units = [_Unit(chunk, make_policy, optimum.env_id, kwargs, optimum) for chunk in chunks]
+    scores = [
+        score for part in map_units(_score, units, workers, progress, "tasks") for score in part
+    ]
+    description = {"label": label or type(policy).__name__, "env_kwargs": kwargs}
+    return BenchmarkResult(split=optimum.split, policy=description, tasks=scores)
+
+
+def _chunks(seeds: Sequence[int], workers: int) -> list[list[int]]:
+    """Contiguous chunks of about four per worker (each worker builds its policy once per
+    chunk), in seed order."""
+    size = max(1, math.ceil(len(seeds) / (4 * max(1, workers))))
+    return [list(seeds[start : start + size]) for start in range(0, len(seeds), size)]
+
+
+def _score(unit: _Unit) -> list[TaskScore]:
+    policy, normalize = unit.make_policy()
+    env = gym.make(unit.env_id, **unit.env_kwargs)
+    try:
+        entries = []
+        for seed in unit.seeds:
+            env.reset(seed=seed)
+            entries.append(unit.optimum.check_task(seed, env))
+    finally:
+        env.close()
+    result = evaluate_policy_cost(policy, unit.env_id, unit.seeds, unit.env_kwargs, normalize)
+    return [
+        TaskScore(
+            seed=entry.seed,
+            ratio=float(result.cost[k] / entry.cost),
+            cost=float(result.cost[k]),
+            optimum_cost=entry.cost,
+            final_error=float(result.final_position_error[k]),
+            optimum_final_error=entry.final_position_error,
+            torque_change=float(result.torque_change[k]),
+            optimum_torque_change=entry.torque_change,
+            success=bool(result.final_position_error[k] <= SUCCESS_RADIUS),
+        )
+        for k, entry in enumerate(entries)
+    ]
+
+
+def plot_ratio_distribution(results: dict[str, BenchmarkResult], path: Path) -> Path:
+    """Empirical CDFs of the per-task optimality ratios of one or more policies."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6, 3.6))
+    for label, result in results.items():
+        ratios = np.sort(result.ratios)
+        fractions = np.arange(1, len(ratios) + 1) / len(ratios)
+        axes.step(ratios, fractions, where="post", label=f"{label} (mean {ratios.mean():.3f})")
+    axes.axvline(1.0, color="k", linestyle=":", linewidth=1, label="DDP optimum")
+    axes.set_xscale("log")
+    axes.set_xlabel("J_policy / J_DDP per task")
+    axes.set_ylabel("fraction of tasks")
+    axes.legend(fontsize=8)
+    axes.grid(alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path

@@ -1,0 +1,190 @@
+"""The DDP optimum of every task of a split, computed once and stored with the package.
+
+Benchmarks compare a policy's cost with :func:`load_optimum` instead of planning again. Each
+entry holds the planned task's poses, so a changed env (a different draw for the same seed)
+is detected rather than compared against the wrong optimum (:meth:`OptimumTable.check_task`).
+``mybot optimum --split test`` regenerates the stored file (:func:`compute_optimum`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import mybot_env  # noqa: F401  (registers the ids)
+from mybot.agents.collection import package_versions
+from mybot.agents.parallel import map_units
+from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.optimizers.mybot_problem import plan
+
+OPTIMUM_FORMAT = "mybot-optimum"
+OPTIMUM_VERSION = 1
+POSE_TOLERANCE = 1e-9
+"""How far (m, rad) a task's redrawn poses may lie from the stored ones."""
+
+
+@dataclass(frozen=True)
+class TaskOptimum:
+    """The converged DDP plan of one task, measured by replaying it through ``env.step``.
+
+    ``cost`` is J (eq. 7, minus the replay's return), ``torque_change`` Ts sum_i |u_i|_1 in
+    N m, ``final_position_error`` |p_N - p*_N| in m, ``status`` the solver's
+    :class:`~mybot.optimizers.ddp.DDPStatus` value.
+    """
+
+    seed: int
+    cost: float
+    torque_change: float
+    final_position_error: float
+    status: str
+    iterations: int
+    start_pose: list[float]
+    target_pose: list[float]
+
+
+@dataclass(frozen=True)
+class OptimumTable:
+    """The optimum of each task of one split of ``env_id`` (made with ``env_kwargs``)."""
+
+    split: str
+    env_id: str
+    env_kwargs: dict[str, Any]
+    tasks: list[TaskOptimum]
+    versions: dict[str, str] = field(default_factory=dict)
+    created: str = ""
+
+    def by_seed(self) -> dict[int, TaskOptimum]:
+        return {task.seed: task for task in self.tasks}
+
+    def check_task(self, seed: int, env: gym.Env) -> TaskOptimum:
+        """The entry of ``seed``, after checking that ``env`` (just reset with that seed)
+        drew the same task.
+
+        Raises
+        ------
+        KeyError
+            If the table has no such seed.
+        ValueError
+            If the env's start or target pose differs from the stored one: the stored optimum
+            belongs to another task; regenerate it with ``mybot optimum``.
+        """
+        entry = self.by_seed()[seed]
+        task = env.unwrapped.task
+        for name in ("start_pose", "target_pose"):
+            drawn, stored = getattr(task, name), np.asarray(getattr(entry, name))
+            if not np.allclose(drawn, stored, rtol=0.0, atol=POSE_TOLERANCE):
+                raise ValueError(
+                    f"seed {seed} drew {name} {drawn.tolist()} but the stored optimum was "
+                    f"planned for {stored.tolist()}: the env's sampling changed; regenerate "
+                    "the table with `mybot optimum`"
+                )
+        return entry
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": OPTIMUM_FORMAT,
+            "version": OPTIMUM_VERSION,
+            "split": self.split,
+            "env_id": self.env_id,
+            "env_kwargs": self.env_kwargs,
+            "created": self.created,
+            "versions": self.versions,
+            "tasks": [asdict(task) for task in self.tasks],
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> OptimumTable:
+        if data.get("format") != OPTIMUM_FORMAT or data.get("version") != OPTIMUM_VERSION:
+            raise ValueError(
+                f"not a {OPTIMUM_FORMAT} v{OPTIMUM_VERSION} file "
+                f"(format {data.get('format')!r}, version {data.get('version')!r})"
+            )
+        tasks = [TaskOptimum(**task) for task in data["tasks"]]
+        return cls(
+            data["split"], data["env_id"], data["env_kwargs"], tasks, data["versions"],
+            data["created"],
+        )  # fmt: skip
+
+
+def optimum_of_task(seed: int, env_id: str = REACH_ENV_ID, env_kwargs: dict | None = None):
+    """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env."""
+    env = gym.make(env_id, **(env_kwargs or {}))
+    try:
+        env.reset(seed=seed)
+        unwrapped = env.unwrapped
+        result = plan(task=unwrapped.task, model=unwrapped.model)
+        total_reward = torque_rate_l1 = 0.0
+        for torque_rate in result.U:
+            _, reward, _, _, info = env.step(unwrapped.action_from_torque_rate(torque_rate))
+            total_reward += reward
+            torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
+        return TaskOptimum(
+            seed=seed,
+            cost=-total_reward,
+            torque_change=unwrapped.task.timestep * torque_rate_l1,
+            final_position_error=float(info["position_error"]),
+            status=str(result.status.value),
+            iterations=int(result.iterations),
+            start_pose=unwrapped.task.start_pose.tolist(),
+            target_pose=unwrapped.task.target_pose.tolist(),
+        )
+    finally:
+        env.close()
+
+
+def compute_optimum(
+    split: str = "test",
+    count: int | None = None,
+    workers: int | None = None,
+    progress: bool = True,
+) -> OptimumTable:
+    """Plan every task of ``split`` (its first ``count``) with the default DDP preset."""
+    seeds = split_seeds(split, count)
+    tasks = map_units(optimum_of_task, seeds, workers, progress, f"optimum of {split}")
+    return OptimumTable(
+        split=split,
+        env_id=REACH_ENV_ID,
+        env_kwargs={},
+        tasks=tasks,
+        versions=package_versions(),
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+    )
+
+
+def stored_optimum_path(split: str) -> Path:
+    """Where the package keeps the optimum of ``split``."""
+    directory = resources.files("mybot.agents") / "data"
+    return Path(str(directory / f"optimum-{split}.json"))
+
+
+def write_optimum(table: OptimumTable, path: Path) -> Path:
+    """Write ``table`` as JSON, atomically (a reader never sees half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(path.suffix + ".partial")
+    partial.write_text(json.dumps(table.to_json(), indent=1) + "\n")
+    os.replace(partial, path)
+    return path
+
+
+def load_optimum(split: str = "test", path: Path | None = None) -> OptimumTable:
+    """The stored optimum of ``split`` (or the table at ``path``).
+
+    Raises
+    ------
+    FileNotFoundError
+        If no optimum of that split is stored; ``mybot optimum --split SPLIT`` computes one.
+    """
+    path = stored_optimum_path(split) if path is None else Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no stored optimum at {path}; compute it with `mybot optimum --split {split}`"
+        )
+    return OptimumTable.from_json(json.loads(path.read_text()))

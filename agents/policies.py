@@ -1,0 +1,47 @@
+"""Picklable policy factories: each worker of a benchmark builds its own policy from them.
+
+A factory is called with no arguments and returns ``(policy, normalize_observation)``, the
+policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from mybot.agents.expert import DDPExpert, ExpertMode
+from mybot.agents.task_splits import REACH_ENV_ID
+
+
+class RunPolicy:
+    """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json)."""
+
+    def __init__(self, run_dir: Path | str) -> None:
+        self.run_dir = Path(run_dir)
+        if not (self.run_dir / "run.json").is_file():
+            raise ValueError(
+                f"{self.run_dir} is not a training run (no run.json); give the --out "
+                "directory of `mybot train`"
+            )
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``gym.make`` keywords the run trained with."""
+        run = json.loads((self.run_dir / "run.json").read_text())
+        return dict(run.get("hyperparameters", {}).get("env_kwargs") or {})
+
+    def __call__(self) -> tuple[Any, None]:
+        from mybot.agents.training import load_trained  # SB3 and torch only when needed
+
+        return load_trained(self.run_dir, device="cpu"), None
+
+
+class ExpertPolicy:
+    """The DDP expert on the reach env, in one of its modes."""
+
+    def __init__(self, mode: ExpertMode, env_kwargs: dict[str, Any] | None = None) -> None:
+        self.mode = mode
+        self.kwargs = dict(env_kwargs or {})
+
+    def __call__(self) -> tuple[DDPExpert, None]:
+        return DDPExpert(REACH_ENV_ID, mode=self.mode, env_kwargs=self.kwargs), None

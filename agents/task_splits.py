@@ -1,0 +1,65 @@
+"""Fixed train, validation and test splits of the reach task family.
+
+A reach task is one reset of ``MyBotArmReach-v0`` (default keywords): ``env.reset(seed=s)``
+draws its start pose, target pose and reference from the seed alone, so a split is a range of
+reset seeds. The three ranges are disjoint and fixed; results on the test split are
+comparable across versions only while the env's sampling stays the same, which the stored
+optimum checks (:mod:`mybot.agents.optimum` keeps each task's poses).
+
+| split        | seeds             | tasks   | used for                                       |
+|--------------|-------------------|---------|------------------------------------------------|
+| ``train``    | 0 - 99,999        | 100,000 | demonstrations, DAgger, RL training            |
+| ``validation`` | 100,000 - 100,199 | 200   | model selection, hyperparameters, early stops  |
+| ``test``     | 200,000 - 200,099 | 100     | the reported benchmark, never trained or tuned on |
+"""
+
+from __future__ import annotations
+
+from typing import Literal, get_args
+
+REACH_ENV_ID = "MyBotArmReach-v0"
+"""The task family the splits index (its default keywords)."""
+
+SplitName = Literal["train", "validation", "test"]
+SPLIT_NAMES: tuple[str, ...] = get_args(SplitName)
+
+SPLITS: dict[str, range] = {
+    "train": range(0, 100_000),
+    "validation": range(100_000, 100_200),
+    "test": range(200_000, 200_100),
+}
+"""Reset seeds of each split."""
+
+
+def split_seeds(split: str, count: int | None = None) -> list[int]:
+    """The first ``count`` reset seeds of ``split`` (all of them by default).
+
+    Raises
+    ------
+    ValueError
+        For an unknown split, or a count that is not between 1 and the split's size.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLIT_NAMES}, got {split!r}")
+    seeds = SPLITS[split]
+    if count is None:
+        return list(seeds)
+    if not 1 <= count <= len(seeds):
+        raise ValueError(
+            f"count must be between 1 and {len(seeds)} (the {split} split's size), got {count}"
+        )
+    return list(seeds[:count])
+
+
+def split_of(seed: int) -> str:
+    """The split a reset seed belongs to.
+
+    Raises
+    ------
+    ValueError
+        For a seed outside every split.
+    """
+    for name, seeds in SPLITS.items():
+        if seed in seeds:
+            return name
+    raise ValueError(f"seed {seed} lies in no split ({', '.join(map(str, SPLITS.items()))})")

@@ -1,0 +1,58 @@
+"""``mybot benchmark``: a policy's cost on the held-out reaches over the stored DDP optimum.
+
+``--policy RUN_DIR`` scores a ``mybot train`` run (its model, normalization statistics and the
+env keywords of its run.json); ``--expert MODE`` scores the DDP expert instead. Every task of
+``--split`` (default: test) is one reset seed of MyBotArmReach-v0; its cost J (eq. 7) is divided
+by the stored optimum of the same task (:mod:`mybot.agents.optimum`), so nothing is planned
+again. Writes ``benchmark.json`` (mean, median and p90 ratio, success rate, every task),
+``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios) into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.expert import EXPERT_MODES
+from mybot.agents.parallel import default_workers
+from mybot.agents.policies import ExpertPolicy, RunPolicy
+from mybot.agents.task_splits import SPLIT_NAMES
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "benchmark",
+        help="optimality ratio J_policy / J_DDP on held-out reaches",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    policy = parser.add_mutually_exclusive_group(required=True)
+    policy.add_argument("--policy", type=Path, metavar="RUN_DIR", help="a mybot train run")
+    policy.add_argument("--expert", choices=EXPERT_MODES, help="score the DDP expert")
+    parser.add_argument("--split", choices=SPLIT_NAMES, default="test", help="(default: test)")
+    parser.add_argument("--count", type=int, help="only the split's first COUNT tasks")
+    parser.add_argument("--out", type=Path, help="output directory (default: print only)")
+    parser.add_argument(
+        "--workers", type=int, default=default_workers(), help="processes (default: the cores)"
+    )
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
+    if args.policy is not None:
+        factory = RunPolicy(args.policy)
+        env_kwargs, label = factory.env_kwargs(), str(args.policy)
+    else:
+        factory = ExpertPolicy(args.expert)
+        env_kwargs, label = {}, f"DDP expert ({args.expert})"
+    result = benchmark_policy(
+        factory, args.split, args.count, env_kwargs, args.workers, label=label
+    )
+    print(f"{label}: {result.line()}")
+    if args.out is not None:
+        for path in result.write(args.out):
+            print(f"wrote {path}")
+    return 0

@@ -1,0 +1,45 @@
+"""``mybot optimum``: plan every task of a split once and store its DDP optimum.
+
+The default writes the table that ``mybot benchmark`` reads, inside the package
+(``agents/data/optimum-SPLIT.json``); ``--out FILE`` writes elsewhere. Each task is planned
+with the default DDP preset and its plan replayed through ``env.step``: J, total torque change,
+final position error, solver status and iterations, the task's poses, and the versions of the
+packages that produced it.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from pathlib import Path
+
+from mybot.agents.optimum import compute_optimum, stored_optimum_path, write_optimum
+from mybot.agents.parallel import default_workers
+from mybot.agents.task_splits import SPLIT_NAMES
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "optimum",
+        help="compute and store the DDP optimum of every task of a split",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--split", choices=SPLIT_NAMES, default="test", help="(default: test)")
+    parser.add_argument("--count", type=int, help="only the split's first COUNT tasks")
+    parser.add_argument("--out", type=Path, help="JSON file (default: the packaged table)")
+    parser.add_argument(
+        "--workers", type=int, default=default_workers(), help="processes (default: the cores)"
+    )
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
+    table = compute_optimum(args.split, args.count, args.workers)
+    path = write_optimum(table, args.out or stored_optimum_path(args.split))
+    statuses = Counter(task.status for task in table.tasks)
+    print(f"{len(table.tasks)} {args.split} tasks planned: {dict(statuses)}")
+    print(f"wrote {path}")
+    return 0

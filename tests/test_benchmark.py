@@ -1,0 +1,109 @@
+"""The held-out reach benchmark: splits, the stored DDP optimum, and per-task ratios."""
+
+import json
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mybot_env  # noqa: F401  (registers the ids)
+from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.expert import DDPExpert
+from mybot.agents.optimum import load_optimum, optimum_of_task
+from mybot.agents.task_splits import REACH_ENV_ID, SPLITS, split_of, split_seeds
+from mybot.experiments.cli import main
+from mybot_env.cost import trajectory_cost
+from mybot_env.dynamics import rollout
+
+
+class ZeroPolicy:
+    """Holds the torques: u = 0 (a policy whose cost a rollout recomputes independently)."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros(7, dtype=np.float32), state
+
+
+@pytest.fixture(scope="module")
+def stored():
+    return load_optimum("test")
+
+
+def test_splits_are_disjoint_fixed_ranges():
+    names = list(SPLITS)
+    for k, first in enumerate(names):
+        for second in names[k + 1 :]:
+            assert not set(SPLITS[first]) & set(SPLITS[second])
+    assert len(SPLITS["test"]) >= 100
+    assert split_seeds("test", 3) == list(SPLITS["test"][:3])
+    assert split_of(SPLITS["validation"][5]) == "validation"
+    with pytest.raises(ValueError, match="split must be one of"):
+        split_seeds("holdout")
+    with pytest.raises(ValueError, match="lies in no split"):
+        split_of(-1)
+
+
+def test_stored_optimum_covers_the_test_split_converged(stored):
+    assert [task.seed for task in stored.tasks] == split_seeds("test")
+    assert all(task.status.startswith("converged") for task in stored.tasks)
+    assert {"mujoco", "numpy", "gymnasium"} <= set(stored.versions)
+
+
+@pytest.mark.parametrize("position", [0, 57])
+def test_stored_entries_reproduce(stored, position):
+    entry = stored.tasks[position]
+    again = optimum_of_task(entry.seed)
+    assert again.start_pose == pytest.approx(entry.start_pose, abs=1e-12)
+    assert again.cost == pytest.approx(entry.cost, rel=1e-6)
+    assert again.torque_change == pytest.approx(entry.torque_change, rel=1e-6)
+    assert again.final_position_error == pytest.approx(entry.final_position_error, abs=1e-6)
+    assert again.status == entry.status
+
+
+def test_ratios_are_costs_over_the_stored_optimum(stored):
+    """A zero policy's cost, recomputed by an independent rollout, over the stored J."""
+    result = benchmark_policy(ZeroPolicy(), count=2, progress=False)
+    env = gym.make(REACH_ENV_ID).unwrapped
+    for score, entry in zip(result.tasks, stored.tasks[:2], strict=True):
+        env.reset(seed=entry.seed)
+        states = rollout(env.model, env.reference.initial_state, np.zeros((200, 7)))
+        terms = trajectory_cost(env.cost, env.kinematics, states, np.zeros((200, 7)))
+        independent = terms.total
+        assert score.cost == pytest.approx(independent, rel=1e-9)
+        assert score.ratio == pytest.approx(independent / entry.cost, rel=1e-12)
+        assert score.optimum_cost == entry.cost
+        assert score.success == (score.final_error <= 0.01)
+    # a doubled optimum halves every ratio
+    doubled = replace(stored, tasks=[replace(t, cost=2 * t.cost) for t in stored.tasks])
+    halved = benchmark_policy(ZeroPolicy(), count=2, optimum=doubled, progress=False)
+    np.testing.assert_allclose(halved.ratios, result.ratios / 2, rtol=1e-12)
+
+
+def test_the_ddp_expert_scores_the_optimum(stored):
+    expert = DDPExpert(REACH_ENV_ID, mode="open_loop")
+    result = benchmark_policy(expert, count=2, progress=False)
+    np.testing.assert_allclose(result.ratios, 1.0, rtol=1e-9)
+    assert result.summary()["success_rate"] == 1.0
+
+
+def test_a_changed_task_is_refused(stored):
+    moved = replace(stored.tasks[0], target_pose=[0.0] * 6)
+    table = replace(stored, tasks=[moved, *stored.tasks[1:]])
+    with pytest.raises(ValueError, match="regenerate"):
+        benchmark_policy(ZeroPolicy(), count=1, optimum=table, progress=False)
+
+
+def test_benchmark_command_writes_json_csv_and_plot_alike_on_one_and_two_workers(tmp_path):
+    outputs = []
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        args = ["benchmark", "--expert", "open_loop", "--count", "3", "--out", str(out)]
+        assert main([*args, "--workers", str(workers)]) == 0
+        outputs.append(json.loads((out / "benchmark.json").read_text()))
+        assert (out / "benchmark.csv").read_text().count("\n") == 4
+        assert (out / "ratios.png").stat().st_size > 1000
+    assert outputs[0] == outputs[1]
+    summary = outputs[0]
+    for key in ("mean_ratio", "median_ratio", "p90_ratio", "success_rate", "tasks"):
+        assert key in summary
+    assert {"seed", "ratio", "final_error", "torque_change"} <= set(summary["tasks"][0])
