@@ -1,8 +1,8 @@
 """``mybot optimum``: plan every task of a split once and store its DDP optimum.
 
 The default writes the table that ``mybot benchmark`` reads, inside the package
-(``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each task is planned
-with the default DDP preset and its plan replayed through ``env.step``: J, total torque change,
+(``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each
+task is planned with the default DDP preset and its plan replayed through ``env.step``: J, total torque change,
 final position error, solver status and iterations, the task's poses, and the versions of the
 packages that produced it.
 """
