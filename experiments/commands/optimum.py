@@ -2,8 +2,9 @@
 
 The default writes the table that ``mybot benchmark`` reads, inside the package
 (``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each
-task is planned with the default DDP preset and its plan replayed through ``env.step``: J, total torque change,
-final position error, solver status and iterations, the task's poses, and the versions of the
+task is planned with the default DDP preset and its plan replayed through ``env.step``: J,
+total torque change, final position error, solver status and iterations, the task's poses, and
+the versions of the
 packages that produced it.
 """
 
