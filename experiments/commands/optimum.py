@@ -4,8 +4,7 @@ The default writes the table that ``mybot benchmark`` reads, inside the package
 (``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each
 task is planned with the default DDP preset and its plan replayed through ``env.step``: J,
 total torque change, final position error, solver status and iterations, the task's poses, and
-the versions of the
-packages that produced it.
+the versions of the packages that produced it.
 """
 
 from __future__ import annotations
