@@ -180,7 +180,9 @@ def benchmark_policy(
     chunks = _chunks(seeds, workers)
     units = [_Unit(chunk, make_policy, optimum.env_id, kwargs, optimum) for chunk in chunks]
     scores = [
-        score for part in map_units(_score, units, workers, progress, "tasks") for score in part
+        score
+        for part in map_units(_score, units, workers, progress, "task chunks")
+        for score in part
     ]
     description = {"label": label or type(policy).__name__, "env_kwargs": kwargs}
     return BenchmarkResult(split=optimum.split, policy=description, tasks=scores)

@@ -4,9 +4,10 @@ A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of
 ``make docs`` runs ``mybot reproduce`` and ``mybot sweep`` into ``results/docs`` and then this
 script, which copies the figures into ``docs/figures``, the comparison report of a finished
 ``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, and rewrites
-every block of ``README.md`` from them. ``tests/test_docs.py`` checks that the blocks equal a
-rerun (the paper task and the sweep are fast) or the committed comparison report (training
-takes minutes, so the tests do not retrain).
+every block of ``README.md`` from them, the benchmark table from the committed ``mybot
+benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
+blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
+(training takes minutes, so the tests do not retrain).
 
 Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]``.
 """
@@ -14,6 +15,7 @@ Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare result
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import shutil
 from pathlib import Path
@@ -22,6 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 FIGURES = ROOT / "docs" / "figures"
 COMPARE_REPORT = ROOT / "docs" / "results" / "compare" / "comparison.md"
+BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
+"""One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
 
 FIGURE_SOURCES = {
     "fig3_paths.png": "reproduce",
@@ -74,6 +78,24 @@ def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
     return dict(zip(METRICS_PARAGRAPHS, paragraphs, strict=True))
 
 
+def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
+    """A markdown table of the ``benchmark.json`` of every folder in ``directory``."""
+
+    lines = [
+        "| policy (test split) | tasks | mean ratio | median | p90 | max | success (<= 1 cm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for path in sorted(directory.glob("*/benchmark.json")):
+        result = json.loads(path.read_text())
+        lines.append(
+            f"| {result['policy']['label']} | {result['tasks_count']} | "
+            f"{result['mean_ratio']:.4f} | {result['median_ratio']:.4f} | "
+            f"{result['p90_ratio']:.4f} | {result['max_ratio']:.4f} | "
+            f"{100 * result['success_rate']:.0f} % |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def update(results: Path, compare: Path | None) -> None:
     """Copy figures and the comparison report into docs/, then rewrite the README's blocks."""
     sources = {"reproduce": results / "reproduce", "sweep": results / "sweep"}
@@ -90,6 +112,7 @@ def update(results: Path, compare: Path | None) -> None:
     blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
+    blocks["benchmark:expert"] = benchmark_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     README.write_text(text)

@@ -153,3 +153,8 @@ def test_nothing_cites_design_notes_shared_files_or_issues():
         if pattern.search(line)
     ]
     assert not found, "\n".join(found)
+
+
+def test_readme_benchmark_table_is_the_committed_benchmark_outputs():
+    assert list(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json")), "no committed benchmark"
+    assert blocks.read_block(README_TEXT, "benchmark:expert") == blocks.benchmark_table()
