@@ -10,6 +10,7 @@ import yaml
 import mybot_env  # noqa: F401  (registers the env ids)
 from mybot.experiments.comparison import ComparisonPlan, run_comparison
 from mybot.optimizers.mybot_problem import plan as ddp_plan
+from mybot_env.cost import trajectory_cost
 
 TINY_PPO = {
     "MyBotArm-v0": {
@@ -76,8 +77,15 @@ def test_gaps_are_measured_against_the_ddp_optimum(compared):
     for name, line in table.items():
         expected = 100 * (float(line["cost_mean"]) - optimum) / optimum
         assert float(line["gap_to_ddp_pct"]) == pytest.approx(expected, rel=1e-6, abs=1e-6), name
-    reference_gap = float(table["reference (computed torque)"]["gap_to_ddp_pct"])
-    assert reference_gap == pytest.approx(100 * (0.0081917 - 0.0066755) / 0.0066755, rel=1e-3)
+    # the reference row's J is eq. (7) of the reference itself, recomputed from its states
+    env = gym.make(comparison_plan.env_id).unwrapped
+    env.reset(seed=comparison_plan.eval_seeds[0])
+    reference = env.reference
+    reference_cost = trajectory_cost(
+        env.cost, env.kinematics, reference.states, reference.actions
+    ).total
+    reference_row = table["reference (computed torque)"]
+    assert float(reference_row["cost_mean"]) == pytest.approx(reference_cost, rel=1e-9)
     # cloning the expert lands far closer to the optimum than an untrained policy
     cloned = float(table["PPO bc only (before RL)"]["cost_mean"])
     assert 5 * cloned < float(table["PPO from scratch"]["cost_mean"])
