@@ -1,8 +1,8 @@
-"""The environment's constants and the checks of its arguments and actions.
+"""The environment's constants and the checks of its arguments, states and actions.
 
-:class:`mybot_env.envs.MyBotArmEnv` re-exports the constants; its constructor and ``step`` call
-the checks, which raise ``ValueError`` (or ``RuntimeError`` for a missing display) with what was
-wrong and what to pass instead.
+:class:`mybot_env.envs.MyBotArmEnv` re-exports the constants; its constructor, ``set_state`` and
+``step`` call the checks, which raise ``ValueError`` (or ``RuntimeError`` for a missing display)
+with what was wrong and what to pass instead, and return the validated values.
 """
 
 from __future__ import annotations
@@ -67,6 +67,69 @@ def diagonal(value: ArrayLike, size: int, name: str) -> np.ndarray:
         return np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy()
     except (TypeError, ValueError) as error:
         raise ValueError(f"{name} must be a number or {size} numbers, got {value!r}") from error
+
+
+def validated_action_scale(action_scale: ArrayLike) -> np.ndarray:
+    """``action_scale`` (a number or 7 numbers) as the torque rates (7,) in Nm/s of a unit
+    action.
+
+    Raises
+    ------
+    ValueError
+        Unless it is 1 or 7 positive, finite numbers.
+    """
+    scale = diagonal(action_scale, CONTROL_DIM, "action_scale")
+    if not np.all(scale > 0) or not np.all(np.isfinite(scale)):
+        raise ValueError(f"action_scale must be positive and finite, got {action_scale!r}")
+    return scale
+
+
+def validated_noise_scale(reset_noise_scale: float) -> float:
+    """``reset_noise_scale`` as a float; ValueError unless it is >= 0."""
+    if not reset_noise_scale >= 0:
+        raise ValueError(f"reset_noise_scale must be >= 0, got {reset_noise_scale!r}")
+    return float(reset_noise_scale)
+
+
+def prepare_rendering(render_mode: str | None, render_modes: list[str]) -> None:
+    """Check ``render_mode`` against ``render_modes`` and the machine for it.
+
+    ``"human"`` needs a display (:func:`check_display`). An offscreen mode on a machine with no
+    display and no ``MUJOCO_GL`` set gets ``MUJOCO_GL=egl``, where GLFW would fail.
+
+    Raises
+    ------
+    ValueError
+        If ``render_mode`` is neither None nor one of ``render_modes``.
+    RuntimeError
+        From :func:`check_display`.
+    """
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be None or one of {render_modes}, got {render_mode!r}")
+    if render_mode == "human":
+        check_display()
+    elif render_mode is not None and not (
+        os.environ.get("MUJOCO_GL")
+        or os.environ.get("DISPLAY")
+        or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        os.environ["MUJOCO_GL"] = "egl"  # headless: GLFW would fail, EGL renders offscreen
+
+
+def validated_state_part(value: ArrayLike, size: int, name: str) -> np.ndarray:
+    """One part of a state to set (``name``: qpos, qvel or act) as a float array (size,).
+
+    Raises
+    ------
+    ValueError
+        If it does not have shape (size,) or is not finite.
+    """
+    array = np.asarray(value, dtype=float)
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array!r}")
+    return array
 
 
 def validated_torque_rate(action: ArrayLike, scale: np.ndarray) -> tuple[np.ndarray, bool]:

@@ -2,19 +2,19 @@
 
 One source of truth: the environment steps with :func:`mybot_env.dynamics.step` (eqs. 15-16)
 and scores with :class:`mybot_env.cost.TrackingCost` (eq. 7), the very functions the DDP expert
-optimizes, so minus an episode's return is the DDP's J of the same controls.
+optimizes, so minus an episode's return is the DDP's J of the same controls. The checks of its
+arguments live in :mod:`mybot_env.envs.arguments`, its pickling in :mod:`mybot_env.envs.pickling`.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces, utils
+from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import DEFAULT_SIZE, MujocoEnv
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike
@@ -28,10 +28,13 @@ from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's pu
     OBSERVATION_DIM,
     OBSERVATION_LAYOUT,
     configured_task,
+    prepare_rendering,
+    validated_action_scale,
+    validated_noise_scale,
+    validated_state_part,
     validated_torque_rate,
 )
-from mybot_env.envs.arguments import check_display as _check_display
-from mybot_env.envs.arguments import diagonal as _diagonal
+from mybot_env.envs.pickling import EpisodePickle
 from mybot_env.envs.step_kernels import (
     BoundStepKernels,
     StageWeights,
@@ -50,7 +53,7 @@ _POSE_ERROR, _VELOCITY_ERROR, _START, _TARGET = (
 )
 
 
-class MyBotArmEnv(MujocoEnv, utils.EzPickle):
+class MyBotArmEnv(MujocoEnv, EpisodePickle):
     r"""The MyBot 7-DOF arm following the paper's reference from p0 to pN (``MyBotArm-v0``).
 
     ## Description
@@ -203,7 +206,7 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         height: int = DEFAULT_SIZE,
         camera_name: str | None = "side",
     ) -> None:
-        utils.EzPickle.__init__(
+        EpisodePickle.__init__(
             self,
             task=task,
             horizon=horizon,
@@ -218,28 +221,12 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
             height=height,
             camera_name=camera_name,
         )
-        task = self._configured_task(
+        task = configured_task(
             task, horizon, timestep, pose_weight, velocity_weight, torque_rate_weight
         )
-        self.action_scale = _diagonal(action_scale, CONTROL_DIM, "action_scale")
-        if not np.all(self.action_scale > 0) or not np.all(np.isfinite(self.action_scale)):
-            raise ValueError(f"action_scale must be positive and finite, got {action_scale!r}")
-        if not reset_noise_scale >= 0:
-            raise ValueError(f"reset_noise_scale must be >= 0, got {reset_noise_scale!r}")
-        self.reset_noise_scale = float(reset_noise_scale)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, "
-                f"got {render_mode!r}"
-            )
-        if render_mode == "human":
-            _check_display()
-        elif render_mode is not None and not (
-            os.environ.get("MUJOCO_GL")
-            or os.environ.get("DISPLAY")
-            or os.environ.get("WAYLAND_DISPLAY")
-        ):
-            os.environ["MUJOCO_GL"] = "egl"  # headless: GLFW would fail, EGL renders offscreen
+        self.action_scale = validated_action_scale(action_scale)
+        self.reset_noise_scale = validated_noise_scale(reset_noise_scale)
+        prepare_rendering(render_mode, self.metadata["render_modes"])
 
         self._timestep = task.timestep  # read by _initialize_simulation (MujocoEnv) and step
         self.metadata = {**self.metadata, "render_fps": round(1.0 / task.timestep)}
@@ -269,19 +256,6 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         self._update_observation()
 
     # ----------------------------------------------------------------------------- setup
-    @staticmethod
-    def _configured_task(
-        task: Task | None,
-        horizon: int | None,
-        timestep: float | None,
-        pose_weight: ArrayLike | None,
-        velocity_weight: ArrayLike | None,
-        torque_rate_weight: ArrayLike | None,
-    ) -> Task:
-        return configured_task(
-            task, horizon, timestep, pose_weight, velocity_weight, torque_rate_weight
-        )
-
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         """MujocoEnv's model from the packaged MJCF, with Ts as its timestep and no auto-reset."""
         model, data = super()._initialize_simulation()
@@ -358,22 +332,13 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         index and the reference do not change, and the observation is recomputed for the new
         state, so the next ``step`` starts from it.
         """
-        nq, nv, na = self.model.nq, self.model.nv, self.model.na
-        parts = {"qpos": (qpos, nq), "qvel": (qvel, nv)}
+        qpos = validated_state_part(qpos, self.model.nq, "qpos")
+        qvel = validated_state_part(qvel, self.model.nv, "qvel")
+        act = None if act is None else validated_state_part(act, self.model.na, "act")
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
         if act is not None:
-            parts["act"] = (act, na)
-        values = {}
-        for name, (value, size) in parts.items():
-            array = np.asarray(value, dtype=float)
-            if array.shape != (size,):
-                raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
-            if not np.all(np.isfinite(array)):
-                raise ValueError(f"{name} must be finite, got {array!r}")
-            values[name] = array
-        self.data.qpos[:] = values["qpos"]
-        self.data.qvel[:] = values["qvel"]
-        if act is not None:
-            self.data.act[:] = values["act"]
+            self.data.act[:] = act
         self._forward()
         self._update_observation()
 
@@ -485,33 +450,3 @@ class MyBotArmEnv(MujocoEnv, utils.EzPickle):
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
         position error's norm."""
         return self._kernels.observe(self.step_index, rotation_to_euler(self._site_rotation))
-
-    # -------------------------------------------------------------------------- pickling
-    def __getstate__(self) -> dict[str, Any]:
-        """Constructor arguments (EzPickle) plus the episode: reference, MuJoCo state, RNG."""
-        state = utils.EzPickle.__getstate__(self)
-        spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        mj_state = np.empty(mujoco.mj_stateSize(self.model, spec))
-        mujoco.mj_getState(self.model, self.data, mj_state, spec)
-        state["episode"] = {
-            "reference": self.reference,
-            "mj_state": mj_state,
-            "step_index": self.step_index,
-            "needs_reset": self._needs_reset,
-            "np_random": (self._np_random, self._np_random_seed),
-            "obs": self._obs.copy(),
-        }
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        utils.EzPickle.__setstate__(self, state)
-        episode = state["episode"]
-        self._install_reference(episode["reference"])
-        mujoco.mj_setState(
-            self.model, self.data, episode["mj_state"], mujoco.mjtState.mjSTATE_INTEGRATION
-        )
-        self.step_index = episode["step_index"]
-        self._needs_reset = episode["needs_reset"]
-        self._np_random, self._np_random_seed = episode["np_random"]
-        self._forward()
-        self._obs[:] = episode["obs"]
