@@ -37,20 +37,13 @@ Modes
     says what stands for the steps beyond M:
 
     ``"value"`` (default)
-        The nominal plan's cost-to-go. Its last backward pass (eqs. 10-12) gives the
-        quadratic model V_M(x) ~ V_M + V_x,M dx + 0.5 dx' V_xx,M dx, dx = x - X_M, of
-        l_M + ... + l_N from x at step M (:attr:`optimizers.ddp.DDPResult.value_gradient`,
-        ``value_hessian``, around its ``expansion_X``). V_M already contains l_M's pose and
-        pose-velocity terms, which the window keeps exactly, so the window adds only the
-        rest, the cost-to-go beyond them: the quadratic term with gradient V_x,M - l_x,M and
-        Hessian V_xx,M - l_xx,M, l_M's derivatives taken at the same X_M with the solver's
-        own l_xx (Gauss-Newton for iLQR, full for DDP) (:class:`CostToGo`,
-        :class:`optimizers.problem.QuadraticTerminalCost`). The window's terminal cost then
-        has V_M's gradient and Hessian at X_M: no term is counted twice, and a window from
-        the nominal trajectory is stationary at the nominal plan, which MPC then replays.
-        Under reset noise 0.05 windows of 20 to 50 steps cost within 5e-4 of full-horizon
-        MPC (the model is quadratic around the nominal trajectory, so the gap shrinks with
-        the window: 1e-4 at 80 steps).
+        The nominal plan's cost-to-go beyond l_M: the quadratic model of l_M + ... + l_N
+        from its last backward pass (eqs. 10-12) less l_M's pose and pose-velocity terms,
+        which the window keeps exactly (:class:`~mybot.agents.expert_plans.CostToGo`). No
+        term is counted twice, and a window from the nominal trajectory is stationary at the
+        nominal plan, which MPC then replays. Under reset noise 0.05 windows of 20 to 50
+        steps cost within 5e-4 of full-horizon MPC (the model is quadratic around the
+        nominal trajectory, so the gap shrinks with the window: 1e-4 at 80 steps).
     ``"stage"``
         Nothing: the window is myopic about the steps beyond M (it costs 2-18 % more than
         full-horizon MPC with H = 50 to 80, ``benchmarks/bench_mpc.py``).
@@ -81,15 +74,29 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mybot.agents.expert_plans import CostToGo, Plan, SolveRecord, reference_tail
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.problem import QuadraticTerminalCost
 from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM, STATE_DIM
-from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
+from mybot_env.reference import ReferenceTrajectory, compute_reference
+
+__all__ = [
+    "EXPERT_MODES",
+    "PHASE_TOLERANCE",
+    "PLAN_CACHE_SIZE",
+    "WINDOW_TERMINALS",
+    "CostToGo",
+    "DDPExpert",
+    "ExpertMode",
+    "Plan",
+    "SolveRecord",
+    "WindowTerminal",
+    "reference_tail",
+]
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
@@ -117,109 +124,6 @@ _FAILED = {
 """Statuses of a nominal plan that did not converge, and why, for the expert's warning."""
 
 
-def reference_tail(
-    reference: ReferenceTrajectory, start: int, stop: int | None = None
-) -> ReferenceTrajectory:
-    """The reference restricted to steps ``start``..``stop`` (N by default), as a reference
-    of horizon stop - start.
-
-    Its cost (eq. 7 around its poses and pose velocities, same Ts and weights) is the tail
-    l_start + ... + l_N of the full problem's: stage j of the tail is stage start + j of the
-    full reference. With ``stop`` < N it is l_start + ... + l_{stop-1} plus the terminal form
-    of eq. 7 at step ``stop`` (its pose and pose-velocity terms, no torque-rate term). Times
-    keep their absolute values.
-
-    Raises
-    ------
-    ValueError
-        Unless 0 <= start < stop <= N.
-    """
-    horizon = reference.task.horizon
-    if not 0 <= start < horizon:
-        raise ValueError(f"start must be in [0, N) = [0, {horizon}), got {start!r}")
-    stop = horizon if stop is None else stop
-    if not start < stop <= horizon:
-        raise ValueError(f"stop must be in (start, N] = ({start}, {horizon}], got {stop!r}")
-    if start == 0 and stop == horizon:
-        return reference
-    desired = reference.desired
-    window = slice(start, stop + 1)
-    return replace(
-        reference,
-        task=replace(reference.task, horizon=stop - start),
-        states=reference.states[window],
-        actions=reference.actions[start:stop],
-        poses=reference.poses[window],
-        pose_velocities=reference.pose_velocities[window],
-        times=reference.times[window],
-        desired=MinimumJerkPath(
-            desired.positions[window], desired.velocities[window], desired.accelerations[window]
-        ),
-    )
-
-
-@dataclass(frozen=True)
-class Plan:
-    """A DDP solution over steps ``start``..``stop`` of one reference (stop = N unless an
-    MPC window ends earlier).
-
-    ``X`` (H+1, 21), ``U`` (H, 7) and ``K`` (H, 7, 21), H = stop - start, hold the states,
-    torque rates and feedback gains of steps start, start+1, ...; ``cost`` is the solver's J
-    of the (tail or window) problem, a window's terminal cost included.
-    """
-
-    start: int
-    X: np.ndarray
-    U: np.ndarray
-    K: np.ndarray
-    cost: float
-    status: DDPStatus
-
-    @classmethod
-    def from_result(cls, start: int, result: DDPResult) -> Plan:
-        """The plan of a solver result for the problem that starts at step ``start``."""
-        return cls(start, result.X, result.U, result.K, result.cost, result.status)
-
-    @property
-    def stop(self) -> int:
-        """The step the plan ends at (its last state's), start + H."""
-        return self.start + len(self.U)
-
-    def torque_rate(self, i: int, x: np.ndarray, feedback: bool) -> np.ndarray:
-        """u_i = U_i (+ K_i (x - X_i) with ``feedback``), for start <= i < stop."""
-        j = i - self.start
-        if feedback:
-            return self.U[j] + self.K[j] @ (x - self.X[j])
-        return self.U[j]
-
-
-@dataclass(frozen=True)
-class CostToGo:
-    """The nominal plan's cost-to-go beyond the stage cost of each step, as quadratic models.
-
-    Row j is the model V_j - l_j of eqs. (10)-(12) around ``states[j]`` (the expansion_X of
-    the nominal plan's last backward pass): ``gradient[j]`` = V_x,j - l_x,j and
-    ``hessian[j]`` = V_xx,j - l_xx,j, where l_j is eq. 7's stage cost at step j (its state
-    part: pose and pose-velocity terms). Row N is zero (V_N = l_N).
-    """
-
-    states: np.ndarray
-    gradient: np.ndarray
-    hessian: np.ndarray
-
-    @classmethod
-    def of_plan(cls, problem: MyBotProblem, result: DDPResult, second_order: bool) -> CostToGo:
-        """From the nominal ``result`` of ``problem``, with ``problem``'s l_xx as the solver
-        used it (full if ``second_order``, Gauss-Newton otherwise)."""
-        states = result.expansion_X
-        cost = problem.cost_derivatives(states, result.U, second_order)  # l_x, l_xx: x only
-        return cls(states, result.value_gradient - cost["lx"], result.value_hessian - cost["lxx"])
-
-    def terminal_cost(self, step: int) -> QuadraticTerminalCost:
-        """The cost-to-go beyond l_step, as the terminal cost of a window ending at ``step``."""
-        return QuadraticTerminalCost(self.states[step], self.gradient[step], self.hessian[step])
-
-
 @dataclass(frozen=True)
 class _Nominal:
     """A cached nominal plan: its reference, plan and (for value-terminal windows) its
@@ -228,21 +132,6 @@ class _Nominal:
     reference: ReferenceTrajectory
     plan: Plan
     cost_to_go: CostToGo | None
-
-
-@dataclass(frozen=True)
-class SolveRecord:
-    """One solver call of the expert: a nominal plan (``nominal``) or an MPC re-plan."""
-
-    step: int
-    """The step i the plan starts at (0 for a nominal plan)."""
-    horizon: int
-    """The plan's number of steps: N - i, or min(mpc_horizon, N - i) for a windowed re-plan."""
-    iterations: int
-    seconds: float
-    cost: float
-    status: DDPStatus
-    nominal: bool
 
 
 @dataclass
