@@ -74,14 +74,22 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mybot.agents.expert_observations import (
+    PHASE_TOLERANCE,
+    POSES,
+    STATE,
+    episode_starts,
+    observation_batch,
+    step_indices,
+)
 from mybot.agents.expert_plans import CostToGo, Plan, SolveRecord, reference_tail
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotArmEnv
+from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
-from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.model import CONTROL_DIM
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 
 __all__ = [
@@ -106,13 +114,6 @@ WINDOW_TERMINALS: tuple[str, ...] = ("value", "stage")
 PLAN_CACHE_SIZE = 16
 """Nominal plans kept (one per reference, least recently used dropped first)."""
 
-PHASE_TOLERANCE = 1e-3
-"""How far N * phase may be from an integer (in steps) before the observation is rejected;
-loose enough for a float32 copy of the observation."""
-
-_STATE = slice(0, STATE_DIM)
-_PHASE = OBSERVATION_LAYOUT["phase"].start
-_POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
 _FAILED = {
     DDPStatus.REGULARIZATION_EXCEEDED: "Q_uu stayed indefinite up to the largest regularization",
     DDPStatus.LINE_SEARCH_FAILED: (
@@ -298,9 +299,9 @@ class DDPExpert:
             i/N for a step 0 <= i < N of the expert's horizon, or with poses the IK cannot
             reach.
         """
-        batch, single = self._check_observation(observation)
-        starts = self._check_episode_start(episode_start, len(batch))
-        steps = self._step_indices(batch)
+        batch, single = observation_batch(observation)
+        starts = episode_starts(episode_start, len(batch))
+        steps = step_indices(batch, self.horizon)
         actions = np.empty((len(batch), CONTROL_DIM))
         for row, (obs, i, start) in enumerate(zip(batch, steps, starts, strict=True)):
             actions[row] = self._torque_rate(row, obs, int(i), bool(start)) / self.action_scale
@@ -316,7 +317,7 @@ class DDPExpert:
         Solved from the reference's x*_0 with the reference's controls (eq. 9) as the initial
         guess, exactly as :func:`optimizers.mybot_problem.plan`, and cached.
         """
-        batch, single = self._check_observation(observation)
+        batch, single = observation_batch(observation)
         if not single:
             raise ValueError(f"nominal_plan takes one observation (46,), got {batch.shape}")
         return self._nominal(batch[0]).plan
@@ -354,10 +355,10 @@ class DDPExpert:
 
     def _torque_rate(self, row: int, obs: np.ndarray, i: int, episode_start: bool) -> np.ndarray:
         nominal = self._nominal(obs)
-        x = obs[_STATE]
+        x = obs[STATE]
         if self.mode != "mpc":
             return nominal.plan.torque_rate(i, x, feedback=self.mode == "closed_loop")
-        key = obs[_POSES].tobytes()
+        key = obs[POSES].tobytes()
         track = self._tracks.get(row)
         if (
             episode_start
@@ -374,7 +375,7 @@ class DDPExpert:
         return track.plan.torque_rate(i, x, feedback=True)
 
     def _nominal(self, obs: np.ndarray) -> _Nominal:
-        key = obs[_POSES].tobytes()
+        key = obs[POSES].tobytes()
         if key in self._plans:
             self._plans.move_to_end(key)
             return self._plans[key]
@@ -404,7 +405,7 @@ class DDPExpert:
         return nominal
 
     def _reference_for(self, obs: np.ndarray) -> ReferenceTrajectory:
-        poses = obs[_POSES]
+        poses = obs[POSES]
         task = replace(self.task, start_pose=poses[:6].copy(), target_pose=poses[6:].copy())
         try:
             return compute_reference(self.model, task)
@@ -466,55 +467,3 @@ class DDPExpert:
             )
         )
         return result
-
-    # ------------------------------------------------------------------------ validation
-    @staticmethod
-    def _check_observation(observation: ArrayLike) -> tuple[np.ndarray, bool]:
-        try:
-            batch = np.asarray(observation, dtype=float)
-        except (TypeError, ValueError) as error:
-            raise ValueError(
-                f"observation must be numeric, shape ({OBSERVATION_DIM},) or "
-                f"(n, {OBSERVATION_DIM}), got {observation!r}"
-            ) from error
-        single = batch.ndim == 1
-        if single:
-            batch = batch[None]
-        if batch.ndim != 2 or batch.shape[1] != OBSERVATION_DIM or len(batch) == 0:
-            raise ValueError(
-                f"observation must have shape ({OBSERVATION_DIM},) or (n, {OBSERVATION_DIM}) "
-                f"with n >= 1 (a MyBot arm observation, see OBSERVATION_LAYOUT), got "
-                f"{np.shape(observation)}"
-            )
-        if not np.all(np.isfinite(batch)):
-            row, column = np.argwhere(~np.isfinite(batch))[0]
-            raise ValueError(
-                f"observation is not finite: row {row}, entry {column} is {batch[row, column]}"
-            )
-        return batch, single
-
-    @staticmethod
-    def _check_episode_start(episode_start: ArrayLike | None, rows: int) -> np.ndarray:
-        if episode_start is None:
-            return np.zeros(rows, dtype=bool)
-        starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-        if starts.shape != (rows,):
-            raise ValueError(
-                f"episode_start must hold one flag per observation row ({rows}), got shape "
-                f"{np.shape(episode_start)}"
-            )
-        return starts
-
-    def _step_indices(self, batch: np.ndarray) -> np.ndarray:
-        scaled = batch[:, _PHASE] * self.horizon
-        steps = np.rint(scaled)
-        bad = (np.abs(scaled - steps) > PHASE_TOLERANCE) | (steps < 0) | (steps >= self.horizon)
-        if bad.any():
-            row = int(np.argmax(bad))
-            raise ValueError(
-                f"observation row {row} has phase {batch[row, _PHASE]!r}, which is not i/N for "
-                f"a step 0 <= i < N = {self.horizon} of the expert's env (phase 1 is the "
-                "episode's final observation, which takes no action; a different horizon "
-                "means an env other than the expert's)"
-            )
-        return steps.astype(int)
