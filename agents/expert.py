@@ -59,6 +59,10 @@ feedback correction beyond the env's action bound) is clipped to the box, as ``e
 would, and counted in :attr:`DDPExpert.clipped_actions`; the paper task's optimum uses about
 6 % of the bound. To plan within the bound instead, pass ``options=DDPOptions(u_min=...,
 u_max=...)``.
+
+The plan types (:func:`reference_tail`, :class:`Plan`, :class:`CostToGo`, :class:`SolveRecord`)
+live in :mod:`mybot.agents.expert_plans`, the observation checks and :data:`PHASE_TOLERANCE` in
+:mod:`mybot.agents.expert_observations`; all of them can be imported from here too.
 """
 
 from __future__ import annotations
@@ -74,7 +78,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mybot.agents.expert_observations import (
+from mybot.agents.expert_observations import (  # noqa: F401  (PHASE_TOLERANCE re-exported)
     PHASE_TOLERANCE,
     POSES,
     STATE,
@@ -82,29 +86,22 @@ from mybot.agents.expert_observations import (
     observation_batch,
     step_indices,
 )
-from mybot.agents.expert_plans import CostToGo, Plan, SolveRecord, reference_tail
+from mybot.agents.expert_plans import (
+    NOT_CONVERGED,
+    CostToGo,
+    NominalPlan,
+    Plan,
+    SolveRecord,
+    reference_tail,
+)
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM
 from mybot_env.reference import ReferenceTrajectory, compute_reference
-
-__all__ = [
-    "EXPERT_MODES",
-    "PHASE_TOLERANCE",
-    "PLAN_CACHE_SIZE",
-    "WINDOW_TERMINALS",
-    "CostToGo",
-    "DDPExpert",
-    "ExpertMode",
-    "Plan",
-    "SolveRecord",
-    "WindowTerminal",
-    "reference_tail",
-]
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
@@ -113,26 +110,6 @@ WINDOW_TERMINALS: tuple[str, ...] = ("value", "stage")
 
 PLAN_CACHE_SIZE = 16
 """Nominal plans kept (one per reference, least recently used dropped first)."""
-
-_FAILED = {
-    DDPStatus.REGULARIZATION_EXCEEDED: "Q_uu stayed indefinite up to the largest regularization",
-    DDPStatus.LINE_SEARCH_FAILED: (
-        "no step reduced the cost up to the largest regularization (the derivatives do not "
-        "predict the step)"
-    ),
-    DDPStatus.MAX_ITERATIONS: "the iteration limit (options.max_iterations) was reached",
-}
-"""Statuses of a nominal plan that did not converge, and why, for the expert's warning."""
-
-
-@dataclass(frozen=True)
-class _Nominal:
-    """A cached nominal plan: its reference, plan and (for value-terminal windows) its
-    cost-to-go."""
-
-    reference: ReferenceTrajectory
-    plan: Plan
-    cost_to_go: CostToGo | None
 
 
 @dataclass
@@ -241,7 +218,7 @@ class DDPExpert:
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}
-        self._plans: OrderedDict[bytes, _Nominal] = OrderedDict()
+        self._plans: OrderedDict[bytes, NominalPlan] = OrderedDict()
         self._tracks: dict[int, _Track] = {}
         if isinstance(env, str):
             unwrapped.close()
@@ -374,7 +351,7 @@ class DDPExpert:
         track.last_step = i
         return track.plan.torque_rate(i, x, feedback=True)
 
-    def _nominal(self, obs: np.ndarray) -> _Nominal:
+    def _nominal(self, obs: np.ndarray) -> NominalPlan:
         key = obs[POSES].tobytes()
         if key in self._plans:
             self._plans.move_to_end(key)
@@ -385,13 +362,13 @@ class DDPExpert:
         problem = MyBotProblem(self.model, reference, provider=self.provider)
         result = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
         plan = Plan.from_result(0, result)
-        if plan.status in _FAILED:
+        if plan.status in NOT_CONVERGED:
             task = reference.task
             warnings.warn(
                 f"the nominal DDP plan of the task from p0 = {np.round(task.start_pose, 4)} "
                 f"to pN = {np.round(task.target_pose, 4)} did not converge: status "
                 f"{plan.status.value!r} after {result.iterations} iterations, "
-                f"{_FAILED[plan.status]} (cost {plan.cost:.6g}); the expert uses the best "
+                f"{NOT_CONVERGED[plan.status]} (cost {plan.cost:.6g}); the expert uses the best "
                 "trajectory found",
                 RuntimeWarning,
                 stacklevel=3,
@@ -399,7 +376,7 @@ class DDPExpert:
         cost_to_go = None
         if self._uses_cost_to_go:
             cost_to_go = CostToGo.of_plan(problem, result, self.options.method == "ddp")
-        nominal = self._plans[key] = _Nominal(reference, plan, cost_to_go)
+        nominal = self._plans[key] = NominalPlan(reference, plan, cost_to_go)
         if len(self._plans) > PLAN_CACHE_SIZE:
             self._plans.popitem(last=False)
         return nominal
@@ -415,7 +392,7 @@ class DDPExpert:
                 f"{poses[6:].tolist()} have no reference: {error}"
             ) from error
 
-    def _replan(self, nominal: _Nominal, previous: Plan, i: int, x: np.ndarray) -> Plan:
+    def _replan(self, nominal: NominalPlan, previous: Plan, i: int, x: np.ndarray) -> Plan:
         """MPC: solve the tail problem i..N (or the window i..M, M = min(i + H, N), ending
         with the nominal plan's cost-to-go beyond l_M if ``window_terminal="value"`` and
         M < N) from x for at most ``mpc_iterations`` iterations.

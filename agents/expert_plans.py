@@ -12,6 +12,8 @@ such a plan is and what it needs, independent of the policy that uses it:
   the absolute step indices of the episode, and applies them (eq. 14 at eps = 0);
 * :class:`CostToGo` turns the nominal plan's value function (eqs. 10-12) into the terminal
   cost of a window that ends before N;
+* :class:`NominalPlan` keeps a reference's nominal plan with its cost-to-go, and
+  :data:`NOT_CONVERGED` says why a plan's status means it did not converge;
 * :class:`SolveRecord` logs one solver call of the expert.
 """
 
@@ -26,7 +28,17 @@ from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot.optimizers.problem import QuadraticTerminalCost
 from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory
 
-__all__ = ["CostToGo", "Plan", "SolveRecord", "reference_tail"]
+__all__ = ["NOT_CONVERGED", "CostToGo", "NominalPlan", "Plan", "SolveRecord", "reference_tail"]
+
+NOT_CONVERGED: dict[DDPStatus, str] = {
+    DDPStatus.REGULARIZATION_EXCEEDED: "Q_uu stayed indefinite up to the largest regularization",
+    DDPStatus.LINE_SEARCH_FAILED: (
+        "no step reduced the cost up to the largest regularization (the derivatives do not "
+        "predict the step)"
+    ),
+    DDPStatus.MAX_ITERATIONS: "the iteration limit (options.max_iterations) was reached",
+}
+"""Statuses of a plan that did not converge, and why (for the expert's warning)."""
 
 
 def reference_tail(
@@ -139,6 +151,16 @@ class CostToGo:
     def terminal_cost(self, step: int) -> QuadraticTerminalCost:
         """The cost-to-go beyond l_step, as the terminal cost of a window ending at ``step``."""
         return QuadraticTerminalCost(self.states[step], self.gradient[step], self.hessian[step])
+
+
+@dataclass(frozen=True)
+class NominalPlan:
+    """A reference's nominal plan (steps 0..N from x*_0) and, for MPC windows that end with
+    the cost-to-go (``window_terminal="value"``), its :class:`CostToGo`; None otherwise."""
+
+    reference: ReferenceTrajectory
+    plan: Plan
+    cost_to_go: CostToGo | None
 
 
 @dataclass(frozen=True)

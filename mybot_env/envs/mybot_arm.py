@@ -309,7 +309,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
 
     def torque_rate_from_action(self, action: ArrayLike) -> np.ndarray:
         """The torque rate u (7,) in Nm/s that ``step(action)`` applies (clipped, scaled)."""
-        return self._torque_rate(action)[0]
+        return validated_torque_rate(action, self.action_scale)[0]
 
     def action_from_torque_rate(self, torque_rate: ArrayLike) -> np.ndarray:
         """The float64 action(s) (..., 7) that apply torque rate(s) u: u / action_scale.
@@ -377,7 +377,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
-        torque_rate, clipped = self._torque_rate(action)
+        torque_rate, clipped = validated_torque_rate(action, self.action_scale)
         i = self.step_index
         joint_range = joint_range_term(self._obs[:7], *self._joint_range_args)  # l_i's, at x_i
         step(self.model, self.data, torque_rate, self._timestep)  # eqs. (15)-(16)
@@ -422,10 +422,6 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         )
 
     # ------------------------------------------------------------------------- hot path
-    def _torque_rate(self, action: ArrayLike) -> tuple[np.ndarray, bool]:
-        """Validate, clip to [-1, 1] and scale an action; whether it was clipped."""
-        return validated_torque_rate(action, self.action_scale)
-
     def _update_kinematics(self) -> None:
         """Forward kinematics of the current state (site frame, joint axes and anchors).
 
