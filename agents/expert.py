@@ -37,20 +37,13 @@ Modes
     says what stands for the steps beyond M:
 
     ``"value"`` (default)
-        The nominal plan's cost-to-go. Its last backward pass (eqs. 10-12) gives the
-        quadratic model V_M(x) ~ V_M + V_x,M dx + 0.5 dx' V_xx,M dx, dx = x - X_M, of
-        l_M + ... + l_N from x at step M (:attr:`optimizers.ddp.DDPResult.value_gradient`,
-        ``value_hessian``, around its ``expansion_X``). V_M already contains l_M's pose and
-        pose-velocity terms, which the window keeps exactly, so the window adds only the
-        rest, the cost-to-go beyond them: the quadratic term with gradient V_x,M - l_x,M and
-        Hessian V_xx,M - l_xx,M, l_M's derivatives taken at the same X_M with the solver's
-        own l_xx (Gauss-Newton for iLQR, full for DDP) (:class:`CostToGo`,
-        :class:`optimizers.problem.QuadraticTerminalCost`). The window's terminal cost then
-        has V_M's gradient and Hessian at X_M: no term is counted twice, and a window from
-        the nominal trajectory is stationary at the nominal plan, which MPC then replays.
-        Under reset noise 0.05 windows of 20 to 50 steps cost within 5e-4 of full-horizon
-        MPC (the model is quadratic around the nominal trajectory, so the gap shrinks with
-        the window: 1e-4 at 80 steps).
+        The nominal plan's cost-to-go beyond l_M: the quadratic model of l_M + ... + l_N
+        from its last backward pass (eqs. 10-12) less l_M's pose and pose-velocity terms,
+        which the window keeps exactly (:class:`~mybot.agents.expert_plans.CostToGo`). No
+        term is counted twice, and a window from the nominal trajectory is stationary at the
+        nominal plan, which MPC then replays. Under reset noise 0.05 windows of 20 to 50
+        steps cost within 5e-4 of full-horizon MPC (the model is quadratic around the
+        nominal trajectory, so the gap shrinks with the window: 1e-4 at 80 steps).
     ``"stage"``
         Nothing: the window is myopic about the steps beyond M (it costs 2-18 % more than
         full-horizon MPC with H = 50 to 80, ``benchmarks/bench_mpc.py``).
@@ -66,6 +59,10 @@ feedback correction beyond the env's action bound) is clipped to the box, as ``e
 would, and counted in :attr:`DDPExpert.clipped_actions`; the paper task's optimum uses about
 6 % of the bound. To plan within the bound instead, pass ``options=DDPOptions(u_min=...,
 u_max=...)``.
+
+The plan types (:func:`reference_tail`, :class:`Plan`, :class:`CostToGo`, :class:`SolveRecord`)
+live in :mod:`mybot.agents.expert_plans`, the observation checks and :data:`PHASE_TOLERANCE` in
+:mod:`mybot.agents.expert_observations`; all of them can be imported from here too.
 """
 
 from __future__ import annotations
@@ -81,15 +78,30 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mybot.agents.expert_observations import (  # noqa: F401  (PHASE_TOLERANCE re-exported)
+    PHASE_TOLERANCE,
+    POSES,
+    STATE,
+    episode_starts,
+    observation_batch,
+    step_indices,
+)
+from mybot.agents.expert_plans import (
+    NOT_CONVERGED,
+    CostToGo,
+    NominalPlan,
+    Plan,
+    SolveRecord,
+    reference_tail,
+)
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.ddp import DDPOptions, DDPResult, DDPStatus, solve
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.problem import QuadraticTerminalCost
-from mybot_env.envs.mybot_arm import OBSERVATION_DIM, OBSERVATION_LAYOUT, MyBotArmEnv
+from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
-from mybot_env.model import CONTROL_DIM, STATE_DIM
-from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory, compute_reference
+from mybot_env.model import CONTROL_DIM
+from mybot_env.reference import ReferenceTrajectory, compute_reference
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
@@ -98,151 +110,6 @@ WINDOW_TERMINALS: tuple[str, ...] = ("value", "stage")
 
 PLAN_CACHE_SIZE = 16
 """Nominal plans kept (one per reference, least recently used dropped first)."""
-
-PHASE_TOLERANCE = 1e-3
-"""How far N * phase may be from an integer (in steps) before the observation is rejected;
-loose enough for a float32 copy of the observation."""
-
-_STATE = slice(0, STATE_DIM)
-_PHASE = OBSERVATION_LAYOUT["phase"].start
-_POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
-_FAILED = {
-    DDPStatus.REGULARIZATION_EXCEEDED: "Q_uu stayed indefinite up to the largest regularization",
-    DDPStatus.LINE_SEARCH_FAILED: (
-        "no step reduced the cost up to the largest regularization (the derivatives do not "
-        "predict the step)"
-    ),
-    DDPStatus.MAX_ITERATIONS: "the iteration limit (options.max_iterations) was reached",
-}
-"""Statuses of a nominal plan that did not converge, and why, for the expert's warning."""
-
-
-def reference_tail(
-    reference: ReferenceTrajectory, start: int, stop: int | None = None
-) -> ReferenceTrajectory:
-    """The reference restricted to steps ``start``..``stop`` (N by default), as a reference
-    of horizon stop - start.
-
-    Its cost (eq. 7 around its poses and pose velocities, same Ts and weights) is the tail
-    l_start + ... + l_N of the full problem's: stage j of the tail is stage start + j of the
-    full reference. With ``stop`` < N it is l_start + ... + l_{stop-1} plus the terminal form
-    of eq. 7 at step ``stop`` (its pose and pose-velocity terms, no torque-rate term). Times
-    keep their absolute values.
-
-    Raises
-    ------
-    ValueError
-        Unless 0 <= start < stop <= N.
-    """
-    horizon = reference.task.horizon
-    if not 0 <= start < horizon:
-        raise ValueError(f"start must be in [0, N) = [0, {horizon}), got {start!r}")
-    stop = horizon if stop is None else stop
-    if not start < stop <= horizon:
-        raise ValueError(f"stop must be in (start, N] = ({start}, {horizon}], got {stop!r}")
-    if start == 0 and stop == horizon:
-        return reference
-    desired = reference.desired
-    window = slice(start, stop + 1)
-    return replace(
-        reference,
-        task=replace(reference.task, horizon=stop - start),
-        states=reference.states[window],
-        actions=reference.actions[start:stop],
-        poses=reference.poses[window],
-        pose_velocities=reference.pose_velocities[window],
-        times=reference.times[window],
-        desired=MinimumJerkPath(
-            desired.positions[window], desired.velocities[window], desired.accelerations[window]
-        ),
-    )
-
-
-@dataclass(frozen=True)
-class Plan:
-    """A DDP solution over steps ``start``..``stop`` of one reference (stop = N unless an
-    MPC window ends earlier).
-
-    ``X`` (H+1, 21), ``U`` (H, 7) and ``K`` (H, 7, 21), H = stop - start, hold the states,
-    torque rates and feedback gains of steps start, start+1, ...; ``cost`` is the solver's J
-    of the (tail or window) problem, a window's terminal cost included.
-    """
-
-    start: int
-    X: np.ndarray
-    U: np.ndarray
-    K: np.ndarray
-    cost: float
-    status: DDPStatus
-
-    @classmethod
-    def from_result(cls, start: int, result: DDPResult) -> Plan:
-        """The plan of a solver result for the problem that starts at step ``start``."""
-        return cls(start, result.X, result.U, result.K, result.cost, result.status)
-
-    @property
-    def stop(self) -> int:
-        """The step the plan ends at (its last state's), start + H."""
-        return self.start + len(self.U)
-
-    def torque_rate(self, i: int, x: np.ndarray, feedback: bool) -> np.ndarray:
-        """u_i = U_i (+ K_i (x - X_i) with ``feedback``), for start <= i < stop."""
-        j = i - self.start
-        if feedback:
-            return self.U[j] + self.K[j] @ (x - self.X[j])
-        return self.U[j]
-
-
-@dataclass(frozen=True)
-class CostToGo:
-    """The nominal plan's cost-to-go beyond the stage cost of each step, as quadratic models.
-
-    Row j is the model V_j - l_j of eqs. (10)-(12) around ``states[j]`` (the expansion_X of
-    the nominal plan's last backward pass): ``gradient[j]`` = V_x,j - l_x,j and
-    ``hessian[j]`` = V_xx,j - l_xx,j, where l_j is eq. 7's stage cost at step j (its state
-    part: pose and pose-velocity terms). Row N is zero (V_N = l_N).
-    """
-
-    states: np.ndarray
-    gradient: np.ndarray
-    hessian: np.ndarray
-
-    @classmethod
-    def of_plan(cls, problem: MyBotProblem, result: DDPResult, second_order: bool) -> CostToGo:
-        """From the nominal ``result`` of ``problem``, with ``problem``'s l_xx as the solver
-        used it (full if ``second_order``, Gauss-Newton otherwise)."""
-        states = result.expansion_X
-        cost = problem.cost_derivatives(states, result.U, second_order)  # l_x, l_xx: x only
-        return cls(states, result.value_gradient - cost["lx"], result.value_hessian - cost["lxx"])
-
-    def terminal_cost(self, step: int) -> QuadraticTerminalCost:
-        """The cost-to-go beyond l_step, as the terminal cost of a window ending at ``step``."""
-        return QuadraticTerminalCost(self.states[step], self.gradient[step], self.hessian[step])
-
-
-@dataclass(frozen=True)
-class _Nominal:
-    """A cached nominal plan: its reference, plan and (for value-terminal windows) its
-    cost-to-go."""
-
-    reference: ReferenceTrajectory
-    plan: Plan
-    cost_to_go: CostToGo | None
-
-
-@dataclass(frozen=True)
-class SolveRecord:
-    """One solver call of the expert: a nominal plan (``nominal``) or an MPC re-plan."""
-
-    step: int
-    """The step i the plan starts at (0 for a nominal plan)."""
-    horizon: int
-    """The plan's number of steps: N - i, or min(mpc_horizon, N - i) for a windowed re-plan."""
-    iterations: int
-    seconds: float
-    cost: float
-    status: DDPStatus
-    nominal: bool
 
 
 @dataclass
@@ -351,7 +218,7 @@ class DDPExpert:
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}
-        self._plans: OrderedDict[bytes, _Nominal] = OrderedDict()
+        self._plans: OrderedDict[bytes, NominalPlan] = OrderedDict()
         self._tracks: dict[int, _Track] = {}
         if isinstance(env, str):
             unwrapped.close()
@@ -409,9 +276,9 @@ class DDPExpert:
             i/N for a step 0 <= i < N of the expert's horizon, or with poses the IK cannot
             reach.
         """
-        batch, single = self._check_observation(observation)
-        starts = self._check_episode_start(episode_start, len(batch))
-        steps = self._step_indices(batch)
+        batch, single = observation_batch(observation)
+        starts = episode_starts(episode_start, len(batch))
+        steps = step_indices(batch, self.horizon)
         actions = np.empty((len(batch), CONTROL_DIM))
         for row, (obs, i, start) in enumerate(zip(batch, steps, starts, strict=True)):
             actions[row] = self._torque_rate(row, obs, int(i), bool(start)) / self.action_scale
@@ -427,7 +294,7 @@ class DDPExpert:
         Solved from the reference's x*_0 with the reference's controls (eq. 9) as the initial
         guess, exactly as :func:`optimizers.mybot_problem.plan`, and cached.
         """
-        batch, single = self._check_observation(observation)
+        batch, single = observation_batch(observation)
         if not single:
             raise ValueError(f"nominal_plan takes one observation (46,), got {batch.shape}")
         return self._nominal(batch[0]).plan
@@ -465,10 +332,10 @@ class DDPExpert:
 
     def _torque_rate(self, row: int, obs: np.ndarray, i: int, episode_start: bool) -> np.ndarray:
         nominal = self._nominal(obs)
-        x = obs[_STATE]
+        x = obs[STATE]
         if self.mode != "mpc":
             return nominal.plan.torque_rate(i, x, feedback=self.mode == "closed_loop")
-        key = obs[_POSES].tobytes()
+        key = obs[POSES].tobytes()
         track = self._tracks.get(row)
         if (
             episode_start
@@ -484,8 +351,8 @@ class DDPExpert:
         track.last_step = i
         return track.plan.torque_rate(i, x, feedback=True)
 
-    def _nominal(self, obs: np.ndarray) -> _Nominal:
-        key = obs[_POSES].tobytes()
+    def _nominal(self, obs: np.ndarray) -> NominalPlan:
+        key = obs[POSES].tobytes()
         if key in self._plans:
             self._plans.move_to_end(key)
             return self._plans[key]
@@ -495,13 +362,13 @@ class DDPExpert:
         problem = MyBotProblem(self.model, reference, provider=self.provider)
         result = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
         plan = Plan.from_result(0, result)
-        if plan.status in _FAILED:
+        if plan.status in NOT_CONVERGED:
             task = reference.task
             warnings.warn(
                 f"the nominal DDP plan of the task from p0 = {np.round(task.start_pose, 4)} "
                 f"to pN = {np.round(task.target_pose, 4)} did not converge: status "
                 f"{plan.status.value!r} after {result.iterations} iterations, "
-                f"{_FAILED[plan.status]} (cost {plan.cost:.6g}); the expert uses the best "
+                f"{NOT_CONVERGED[plan.status]} (cost {plan.cost:.6g}); the expert uses the best "
                 "trajectory found",
                 RuntimeWarning,
                 stacklevel=3,
@@ -509,13 +376,13 @@ class DDPExpert:
         cost_to_go = None
         if self._uses_cost_to_go:
             cost_to_go = CostToGo.of_plan(problem, result, self.options.method == "ddp")
-        nominal = self._plans[key] = _Nominal(reference, plan, cost_to_go)
+        nominal = self._plans[key] = NominalPlan(reference, plan, cost_to_go)
         if len(self._plans) > PLAN_CACHE_SIZE:
             self._plans.popitem(last=False)
         return nominal
 
     def _reference_for(self, obs: np.ndarray) -> ReferenceTrajectory:
-        poses = obs[_POSES]
+        poses = obs[POSES]
         task = replace(self.task, start_pose=poses[:6].copy(), target_pose=poses[6:].copy())
         try:
             return compute_reference(self.model, task)
@@ -525,7 +392,7 @@ class DDPExpert:
                 f"{poses[6:].tolist()} have no reference: {error}"
             ) from error
 
-    def _replan(self, nominal: _Nominal, previous: Plan, i: int, x: np.ndarray) -> Plan:
+    def _replan(self, nominal: NominalPlan, previous: Plan, i: int, x: np.ndarray) -> Plan:
         """MPC: solve the tail problem i..N (or the window i..M, M = min(i + H, N), ending
         with the nominal plan's cost-to-go beyond l_M if ``window_terminal="value"`` and
         M < N) from x for at most ``mpc_iterations`` iterations.
@@ -577,55 +444,3 @@ class DDPExpert:
             )
         )
         return result
-
-    # ------------------------------------------------------------------------ validation
-    @staticmethod
-    def _check_observation(observation: ArrayLike) -> tuple[np.ndarray, bool]:
-        try:
-            batch = np.asarray(observation, dtype=float)
-        except (TypeError, ValueError) as error:
-            raise ValueError(
-                f"observation must be numeric, shape ({OBSERVATION_DIM},) or "
-                f"(n, {OBSERVATION_DIM}), got {observation!r}"
-            ) from error
-        single = batch.ndim == 1
-        if single:
-            batch = batch[None]
-        if batch.ndim != 2 or batch.shape[1] != OBSERVATION_DIM or len(batch) == 0:
-            raise ValueError(
-                f"observation must have shape ({OBSERVATION_DIM},) or (n, {OBSERVATION_DIM}) "
-                f"with n >= 1 (a MyBot arm observation, see OBSERVATION_LAYOUT), got "
-                f"{np.shape(observation)}"
-            )
-        if not np.all(np.isfinite(batch)):
-            row, column = np.argwhere(~np.isfinite(batch))[0]
-            raise ValueError(
-                f"observation is not finite: row {row}, entry {column} is {batch[row, column]}"
-            )
-        return batch, single
-
-    @staticmethod
-    def _check_episode_start(episode_start: ArrayLike | None, rows: int) -> np.ndarray:
-        if episode_start is None:
-            return np.zeros(rows, dtype=bool)
-        starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-        if starts.shape != (rows,):
-            raise ValueError(
-                f"episode_start must hold one flag per observation row ({rows}), got shape "
-                f"{np.shape(episode_start)}"
-            )
-        return starts
-
-    def _step_indices(self, batch: np.ndarray) -> np.ndarray:
-        scaled = batch[:, _PHASE] * self.horizon
-        steps = np.rint(scaled)
-        bad = (np.abs(scaled - steps) > PHASE_TOLERANCE) | (steps < 0) | (steps >= self.horizon)
-        if bad.any():
-            row = int(np.argmax(bad))
-            raise ValueError(
-                f"observation row {row} has phase {batch[row, _PHASE]!r}, which is not i/N for "
-                f"a step 0 <= i < N = {self.horizon} of the expert's env (phase 1 is the "
-                "episode's final observation, which takes no action; a different horizon "
-                "means an env other than the expert's)"
-            )
-        return steps.astype(int)
