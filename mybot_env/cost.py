@@ -116,8 +116,8 @@ class TrackingCost:
     ) -> TrackingCost:
         """The cost of ``reference``'s task: eq. (7) around its poses (``weights``, the task's
         by default) and, unless the task's ``joint_range_weight`` is 0, the joint-range term
-        with the task's margin around its start posture (the IK of p0, which every
-        :func:`~mybot.agents.expert.reference_tail` of the reference keeps)."""
+        with the task's margin around its start posture (the IK of p0; a reference cut to a
+        later start must keep this start posture, so that its cost stays the same)."""
         task = reference.task
         joint_range = None
         if task.joint_range_weight > 0:
