@@ -1,7 +1,7 @@
 """Time one N = 200 set of step Jacobians F_x, F_u (eq. 13) from each derivative provider.
 
 Along the paper's reference trajectory (Task.paper(), Table II), the finite-difference provider
-(MuJoCo rollouts on ``--nthread`` threads) and the analytic one (compiled rigid-body
+(MuJoCo rollouts on ``--threads`` threads) and the analytic one (compiled rigid-body
 derivatives through RK4, on 2 threads and on one) run in the same process, side by
 side, interleaved call by call so that they see the same machine load; the script prints the
 best and median wall time of each, the ratios, and the largest relative difference of F_x, per
@@ -10,7 +10,7 @@ max |F_x^FD - F_x^an| / max |F_x^FD|. That maximum is given over all steps and o
 whose finite-difference stencil stays off the joint limits: x_0 of the paper sits exactly on
 ELY's upper limit, a kink of MuJoCo's step that a central difference averages across.
 
-Usage: ``python benchmarks/bench_derivatives.py [--repeats 20] [--nthread 2]``.
+Usage: ``python benchmarks/bench_derivatives.py [--repeats 20] [--threads 2]``.
 """
 
 from __future__ import annotations
@@ -47,17 +47,17 @@ def interleaved_wall_times(
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20, help="timed calls per provider")
-    parser.add_argument("--nthread", type=int, default=2, help="threads of the FD rollouts")
+    parser.add_argument("--threads", type=int, default=2, help="threads of the FD rollouts")
     args = parser.parse_args()
 
     task = Task.paper()
     model = load_model(task.timestep)
     reference = compute_reference(model, task)
     X, U = reference.states, reference.actions
-    fd = FiniteDifferenceProvider(model, threads=args.nthread)
+    fd = FiniteDifferenceProvider(model, threads=args.threads)
     analytic, serial = AnalyticRK4Provider(model, threads=2), AnalyticRK4Provider(model, threads=1)
     functions = {
-        f"finite differences ({args.nthread} threads)": lambda: fd.jacobians(X, U),
+        f"finite differences ({args.threads} threads)": lambda: fd.jacobians(X, U),
         "analytic (2 threads)": lambda: analytic.jacobians(X, U),
         "analytic (1 thread)": lambda: serial.jacobians(X, U),
     }
