@@ -35,6 +35,11 @@ class DDPOptions:
         ``c_1``, an Armijo condition). The default 0.1 is Crocoddyl's ``th_acceptstep``: a
         smaller one accepts full steps whose quadratic model overshoots badly, iteration after
         iteration (a random reach crawled through 100 iterations at a ratio of about 0.03).
+    overshoot_ratio : float in [0, 1]
+        After an accepted step ``alpha``, the minimizer ``a`` of the quadratic interpolant of
+        the cost along the step (:func:`~optimizers.line_search.interpolated_step`) is tried as
+        well if ``a < overshoot_ratio * alpha``, and the cheaper of the two trials is taken.
+        0 never tries it.
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
@@ -58,6 +63,7 @@ class DDPOptions:
     fixed_step: float | None = None
     line_search_steps: tuple[float, ...] = tuple(0.5**j for j in range(11))
     accept_ratio: float = 0.1
+    overshoot_ratio: float = 0.75
     reg_init: float = 0.0
     reg_min: float = 1e-8
     reg_max: float = 1e10
@@ -86,6 +92,8 @@ class DDPOptions:
             )
         if not 0.0 <= self.accept_ratio < 1.0:
             raise ValueError(f"accept_ratio must be in [0, 1), got {self.accept_ratio}")
+        if not 0.0 <= self.overshoot_ratio <= 1.0:
+            raise ValueError(f"overshoot_ratio must be in [0, 1], got {self.overshoot_ratio}")
         if not 0.0 < self.reg_min <= self.reg_max:
             raise ValueError(
                 f"need 0 < reg_min <= reg_max, got reg_min={self.reg_min}, reg_max={self.reg_max}"

@@ -165,9 +165,33 @@ def line_search(
     u_max: np.ndarray | None,
 ) -> LineSearch:
     """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
-    :func:`accepts`; the last trial if none does."""
+    :func:`accepts`; the last trial if none does. If the accepted step overshoots by the
+    quadratic interpolant's measure (:func:`interpolated_step` below ``overshoot_ratio``
+    times it), the interpolant's minimizer is tried too and the cheaper trial is taken."""
     for alpha in options.trial_steps:
         trial = try_step(problem, rollout, X, U, cost, backward, alpha, u_min, u_max)
         if accepts(trial, options):
+            shorter = interpolated_step(backward.dV1, trial)
+            if options.fixed_step is None and shorter < options.overshoot_ratio * alpha:
+                second = try_step(problem, rollout, X, U, cost, backward, shorter, u_min, u_max)
+                if second.finite and second.cost < trial.cost:
+                    trial = second
             return LineSearch(trial, accepted=True)
     return LineSearch(trial, accepted=False)
+
+
+def interpolated_step(slope: float, trial: Trial) -> float:
+    """The minimizer of the quadratic ``phi(a) = J + slope a + c a**2`` through the nominal
+    cost ``J`` with the exact initial slope ``slope`` = dV1 (the directional derivative of the
+    cost along the step at ``a = 0``) and the trial's cost at ``a = trial.alpha`` (Nocedal and
+    Wright, Numerical Optimization, Sec. 3.5); ``inf`` if that quadratic is not convex.
+
+    With the backward pass's own curvature dV2 in place of ``c`` this is the full step
+    ``a = 1`` of a Newton step (dV1 = -2 dV2); a trial that reduces the cost by less than the
+    model predicts has a larger ``c`` and a shorter minimizer: the step overshot the minimum
+    along its path, and ``a - 1`` is the part of the error the full step leaves (with the
+    opposite sign) for the next iteration, a linear rate that the interpolated step removes.
+    """
+    a = trial.alpha
+    curvature = (-trial.actual_reduction - slope * a) / a**2
+    return -slope / (2.0 * curvature) if curvature > 0 else np.inf
