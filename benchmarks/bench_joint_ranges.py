@@ -10,17 +10,30 @@ and prints
 - the solve-time distribution (median / p90 / p99 / max, each solve timed alone) beside the
   paper task's solve time, measured in the same workers, interleaved with the reaches,
 - the replay check: the plan's controls stepped through ``env.step``, minus the return
-  against the plan's J (relative difference).
+  against the plan's J (relative difference),
+- with ``--compare-costs FILE``: the largest relative increase of each reach's converged J
+  over the J saved in FILE by an earlier run's ``--save-costs FILE`` (a change to the solver
+  must not degrade the optimum). ``--solver-option KEY=VALUE`` (repeatable) passes a
+  :class:`DDPOptions` field to ``plan``, e.g. ``overshoot_ratio=0`` for the line search
+  without the interpolated step.
 
 Each worker process is pinned to one core (so the derivative provider runs one thread) and
 solves the paper task after every ``--paper-every`` reaches. Run:
 
     python benchmarks/bench_joint_ranges.py --first-seed 2000 --count 240 --repeats 3
+
+and, to compare the optima with and without the interpolated step,
+
+    python benchmarks/bench_joint_ranges.py --repeats 1 --solver-option overshoot_ratio=0 \
+        --save-costs before.json
+    python benchmarks/bench_joint_ranges.py --compare-costs before.json
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import json
 import os
 import statistics
 import time
@@ -59,7 +72,7 @@ def _pin(cores: list[int], started: Synchronized) -> None:
     plan(task=Task.paper())  # compile and warm the caches before anything is timed
 
 
-def _run(item: int, repeats: int) -> dict:
+def _run(item: int, repeats: int, options: dict[str, object]) -> dict:
     """Plan one task (a reach seed, or the paper task for :data:`PAPER`) ``repeats`` times,
     each solve timed alone (the fastest counts: the least disturbed by other load), and replay
     its controls through the env."""
@@ -72,7 +85,7 @@ def _run(item: int, repeats: int) -> dict:
     seconds = np.inf
     for _ in range(repeats):
         begin = time.perf_counter()
-        result = plan(task=task, preset="default")
+        result = plan(task=task, preset="default", **options)
         seconds = min(seconds, time.perf_counter() - begin)
     episode_return = 0.0
     for u in result.U:
@@ -86,7 +99,37 @@ def _run(item: int, repeats: int) -> dict:
         "reference_margin": joint_margin(env.unwrapped.reference.states),
         "excess": float(np.max(np.abs(env.unwrapped.cost.joint_range.excess(result.X[:, :7])))),
         "replay": abs(-episode_return - result.cost) / result.cost,
+        "cost": result.cost,
     }
+
+
+def _solver_option(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` (VALUE a Python literal) as ``(KEY, VALUE)``."""
+    key, separator, value = text.partition("=")
+    if not separator:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key.strip(), ast.literal_eval(value.strip())
+    except (ValueError, SyntaxError) as error:
+        raise argparse.ArgumentTypeError(f"VALUE of {text!r} is not a literal") from error
+
+
+def _compare_costs(reaches: list[dict], path: str) -> None:
+    """Print the largest relative increase of the reaches' J over those saved in ``path``."""
+    with open(path) as file:
+        before = {int(seed): cost for seed, cost in json.load(file).items()}
+    common = [r for r in reaches if r["item"] in before]
+    if not common:
+        print(f"J comparison: no seed of this run is in {path}")
+        return
+    change = {r["item"]: (r["cost"] - before[r["item"]]) / before[r["item"]] for r in common}
+    worst = max(change, key=change.get)
+    best = min(change, key=change.get)
+    print(
+        f"J against {path} ({len(common)} seeds): max relative increase {change[worst]:.2e} "
+        f"(seed {worst}), max relative decrease {-change[best]:.2e} (seed {best}), "
+        f"{sum(c > 0 for c in change.values())} seeds higher"
+    )
 
 
 def _quantiles(values: list[float]) -> str:
@@ -106,7 +149,20 @@ def main() -> None:
     parser.add_argument(
         "--repeats", type=int, default=3, help="solves per task; the fastest is its time"
     )
+    parser.add_argument(
+        "--solver-option",
+        type=_solver_option,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a DDPOptions field passed to plan (repeatable)",
+    )
+    parser.add_argument("--save-costs", metavar="FILE", help="write each reach's J (JSON)")
+    parser.add_argument(
+        "--compare-costs", metavar="FILE", help="compare each reach's J with a --save-costs FILE"
+    )
     args = parser.parse_args()
+    options = dict(args.solver_option)
     seeds = list(range(args.first_seed, args.first_seed + args.count))
     items: list[int] = []
     for start in range(0, len(seeds), args.paper_every):
@@ -116,7 +172,7 @@ def main() -> None:
     workers = min(args.workers, len(cores))
     records = []
     with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0))) as pool:
-        runs = pool.imap_unordered(partial(_run, repeats=args.repeats), items)
+        runs = pool.imap_unordered(partial(_run, repeats=args.repeats, options=options), items)
         for record in tqdm(runs, total=len(items), desc="plans"):
             records.append(record)
     paper = [r for r in records if r["item"] == PAPER]
@@ -129,7 +185,7 @@ def main() -> None:
     print(
         f"{len(reaches)} reaches of MyBotArmReach-v0, seeds {seeds[0]}-{seeds[-1]}, "
         f"{workers} workers (one core each), plan(preset='default'), fastest of "
-        f"{args.repeats} solves per task"
+        f"{args.repeats} solves per task" + (f", options {options}" if options else "")
     )
     print("status counts: " + ", ".join(f"{s} {n}" for s, n in statuses.most_common()))
     print(
@@ -172,6 +228,12 @@ def main() -> None:
         f"replay through env.step, |(-return) - J| / J: max {max(r['replay'] for r in records):.1e}"
         f" over {len(records)} plans (paper task included)"
     )
+    print(f"paper task J: {paper[0]['cost']!r}")
+    if args.save_costs:
+        with open(args.save_costs, "w") as file:
+            json.dump({r["item"]: r["cost"] for r in reaches}, file, indent=0)
+    if args.compare_costs:
+        _compare_costs(reaches, args.compare_costs)
 
 
 if __name__ == "__main__":

@@ -105,13 +105,13 @@ def stopping_criteria(
 
     Only while ``mu < 1e-5`` and without ``fixed_step``: converged when ``gradient`` (the
     :func:`gradient_norm`) is below ``tol_gradient``, or when the full-step expected reduction
-    ``-(dV1 + dV2)`` is below ``tol_expected_reduction * (1 + |cost|)``.
+    ``-(dV1 + dV2)`` is below ``tol_expected_reduction * |cost|``.
     """
     if o.fixed_step is not None or not reg < MAX_REGULARIZATION_AT_CONVERGENCE:
         return None
     if gradient < o.tol_gradient:
         return DDPStatus.CONVERGED_GRADIENT
-    if backward.expected_reduction(1.0) < o.tol_expected_reduction * (1.0 + abs(cost)):
+    if backward.expected_reduction(1.0) < o.tol_expected_reduction * abs(cost):
         return DDPStatus.CONVERGED_EXPECTED_REDUCTION
     return None
 

@@ -35,11 +35,14 @@ class DDPOptions:
         ``c_1``, an Armijo condition). The default 0.1 is Crocoddyl's ``th_acceptstep``: a
         smaller one accepts full steps whose quadratic model overshoots badly, iteration after
         iteration (a random reach crawled through 100 iterations at a ratio of about 0.03).
-    overshoot_ratio : float in [0, 1]
+    overshoot_ratio : float in [0, 1], max_extrapolation : float >= 1
         After an accepted step ``alpha``, the minimizer ``a`` of the quadratic interpolant of
-        the cost along the step (:func:`~optimizers.line_search.interpolated_step`) is tried as
-        well if ``a < overshoot_ratio * alpha``, and the cheaper of the two trials is taken.
-        0 never tries it.
+        the cost along the step (:func:`~optimizers.line_search.interpolated_step`), at most
+        ``max_extrapolation * alpha``, is tried as well if it lies outside
+        ``[overshoot_ratio * alpha, alpha / overshoot_ratio]``, and the cheaper of the two
+        trials is taken: a model that misses curvature overshoots (``a < alpha``), one that
+        overstates it stops short (``a > alpha``), and either converges only linearly with the
+        model's step. ``overshoot_ratio = 0`` never tries it (Tassa 2012's line search).
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
@@ -47,7 +50,11 @@ class DDPOptions:
         iteration.
     tol_expected_reduction : float
         Converged when the full-step expected reduction is below
-        ``tol_expected_reduction * (1 + |cost|)``.
+        ``tol_expected_reduction * |cost|``: the quadratic model's own estimate of the cost
+        still to gain (``J - J*`` for an exact model) is below that fraction of the cost. A
+        relative test, so that it means the same for a cost of 1e-4 as for one of 1 (an
+        absolute ``1e-9 (1 + |cost|)`` stops a reach whose J is 1e-4 with 1e-5 of it still to
+        gain); a cost that tends to 0 is left to ``tol_gradient``.
     tol_gradient : float
         Converged when :attr:`IterationLog.gradient_norm` is below this.
     u_min, u_max : array_like, shape (nu,) or scalar, optional
@@ -64,11 +71,12 @@ class DDPOptions:
     line_search_steps: tuple[float, ...] = tuple(0.5**j for j in range(11))
     accept_ratio: float = 0.1
     overshoot_ratio: float = 0.75
+    max_extrapolation: float = 2.0
     reg_init: float = 0.0
     reg_min: float = 1e-8
     reg_max: float = 1e10
     reg_factor: float = 1.6
-    tol_expected_reduction: float = 1e-9
+    tol_expected_reduction: float = 1e-6
     tol_gradient: float = 1e-6
     u_min: np.ndarray | float | None = None
     u_max: np.ndarray | float | None = None
@@ -94,6 +102,8 @@ class DDPOptions:
             raise ValueError(f"accept_ratio must be in [0, 1), got {self.accept_ratio}")
         if not 0.0 <= self.overshoot_ratio <= 1.0:
             raise ValueError(f"overshoot_ratio must be in [0, 1], got {self.overshoot_ratio}")
+        if not self.max_extrapolation >= 1.0:
+            raise ValueError(f"max_extrapolation must be >= 1, got {self.max_extrapolation}")
         if not 0.0 < self.reg_min <= self.reg_max:
             raise ValueError(
                 f"need 0 < reg_min <= reg_max, got reg_min={self.reg_min}, reg_max={self.reg_max}"

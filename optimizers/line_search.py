@@ -8,7 +8,9 @@ with eps = ``alpha``; Tassa, Erez and Todorov 2012, eq. 12),
 (eqs. 15-16 for the paper's arm), and compares the actual cost reduction with the one the
 backward pass predicts, ``-(alpha dV1 + alpha**2 dV2)`` (Tassa 2012, eq. 13). The line search
 takes the first step of :attr:`DDPOptions.trial_steps` whose ratio of the two exceeds
-:attr:`DDPOptions.accept_ratio` (an Armijo condition); with ``fixed_step`` it takes that step
+:attr:`DDPOptions.accept_ratio` (an Armijo condition), and where the cost along the accepted
+step says that the model's curvature is off, also the minimizer of the quadratic interpolant
+(:func:`interpolated_step`), keeping the cheaper; with ``fixed_step`` it takes that step
 whenever its trajectory is finite.
 """
 
@@ -165,15 +167,17 @@ def line_search(
     u_max: np.ndarray | None,
 ) -> LineSearch:
     """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
-    :func:`accepts`; the last trial if none does. If the accepted step overshoots by the
-    quadratic interpolant's measure (:func:`interpolated_step` below ``overshoot_ratio``
-    times it), the interpolant's minimizer is tried too and the cheaper trial is taken."""
+    :func:`accepts`; the last trial if none does. After an accepted step ``alpha`` whose
+    :func:`interpolated_step` ``a`` (capped at ``max_extrapolation * alpha``) lies outside
+    ``[overshoot_ratio * alpha, alpha / overshoot_ratio]``, step ``a`` is tried too and the
+    cheaper of the two trials is taken (not with ``fixed_step``)."""
     for alpha in options.trial_steps:
         trial = try_step(problem, rollout, X, U, cost, backward, alpha, u_min, u_max)
         if accepts(trial, options):
-            shorter = interpolated_step(backward.dV1, trial)
-            if options.fixed_step is None and shorter < options.overshoot_ratio * alpha:
-                second = try_step(problem, rollout, X, U, cost, backward, shorter, u_min, u_max)
+            other = min(interpolated_step(backward.dV1, trial), options.max_extrapolation * alpha)
+            ratio = options.overshoot_ratio
+            if options.fixed_step is None and ratio > 0 and not ratio <= other / alpha <= 1 / ratio:
+                second = try_step(problem, rollout, X, U, cost, backward, other, u_min, u_max)
                 if second.finite and second.cost < trial.cost:
                     trial = second
             return LineSearch(trial, accepted=True)
@@ -187,10 +191,12 @@ def interpolated_step(slope: float, trial: Trial) -> float:
     Wright, Numerical Optimization, Sec. 3.5); ``inf`` if that quadratic is not convex.
 
     With the backward pass's own curvature dV2 in place of ``c`` this is the full step
-    ``a = 1`` of a Newton step (dV1 = -2 dV2); a trial that reduces the cost by less than the
-    model predicts has a larger ``c`` and a shorter minimizer: the step overshot the minimum
-    along its path, and ``a - 1`` is the part of the error the full step leaves (with the
-    opposite sign) for the next iteration, a linear rate that the interpolated step removes.
+    ``a = 1`` of a Newton step (dV1 = -2 dV2). A trial that reduces the cost by less than the
+    model predicts has a larger ``c`` and a shorter minimizer (the step overshot the minimum
+    along its path), one that reduces it by more a longer one; either way the model's step
+    leaves the fraction ``|1 - alpha / a|`` of the distance to that minimum for the next
+    iteration, a linear rate that the interpolated step removes. A concave interpolant (the
+    cost falls faster than linearly) gives ``inf``, which :func:`line_search` caps.
     """
     a = trial.alpha
     curvature = (-trial.actual_reduction - slope * a) / a**2

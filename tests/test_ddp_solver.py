@@ -10,6 +10,7 @@ from scipy.optimize import lsq_linear
 from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.boxqp import boxqp
 from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
+from mybot.optimizers.line_search import Trial, interpolated_step
 from mybot.optimizers.problem import (
     ClosedLoopRollout,
     Derivatives,
@@ -733,3 +734,90 @@ def test_verbose_prints_one_line_per_iteration(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split()[:2] == ["iter", "cost"]
     assert len(lines) == 1 + result.iterations
+
+
+# ---------------------------------------------------------------------------------------------
+# The interpolated step of the line search
+# ---------------------------------------------------------------------------------------------
+
+
+class MisCurvedLQ(LinearQuadraticProblem):
+    """An LQ problem whose derivatives report the exact gradients but every Hessian scaled by
+    ``1 / factor``: the quadratic model is the true cost with the wrong curvature, as a
+    Gauss-Newton model that misses (``factor`` > 1) or overstates (< 1) curvature."""
+
+    def __init__(self, factor: float, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.factor = factor
+
+    def derivatives(self, X, U, second_order):
+        d = super().derivatives(X, U, second_order)
+        return Derivatives(
+            fx=d.fx, fu=d.fu, lx=d.lx, lu=d.lu, lxx=d.lxx / self.factor,
+            luu=d.luu / self.factor, lux=d.lux,
+        )  # fmt: skip
+
+
+def mis_curved_lq(factor: float, seed: int = 0):
+    problem, x0, U0 = random_lq(seed)
+    p = MisCurvedLQ(factor, problem.A, problem.B, problem.Q, problem.R, problem.QN, 20)
+    return p, x0, U0
+
+
+@pytest.mark.parametrize("factor", [1.8, 1.5])
+def test_interpolated_step_removes_the_overshoot_of_an_under_curved_model(factor):
+    # The model's step is `factor` times the Newton step; along it the cost is an exact
+    # quadratic, so the interpolant's minimizer 1 / factor is the optimum in one step.
+    problem, x0, U0 = mis_curved_lq(factor)
+    _, _, optimum = riccati(problem.A, problem.B, problem.Q, problem.R, problem.QN, 20, x0)
+    result = solve(problem, x0, U0)
+    assert result.converged, result.status
+    assert result.log[0].step == pytest.approx(1.0 / factor, rel=1e-9)
+    assert result.cost == pytest.approx(optimum, rel=1e-9)
+    assert result.iterations <= 3
+    # Without it, every full step is accepted (actual / expected = 2 - factor > 0.1) and
+    # leaves the fraction factor - 1 of the error: linear convergence.
+    plain = solve(problem, x0, U0, DDPOptions(overshoot_ratio=0.0))
+    assert plain.converged and all(e.step == 1.0 for e in plain.log[:-1])
+    assert plain.iterations > 3 * result.iterations
+    assert plain.cost == pytest.approx(optimum, rel=1e-6)
+
+
+def test_interpolated_step_is_not_tried_when_the_model_is_exact():
+    problem, x0, U0 = mis_curved_lq(1.0)
+    counted = StepCounter(problem)
+    result = solve(counted, x0, U0)
+    assert result.iterations == 2 and result.log[0].step == 1.0
+    assert counted.calls == problem.horizon  # one trial: the interpolated step is not tried
+
+
+def test_interpolated_step_is_the_minimizer_of_the_interpolating_quadratic():
+    slope, curvature, alpha = -3.0, 2.5, 0.5
+    phi = slope * alpha + curvature * alpha**2  # cost change at alpha
+    trial = Trial(alpha, 0.0, -phi, None, None, 1.0 + phi)
+    assert interpolated_step(slope, trial) == pytest.approx(-slope / (2 * curvature))
+    concave = Trial(alpha, 0.0, -(slope * alpha - alpha**2), None, None, 0.0)
+    assert interpolated_step(slope, concave) == np.inf
+
+
+class ScaledPendulum(Pendulum):
+    """:class:`Pendulum` with its cost (all weights) multiplied by ``scale``."""
+
+    def __init__(self, scale: float) -> None:
+        super().__init__()
+        self.Q, self.R, self.QN = scale * self.Q, scale * self.R, scale * self.QN
+
+
+def test_stopping_rule_is_invariant_to_the_cost_scale():
+    # The expected-reduction test is relative to |J|, and the gradient test to the controls,
+    # so multiplying the cost by a constant changes neither where the solver stops nor its
+    # trajectory (an absolute 1e-9 (1 + |J|) stops a cost 1e-4 times smaller much earlier).
+    x0, U0 = np.zeros(2), np.zeros((50, 1))
+    options = DDPOptions(max_iterations=200)
+    unit = solve(Pendulum(), x0, U0, options)
+    small = solve(ScaledPendulum(1e-4), x0, U0, options)
+    assert unit.status == "converged_expected_reduction", unit.status
+    assert not any(e.regularization for e in unit.log)  # mu is absolute: the premise
+    assert small.status == unit.status and small.iterations == unit.iterations
+    np.testing.assert_allclose(small.U, unit.U, rtol=1e-6, atol=1e-9)
+    assert small.cost == pytest.approx(1e-4 * unit.cost, rel=1e-9)

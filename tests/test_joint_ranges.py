@@ -149,6 +149,8 @@ def test_the_paper_task_keeps_its_optimum_and_replays_exactly(model, paper_refer
     result = plan(task=Task.paper(), preset="default")
     assert result.converged
     assert result.cost == pytest.approx(0.006675, abs=5e-7)
+    # Its model is accurate: two full Newton steps, no interpolated one, then the stop.
+    assert [entry.step for entry in result.log] == [1.0, 1.0, 0.0]
     assert barrier.values(result.X[:, :7]).sum() == 0.0  # the term never acts on it
     env = gym.make("mybot_env:MyBotArm-v0")
     env.reset(seed=0)
@@ -191,3 +193,18 @@ def test_bad_settings_are_rejected_with_the_reason():
         JointRangeBarrier.for_start(np.zeros(7), margin=1.5, weight=1.0, timestep=0.01)
     with pytest.raises(ValueError, match="inside the ranges"):
         JointRangeBarrier.for_start(np.full(7, 0.5), margin=0.05, weight=1.0, timestep=0.01)
+
+
+def test_a_reach_whose_model_misses_curvature_converges_in_few_iterations():
+    """Seed 2223's Gauss-Newton model misses curvature (actual / expected reduction about 0.15
+    at full steps): the model's full steps overshoot and converge linearly; the interpolated
+    step reaches the same optimum in a third of the iterations."""
+    env = gym.make(REACH_ID)
+    env.reset(seed=2223)
+    task = env.unwrapped.task
+    result = plan(task=task, preset="default")
+    plain = plan(task=task, preset="default", overshoot_ratio=0.0)
+    assert result.converged and plain.converged
+    assert all(0.0 < e.actual_reduction < 0.3 * e.expected_reduction for e in plain.log[6:20])
+    assert result.iterations <= 12 and plain.iterations >= 3 * result.iterations
+    assert result.cost == pytest.approx(plain.cost, rel=1e-6)
