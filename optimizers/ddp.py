@@ -37,6 +37,7 @@ from mybot.optimizers.regularization import (
     MAX_REGULARIZATION_AT_CONVERGENCE,
     decrease_regularization,
     increase_regularization,
+    regularization_floor,
 )
 
 __all__ = ["DDPOptions", "DDPResult", "DDPStatus", "IterationLog", "solve"]
@@ -76,17 +77,19 @@ def regularized_backward_pass(
     U: np.ndarray,
     reg: float,
     delta: float,
+    floor: float,
     u_min: np.ndarray | None,
     u_max: np.ndarray | None,
     o: DDPOptions,
 ) -> tuple[BackwardPass | None, float, float]:
     """The backward pass with the smallest ``mu`` of the schedule, from ``reg``, for which
     ``Q_uu + mu I`` is positive definite at every step; ``None`` (with the ``mu`` beyond
-    ``o.reg_max`` that ended the search) if there is none. Controls are bounded by
+    ``o.reg_max`` that ended the search) if there is none; ``mu`` rises to at least ``floor``
+    (:func:`~optimizers.regularization.regularization_floor`). Controls are bounded by
     ``u_min - U <= du <= u_max - U``. Returns the pass and the new ``(mu, delta)``."""
     lower, upper = (None, None) if u_min is None else (u_min - U, u_max - U)
     while (backward := backward_pass(expansion, reg, lower, upper)) is None:
-        reg, delta = increase_regularization(reg, delta, o)
+        reg, delta = increase_regularization(reg, delta, o, floor)
         if reg > o.reg_max:
             break
     return backward, reg, delta
@@ -175,8 +178,11 @@ def solve(
         t0 = time.perf_counter()
         if expansion is None:
             expansion = expand(problem.derivatives(X, U, second_order), nx, nu, n, second_order)
+            floor = regularization_floor(expansion.luu, o)
         t1 = time.perf_counter()
-        backward, reg, delta = regularized_backward_pass(expansion, U, reg, delta, u_min, u_max, o)
+        backward, reg, delta = regularized_backward_pass(
+            expansion, U, reg, delta, floor, u_min, u_max, o
+        )
         t2 = time.perf_counter()
         timings["derivatives"] += t1 - t0
         timings["backward"] += t2 - t1
@@ -225,9 +231,9 @@ def solve(
             X, U, cost = trial.X, trial.U, trial.cost
             cost_history.append(cost)
             expansion = None
-            reg, delta = decrease_regularization(reg, delta, o)
+            reg, delta = decrease_regularization(reg, delta, o, floor)
         else:
-            reg, delta = increase_regularization(reg, delta, o)
+            reg, delta = increase_regularization(reg, delta, o, floor)
             if reg > o.reg_max:
                 status = DDPStatus.LINE_SEARCH_FAILED
                 break

@@ -48,13 +48,18 @@ class DDPOptions:
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
         of the quadratic schedule. ``reg_init = 0`` makes an LQ problem converge in one
         iteration.
+    reg_min_relative : float >= 0
+        The smallest non-zero ``mu`` is at least this times the smallest diagonal entry of
+        ``l_uu`` (:func:`~optimizers.regularization.regularization_floor`): a ``mu`` far below
+        the control cost's own curvature changes no step noticeably.
     tol_expected_reduction : float
         Converged when the full-step expected reduction is below
         ``tol_expected_reduction * |cost|``: the quadratic model's own estimate of the cost
         still to gain (``J - J*`` for an exact model) is below that fraction of the cost. A
         relative test, so that it means the same for a cost of 1e-4 as for one of 1 (an
-        absolute ``1e-9 (1 + |cost|)`` stops a reach whose J is 1e-4 with 1e-5 of it still to
-        gain); a cost that tends to 0 is left to ``tol_gradient``.
+        absolute ``1e-9 (1 + |cost|)`` would accept 1e-5 of a cost of 1e-4 still to gain, and
+        demand 5e-8 of one of 2e-2), and invariant to the cost's units; a cost that tends to 0
+        is left to ``tol_gradient``.
     tol_gradient : float
         Converged when :attr:`IterationLog.gradient_norm` is below this.
     u_min, u_max : array_like, shape (nu,) or scalar, optional
@@ -76,6 +81,7 @@ class DDPOptions:
     reg_min: float = 1e-8
     reg_max: float = 1e10
     reg_factor: float = 1.6
+    reg_min_relative: float = 1.0
     tol_expected_reduction: float = 1e-6
     tol_gradient: float = 1e-6
     u_min: np.ndarray | float | None = None
@@ -110,6 +116,8 @@ class DDPOptions:
             )
         if not 0.0 <= self.reg_init <= self.reg_max:
             raise ValueError(f"reg_init must be in [0, reg_max], got {self.reg_init}")
+        if not self.reg_min_relative >= 0.0:
+            raise ValueError(f"reg_min_relative must be >= 0, got {self.reg_min_relative}")
         if not self.reg_factor > 1.0:
             raise ValueError(f"reg_factor must be > 1, got {self.reg_factor}")
         if self.tol_expected_reduction < 0 or self.tol_gradient < 0:

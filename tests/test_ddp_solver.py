@@ -566,6 +566,8 @@ def test_bad_trajectory_raises(x0, U0, message):
         ({"line_search_steps": ()}, "line_search_steps"),
         ({"line_search_steps": (1.0, 2.0)}, "line_search_steps"),
         ({"accept_ratio": 1.0}, "accept_ratio"),
+        ({"overshoot_ratio": 1.5}, "overshoot_ratio"),
+        ({"max_extrapolation": 0.5}, "max_extrapolation"),
         ({"reg_min": 1.0, "reg_max": 0.1}, "reg_min"),
         ({"reg_factor": 1.0}, "reg_factor"),
         ({"u_min": [1.0, 0.0], "u_max": [0.0, 1.0]}, "u_min must be <= u_max"),
@@ -821,3 +823,21 @@ def test_stopping_rule_is_invariant_to_the_cost_scale():
     assert small.status == unit.status and small.iterations == unit.iterations
     np.testing.assert_allclose(small.U, unit.U, rtol=1e-6, atol=1e-9)
     assert small.cost == pytest.approx(1e-4 * unit.cost, rel=1e-9)
+
+
+def first_regularization(result) -> float:
+    return next(entry.regularization for entry in result.log if entry.regularization > 0)
+
+
+def test_regularization_floor_is_the_control_cost_curvature():
+    # Large steps make NaN trials, so mu leaves 0: with reg_min_relative = 1 its first non-zero
+    # value is l_uu = R = 1e-3 (below it Q_uu + mu I would be Q_uu to 1e-5 relative), else
+    # reg_min, from which the schedule needs many failed searches to reach l_uu's scale.
+    problem, x0 = NaNForLargeControls(), np.zeros(1)
+    U0 = np.zeros((problem.horizon, 1))
+    scaled = solve(problem, x0, U0, DDPOptions(max_iterations=30, reg_min_relative=1.0))
+    plain = solve(problem, x0, U0, DDPOptions(max_iterations=30, reg_min_relative=0.0))
+    assert first_regularization(scaled) == pytest.approx(1e-3, rel=1e-12)
+    assert first_regularization(plain) == pytest.approx(DDPOptions().reg_min, rel=1e-12)
+    assert all(e.regularization == 0 or e.regularization >= 1e-3 for e in scaled.log)
+    assert scaled.cost <= scaled.cost_history[0]
