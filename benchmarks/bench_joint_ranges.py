@@ -15,18 +15,16 @@ and prints
   over the J saved in FILE by an earlier run's ``--save-costs FILE`` (a change to the solver
   must not degrade the optimum). ``--solver-option KEY=VALUE`` (repeatable) passes a
   :class:`DDPOptions` field to ``plan``, e.g. ``overshoot_ratio=0`` for the line search
-  without the interpolated step.
+  without the interpolated step or ``reg_min_relative=0`` for the absolute ``reg_min``.
 
 Each worker process is pinned to one core (so the derivative provider runs one thread) and
 solves the paper task after every ``--paper-every`` reaches. Run:
 
     python benchmarks/bench_joint_ranges.py --first-seed 2000 --count 240 --repeats 3
 
-and, to compare the optima with and without the interpolated step,
-
-    python benchmarks/bench_joint_ranges.py --repeats 1 --solver-option overshoot_ratio=0 \
-        --save-costs before.json
-    python benchmarks/bench_joint_ranges.py --compare-costs before.json
+and, to compare the optima of two solver versions, run it with ``--save-costs before.json``
+on the earlier one (e.g. ``git checkout <commit> -- optimizers``, then back) and with
+``--compare-costs before.json`` on the later one.
 """
 
 from __future__ import annotations
