@@ -8,7 +8,9 @@ with eps = ``alpha``; Tassa, Erez and Todorov 2012, eq. 12),
 (eqs. 15-16 for the paper's arm), and compares the actual cost reduction with the one the
 backward pass predicts, ``-(alpha dV1 + alpha**2 dV2)`` (Tassa 2012, eq. 13). The line search
 takes the first step of :attr:`DDPOptions.trial_steps` whose ratio of the two exceeds
-:attr:`DDPOptions.accept_ratio` (an Armijo condition); with ``fixed_step`` it takes that step
+:attr:`DDPOptions.accept_ratio` (an Armijo condition), and where the cost along the accepted
+step says that the model's curvature is off, also the minimizer of the quadratic interpolant
+(:func:`interpolated_step`), keeping the cheaper; with ``fixed_step`` it takes that step
 whenever its trajectory is finite.
 """
 
@@ -165,9 +167,37 @@ def line_search(
     u_max: np.ndarray | None,
 ) -> LineSearch:
     """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
-    :func:`accepts`; the last trial if none does."""
+    :func:`accepts`; the last trial if none does. After an accepted step ``alpha`` whose
+    :func:`interpolated_step` ``a`` (capped at ``max_extrapolation * alpha``) lies outside
+    ``[overshoot_ratio * alpha, alpha / overshoot_ratio]``, step ``a`` is tried too and the
+    cheaper of the two trials is taken (not with ``fixed_step``)."""
     for alpha in options.trial_steps:
         trial = try_step(problem, rollout, X, U, cost, backward, alpha, u_min, u_max)
         if accepts(trial, options):
+            other = min(interpolated_step(backward.dV1, trial), options.max_extrapolation * alpha)
+            ratio = options.overshoot_ratio
+            if options.fixed_step is None and ratio > 0 and not ratio <= other / alpha <= 1 / ratio:
+                second = try_step(problem, rollout, X, U, cost, backward, other, u_min, u_max)
+                if second.finite and second.cost < trial.cost:
+                    trial = second
             return LineSearch(trial, accepted=True)
     return LineSearch(trial, accepted=False)
+
+
+def interpolated_step(slope: float, trial: Trial) -> float:
+    """The minimizer of the quadratic ``phi(a) = J + slope a + c a**2`` through the nominal
+    cost ``J`` with the exact initial slope ``slope`` = dV1 (the directional derivative of the
+    cost along the step at ``a = 0``) and the trial's cost at ``a = trial.alpha`` (Nocedal and
+    Wright, Numerical Optimization, Sec. 3.5); ``inf`` if that quadratic is not convex.
+
+    With the backward pass's own curvature dV2 in place of ``c`` this is the full step
+    ``a = 1`` of a Newton step (dV1 = -2 dV2). A trial that reduces the cost by less than the
+    model predicts has a larger ``c`` and a shorter minimizer (the step overshot the minimum
+    along its path), one that reduces it by more a longer one; either way the model's step
+    leaves the fraction ``|1 - alpha / a|`` of the distance to that minimum for the next
+    iteration, a linear rate that the interpolated step removes. A concave interpolant (the
+    cost falls faster than linearly) gives ``inf``, which :func:`line_search` caps.
+    """
+    a = trial.alpha
+    curvature = (-trial.actual_reduction - slope * a) / a**2
+    return -slope / (2.0 * curvature) if curvature > 0 else np.inf
