@@ -25,7 +25,8 @@ of ``K`` of clamped controls are zero (Tassa, Mansard and Todorov, "Control-limi
 differential dynamic programming", ICRA 2014).
 
 The recursion runs compiled with numba (:func:`_sweep`, built from the small compiled steps
-:func:`q_expansion`, :func:`regularized_cholesky`, :func:`compute_gains` and
+:func:`q_expansion`, the Cholesky factorization and substitution of
+:mod:`mybot_env.linalg` (the project's one compiled linear algebra) and
 :func:`update_value_function`), compiled once and cached beside this file: a numpy recursion
 spends most of its time in per-step call overhead at these sizes (nx = 21, nu = 7).
 """
@@ -41,6 +42,7 @@ from scipy.linalg import cho_solve
 
 from mybot.optimizers.boxqp import boxqp
 from mybot.optimizers.problem import Derivatives
+from mybot_env.linalg import cholesky_factor, cholesky_solve
 
 
 @dataclass
@@ -199,46 +201,6 @@ def q_expansion(F, L, V, Fzz, i, Q):
 
 
 @numba.njit(cache=True)
-def regularized_cholesky(A, reg, chol):
-    """Lower-triangular ``chol`` with ``chol chol' = A + reg I`` (``A`` square, only its lower
-    triangle read), in place; ``False`` if ``A + reg I`` is not positive definite.
-
-    The one factorization of the backward pass (that of ``Q_uu + mu I``)."""
-    n = A.shape[0]
-    for a in range(n):
-        for b in range(a + 1):
-            total = A[a, b] + (reg if a == b else 0.0)
-            for c in range(b):
-                total -= chol[a, c] * chol[b, c]
-            if a == b:
-                if not total > 0.0:
-                    return False
-                chol[a, a] = np.sqrt(total)
-            else:
-                chol[a, b] = total / chol[b, b]
-    return True
-
-
-@numba.njit(cache=True)
-def compute_gains(chol, rhs, kK):
-    """``[k | K] = -(Q_uu + mu I)^-1 [Q_u | Q_ux]`` (Tassa 2012, eq. 10) from the factor
-    ``chol`` of :func:`regularized_cholesky` and ``rhs = [Q_u | Q_ux]``, by forward and back
-    substitution into ``kK`` (nu, 1 + nx)."""
-    nu = chol.shape[0]
-    for col in range(rhs.shape[1]):
-        for a in range(nu):
-            total = -rhs[a, col]
-            for c in range(a):
-                total -= chol[a, c] * kK[c, col]
-            kK[a, col] = total / chol[a, a]
-        for a in range(nu - 1, -1, -1):
-            total = kK[a, col]
-            for c in range(a + 1, nu):
-                total -= chol[c, a] * kK[c, col]
-            kK[a, col] = total / chol[a, a]
-
-
-@numba.njit(cache=True)
 def update_value_function(Q, kK, V):
     """``V = sym(Q_zz + kK' (Q_uu kK + 2 [Q_u | Q_ux]))`` over ``z = (1, dx)``, in place: Tassa
     2012's eq. (11) (the module docstring's V_x, V_xx) with the unregularized ``Q_uu``."""
@@ -255,8 +217,8 @@ def update_value_function(Q, kK, V):
 def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Quu_all, Vx, Vxx):
     """The recursion of the module docstring from step ``start`` down to 0, compiled.
 
-    Per step: :func:`q_expansion`, :func:`regularized_cholesky` of ``Q_uu + reg I``,
-    :func:`compute_gains` and :func:`update_value_function`. ``derivatives`` is
+    Per step: :func:`q_expansion`, the Cholesky factor of ``Q_uu + reg I`` (a failed one returns
+    the step), the gains by substitution, and :func:`update_value_function`. ``derivatives`` is
     ``(fx, fu, lx, lxx, lu, luu, lux, Fzz)``. ``V`` holds V_{start+1} on entry and is updated
     in place, and each step's V_x,i and V_xx,i are copied to ``Vx[i]``, ``Vxx[i]``; ``given``
     means ``gains[start]`` is already set (the box QP's).
@@ -278,9 +240,10 @@ def _sweep(derivatives, lower, upper, reg, start, given, V, Q, gains, Qu_all, Qu
         q_expansion(F, L, V, Fzz, i, Q)
         kK = gains[i]
         if not given:
-            if not regularized_cholesky(Q[s:, s:], reg, chol):
+            if not cholesky_factor(Q[s:, s:], reg, chol):  # Q_uu + mu I
                 return i
-            compute_gains(chol, Q[s:, :s], kK)
+            kK[:] = -Q[s:, :s]  # [k | K] = -(Q_uu + mu I)^-1 [Q_u | Q_ux] (Tassa 2012, eq. 10)
+            cholesky_solve(chol, kK.T)
             if lower.shape[0] > 0:
                 for a in range(nu):
                     if kK[a, 0] < lower[i, a] or kK[a, 0] > upper[i, a]:

@@ -31,7 +31,12 @@ import numpy as np
 from mybot.optimizers.backward_pass import BackwardPass, Expansion, backward_pass, expand
 from mybot.optimizers.ddp_options import DDPOptions, control_bounds
 from mybot.optimizers.ddp_result import DDPResult, DDPStatus, IterationLog
-from mybot.optimizers.line_search import Trial, closed_loop_rollout_of, line_search
+from mybot.optimizers.line_search import (
+    SearchContext,
+    Trial,
+    closed_loop_rollout_of,
+    line_search,
+)
 from mybot.optimizers.problem import TrajectoryProblem, check_problem, validate_trajectory
 from mybot.optimizers.regularization import (
     MAX_REGULARIZATION_AT_CONVERGENCE,
@@ -194,7 +199,8 @@ def solve(
 
         converged = stopping_criteria(backward, gradient, reg, cost, o)
         if converged is None:
-            search = line_search(problem, rollout, X, U, cost, backward, o, u_min, u_max)
+            context = SearchContext(problem, rollout, X, U, cost, backward, u_min, u_max)
+            search = line_search(context, o)
             trial, accepted = search.trial, search.accepted
         else:
             trial = Trial(0.0, backward.expected_reduction(1.0), 0.0, None, None, cost)

@@ -113,25 +113,32 @@ class Trial:
         return bool(np.isfinite(self.cost))
 
 
-def try_step(
-    problem: TrajectoryProblem,
-    rollout: Rollout,
-    X: np.ndarray,
-    U: np.ndarray,
-    cost: float,
-    backward: BackwardPass,
-    alpha: float,
-    u_min: np.ndarray | None,
-    u_max: np.ndarray | None,
-) -> Trial:
+@dataclass(frozen=True)
+class SearchContext:
+    """What every trial of one iteration's line search shares: the problem and its rollout,
+    the nominal trajectory ``X, U`` and its ``cost``, the backward pass's gains and expected
+    reduction, and the control bounds."""
+
+    problem: TrajectoryProblem
+    rollout: Rollout
+    X: np.ndarray
+    U: np.ndarray
+    cost: float
+    backward: BackwardPass
+    u_min: np.ndarray | None
+    u_max: np.ndarray | None
+
+
+def try_step(context: SearchContext, alpha: float) -> Trial:
     """Roll out step ``alpha`` (:func:`forward_pass`) and measure its cost reduction against
     the backward pass's prediction."""
+    c, backward = context, context.backward
     expected = backward.expected_reduction(alpha)
-    trajectory = forward_pass(rollout, X, U, backward.k, backward.K, alpha, u_min, u_max)
-    trial_cost = np.inf if trajectory is None else float(problem.cost(*trajectory))
+    trajectory = forward_pass(c.rollout, c.X, c.U, backward.k, backward.K, alpha, c.u_min, c.u_max)
+    trial_cost = np.inf if trajectory is None else float(c.problem.cost(*trajectory))
     if not np.isfinite(trial_cost):
         return Trial(alpha, expected, -np.inf, None, None, np.inf)
-    return Trial(alpha, expected, cost - trial_cost, *trajectory, trial_cost)
+    return Trial(alpha, expected, c.cost - trial_cost, *trajectory, trial_cost)
 
 
 def accepts(trial: Trial, options: DDPOptions) -> bool:
@@ -155,29 +162,20 @@ class LineSearch:
     accepted: bool
 
 
-def line_search(
-    problem: TrajectoryProblem,
-    rollout: Rollout,
-    X: np.ndarray,
-    U: np.ndarray,
-    cost: float,
-    backward: BackwardPass,
-    options: DDPOptions,
-    u_min: np.ndarray | None,
-    u_max: np.ndarray | None,
-) -> LineSearch:
+def line_search(context: SearchContext, options: DDPOptions) -> LineSearch:
     """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
     :func:`accepts`; the last trial if none does. After an accepted step ``alpha`` whose
     :func:`interpolated_step` ``a`` (capped at ``max_extrapolation * alpha``) lies outside
     ``[overshoot_ratio * alpha, alpha / overshoot_ratio]``, step ``a`` is tried too and the
     cheaper of the two trials is taken (not with ``fixed_step``)."""
     for alpha in options.trial_steps:
-        trial = try_step(problem, rollout, X, U, cost, backward, alpha, u_min, u_max)
+        trial = try_step(context, alpha)
         if accepts(trial, options):
-            other = min(interpolated_step(backward.dV1, trial), options.max_extrapolation * alpha)
+            slope = context.backward.dV1
+            other = min(interpolated_step(slope, trial), options.max_extrapolation * alpha)
             ratio = options.overshoot_ratio
             if options.fixed_step is None and ratio > 0 and not ratio <= other / alpha <= 1 / ratio:
-                second = try_step(problem, rollout, X, U, cost, backward, other, u_min, u_max)
+                second = try_step(context, other)
                 if second.finite and second.cost < trial.cost:
                     trial = second
             return LineSearch(trial, accepted=True)

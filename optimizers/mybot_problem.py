@@ -21,7 +21,7 @@ Hessian gives quadratic convergence (3 iterations, the same optimum).
 
 An optional quadratic ``terminal_cost`` (:class:`~optimizers.problem.QuadraticTerminalCost`)
 adds to the last state's cost: a planning device for receding-horizon windows (a model of the
-cost-to-go beyond the window's end, :mod:`agents.expert`). It enters the problem's cost and
+cost-to-go beyond the window's end, as an MPC controller uses). It enters the problem's cost and
 derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
 never sees it.
 
