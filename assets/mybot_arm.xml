@@ -2,7 +2,7 @@
   MyBot 7-DOF humanoid arm (Park, Hong, Lee, Kim: "Generating optimal trajectory of humanoid arm
   that minimizes torque variation using DDP", Table I).
 
-  Frames (DESIGN.md): the base frame {0} is at joint 1 (SHY). With all joints at zero, link 1
+  Frames: the base frame {0} is at joint 1 (SHY). With all joints at zero, link 1
   (0.1 m) runs along +y from joint 1 and links 3, 5 and 7 (0.2, 0.2, 0.05 m) hang along -z, so the
   end-effector site sits at exactly [0, 0.1, -0.45]. Joint axes follow the names: SHY about y,
   SHX about x, SHZ about z, ELY about y, WRZ about z, WRY about y, WRX about x.

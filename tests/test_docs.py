@@ -144,7 +144,7 @@ FORBIDDEN = {
 
 
 def test_nothing_cites_design_notes_shared_files_or_issues():
-    sources = [ROOT / "README.md", ROOT / "Makefile", *PYTHON_FILES]
+    sources = [ROOT / "README.md", ROOT / "Makefile", *ROOT.glob("assets/*.xml"), *PYTHON_FILES]
     found = [
         f"{path.relative_to(ROOT)}:{number}: {what}: {line.strip()}"
         for path in sources
