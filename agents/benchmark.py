@@ -121,11 +121,6 @@ class GivenPolicy:
     """A :data:`PolicyFactory` that hands out one existing (picklable) policy."""
 
     def __init__(self, policy: Policy) -> None:
-        if not callable(getattr(policy, "predict", None)):
-            raise ValueError(
-                "policy must have SB3's predict(observation, state, episode_start, "
-                f"deterministic), got {type(policy).__name__}"
-            )
         self.policy = policy
 
     def __call__(self) -> tuple[Policy, None]:
@@ -175,7 +170,16 @@ def benchmark_policy(
     if count is not None and not 1 <= count <= len(stored):
         raise ValueError(f"count must be between 1 and {len(stored)}, got {count}")
     seeds = stored if count is None else stored[:count]
-    make_policy = policy if not hasattr(policy, "predict") else GivenPolicy(policy)
+    if callable(getattr(policy, "predict", None)):
+        make_policy: PolicyFactory = GivenPolicy(policy)
+    elif callable(policy):
+        make_policy = policy
+    else:
+        raise ValueError(
+            "policy must have SB3's predict(observation, state, episode_start, deterministic) or "
+            "be a factory returning (policy, normalize_observation), got "
+            f"{type(policy).__name__}"
+        )
     kwargs = {**optimum.env_kwargs, **(env_kwargs or {})}
     chunks = _chunks(seeds, workers)
     units = [_Unit(chunk, make_policy, optimum.env_id, kwargs, optimum) for chunk in chunks]

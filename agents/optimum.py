@@ -114,7 +114,9 @@ class OptimumTable:
         )  # fmt: skip
 
 
-def optimum_of_task(seed: int, env_id: str = REACH_ENV_ID, env_kwargs: dict | None = None):
+def optimum_of_task(
+    seed: int, env_id: str = REACH_ENV_ID, env_kwargs: dict[str, Any] | None = None
+) -> TaskOptimum:
     """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env."""
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
@@ -182,7 +184,10 @@ def load_optimum(split: str = "test", path: Path | None = None) -> OptimumTable:
     FileNotFoundError
         If no optimum of that split is stored; ``mybot optimum --split SPLIT`` computes one.
     """
-    path = stored_optimum_path(split) if path is None else Path(path)
+    if path is None:
+        split_seeds(split, 1)  # an unknown split: a clear error naming the splits
+        path = stored_optimum_path(split)
+    path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(
             f"no stored optimum at {path}; compute it with `mybot optimum --split {split}`"

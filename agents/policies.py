@@ -6,7 +6,6 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -15,23 +14,23 @@ from mybot.agents.task_splits import REACH_ENV_ID
 
 
 class RunPolicy:
-    """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json)."""
+    """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json).
+
+    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds no run record.
+    """
 
     def __init__(self, run_dir: Path | str) -> None:
+        from mybot.agents.training.artifacts import RunRecord  # SB3 only when needed
+
         self.run_dir = Path(run_dir)
-        if not (self.run_dir / "run.json").is_file():
-            raise ValueError(
-                f"{self.run_dir} is not a training run (no run.json); give the --out "
-                "directory of `mybot train`"
-            )
+        self.record = RunRecord.read(self.run_dir)
 
     def env_kwargs(self) -> dict[str, Any]:
         """The ``gym.make`` keywords the run trained with."""
-        run = json.loads((self.run_dir / "run.json").read_text())
-        return dict(run.get("hyperparameters", {}).get("env_kwargs") or {})
+        return dict(self.record.hyperparameters.get("env_kwargs") or {})
 
     def __call__(self) -> tuple[Any, None]:
-        from mybot.agents.training import load_trained  # SB3 and torch only when needed
+        from mybot.agents.training import load_trained
 
         return load_trained(self.run_dir, device="cpu"), None
 

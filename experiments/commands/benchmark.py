@@ -15,9 +15,8 @@ from pathlib import Path
 
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.expert import EXPERT_MODES
-from mybot.agents.parallel import default_workers
 from mybot.agents.policies import ExpertPolicy, RunPolicy
-from mybot.agents.task_splits import SPLIT_NAMES
+from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -30,18 +29,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     policy = parser.add_mutually_exclusive_group(required=True)
     policy.add_argument("--policy", type=Path, metavar="RUN_DIR", help="a mybot train run")
     policy.add_argument("--expert", choices=EXPERT_MODES, help="score the DDP expert")
-    parser.add_argument("--split", choices=SPLIT_NAMES, default="test", help="(default: test)")
-    parser.add_argument("--count", type=int, help="only the split's first COUNT tasks")
-    parser.add_argument("--out", type=Path, help="output directory (default: print only)")
-    parser.add_argument(
-        "--workers", type=int, default=default_workers(), help="processes (default: the cores)"
-    )
+    add_task_arguments(parser, out_help="output directory (default: print only)")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
+    check_task_arguments(args)
     if args.policy is not None:
         factory = RunPolicy(args.policy)
         env_kwargs, label = factory.env_kwargs(), str(args.policy)

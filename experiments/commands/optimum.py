@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from pathlib import Path
 
 from mybot.agents.optimum import compute_optimum, stored_optimum_path, write_optimum
-from mybot.agents.parallel import default_workers
-from mybot.agents.task_splits import SPLIT_NAMES
+from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -25,18 +23,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--split", choices=SPLIT_NAMES, default="test", help="(default: test)")
-    parser.add_argument("--count", type=int, help="only the split's first COUNT tasks")
-    parser.add_argument("--out", type=Path, help="JSON file (default: the packaged table)")
-    parser.add_argument(
-        "--workers", type=int, default=default_workers(), help="processes (default: the cores)"
-    )
+    add_task_arguments(parser, out_help="JSON file (default: the packaged table)")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
+    check_task_arguments(args)
     table = compute_optimum(args.split, args.count, args.workers)
     path = write_optimum(table, args.out or stored_optimum_path(args.split))
     statuses = Counter(task.status for task in table.tasks)
