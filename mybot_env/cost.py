@@ -13,11 +13,18 @@ episode's return equals J.
 Beyond the paper, l_i and l_N may carry a fourth term l^q_i(q_i) on the joint ranges
 (:mod:`mybot_env.joint_range_cost`, set by the task's ``joint_range_weight`` and
 ``joint_range_margin``): zero inside a margin of the ranges, a quadratic barrier beyond it.
+A task with via points and a ``via_point_weight`` w_v > 0 adds to l_k of each via step k
+(0 < k < N) the via-point term
+
+    l^v_k(x_k) = Ts/2 w_v e_v' W1 e_v,   e_v = p_k - p_via (Euler rows wrapped),
+
+the pose error to the via pose itself (not to the reference's p*_k, which tracks it only as
+closely as computed torque does): :class:`ViaPointCost`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numba
@@ -42,10 +49,11 @@ class CostTerms:
     velocity: float
     torque_rate: float
     joint_range: float = 0.0
+    via_point: float = 0.0
 
     @property
     def total(self) -> float:
-        return self.pose + self.velocity + self.torque_rate + self.joint_range
+        return self.pose + self.velocity + self.torque_rate + self.joint_range + self.via_point
 
 
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
@@ -82,10 +90,55 @@ def stage_terms(half_ts, pose_error, velocity_error, torque_rate, w_pose, w_velo
     )
 
 
+@numba.njit(cache=True)
+def via_point_term(scale, pose, via_pose, w_pose):
+    """Compiled l^v of one pose: ``scale`` (Ts/2 w_v) times e_v' W1 e_v, e_v = pose - via_pose
+    with the Euler rows wrapped as :func:`pose_error_into` wraps them."""
+    total = 0.0
+    for k in range(6):
+        error = pose[k] - via_pose[k]
+        if k >= 3:
+            error = np.pi - np.mod(np.pi - error, 2 * np.pi)
+        total += error * error * w_pose[k]
+    return scale * total
+
+
+@dataclass(frozen=True)
+class ViaPointCost:
+    """The via-point term l^v (module docstring) at ``steps`` (V,) of a horizon, towards
+    ``poses`` (V, 6), with ``scale`` = Ts/2 w_v and W1's diagonal ``w_pose`` (6,)."""
+
+    steps: np.ndarray
+    poses: np.ndarray
+    scale: float
+    w_pose: np.ndarray
+
+    def errors(self, poses: np.ndarray) -> np.ndarray:
+        """e_v (V, 6) of the poses (V, 6) at the via steps, Euler rows wrapped."""
+        error = poses - self.poses
+        error[:, 3:] = wrap_angles(error[:, 3:])
+        return error
+
+    def value(self, i: int, pose: np.ndarray) -> float:
+        """l^v_i of the pose (6,) at step i: 0 unless i is a via step."""
+        (where,) = np.nonzero(self.steps == i)
+        if not len(where):
+            return 0.0
+        return float(via_point_term(self.scale, pose, self.poses[where[0]], self.w_pose))
+
+    def per_step(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """The term as arrays over steps 0..N: via poses (N+1, 6) and scales (N+1,), zero
+        away from the via steps (for the environment's compiled step)."""
+        poses, scales = np.zeros((horizon + 1, 6)), np.zeros(horizon + 1)
+        poses[self.steps], scales[self.steps] = self.poses, self.scale
+        return poses, scales
+
+
 class TrackingCost:
     """Eq. (7) around a reference pose trajectory p* (N+1, 6) and its velocity pdot* (N+1, 6),
     plus the joint-range term ``joint_range`` where one is given (:meth:`for_reference` builds
     it from the task). With it, every method that scores states needs their joint positions.
+    ``via_points`` (:class:`ViaPointCost`) adds the via-point term where given.
     """
 
     def __init__(
@@ -95,9 +148,11 @@ class TrackingCost:
         reference_pose_velocities: np.ndarray,
         timestep: float,
         joint_range: JointRangeBarrier | None = None,
+        via_points: ViaPointCost | None = None,
     ) -> None:
         self.weights = weights
         self.joint_range = joint_range
+        self.via_points = via_points
         self.reference_poses = np.asarray(reference_poses, dtype=float)
         self.reference_pose_velocities = np.asarray(reference_pose_velocities, dtype=float)
         if self.reference_poses.shape != self.reference_pose_velocities.shape or (
@@ -117,8 +172,10 @@ class TrackingCost:
         """The cost of ``reference``'s task: eq. (7) around its poses (``weights``, the task's
         by default) and, unless the task's ``joint_range_weight`` is 0, the joint-range term
         with the task's margin around its start posture (the IK of p0; a reference cut to a
-        later start must keep this start posture, so that its cost stays the same)."""
+        later start must keep this start posture, so that its cost stays the same). The task's
+        via points give the via-point term where ``via_point_weight`` > 0."""
         task = reference.task
+        weights = task.weights if weights is None else weights
         joint_range = None
         if task.joint_range_weight > 0:
             joint_range = JointRangeBarrier.for_start(
@@ -127,13 +184,26 @@ class TrackingCost:
                 task.joint_range_weight,
                 task.timestep,
             )
+        via_points = None
+        if task.via_points and task.via_point_weight > 0:
+            via_points = ViaPointCost(
+                steps=np.array(task.via_steps),
+                poses=np.array([point.pose for point in task.via_points]),
+                scale=0.5 * task.timestep * task.via_point_weight,
+                w_pose=weights.pose,
+            )
         return cls(
-            task.weights if weights is None else weights,
+            weights,
             reference.poses,
             reference.pose_velocities,
             task.timestep,
             joint_range,
+            via_points,
         )
+
+    def via_point(self, i: int, pose: np.ndarray) -> float:
+        """l^v_i of the pose (6,) at step i (0 where the cost has no via-point term there)."""
+        return 0.0 if self.via_points is None else self.via_points.value(i, pose)
 
     def _joint_positions(self, joint_positions: np.ndarray | None, count: int) -> np.ndarray:
         """``joint_positions`` as ``count`` configurations (count, 7), checked."""
@@ -173,13 +243,16 @@ class TrackingCost:
         joint_positions: np.ndarray | None = None,
     ) -> CostTerms:
         """l_i: the stage cost of step i (0 <= i < N) with its terms (``joint_positions`` q_i
-        is needed where the cost has a joint-range term)."""
-        return self.stage_from_errors(
+        is needed where the cost has a joint-range term), the via-point term included."""
+        terms = self.stage_from_errors(
             self.pose_errors(pose, i),
             pose_velocity - self.reference_pose_velocities[i],
             torque_rate,
             joint_positions,
         )
+        if self.via_points is None:
+            return terms
+        return replace(terms, via_point=self.via_point(i, np.asarray(pose, dtype=float)))
 
     def stage_from_errors(
         self,
@@ -190,7 +263,8 @@ class TrackingCost:
     ) -> CostTerms:
         """l_i from the errors e_i = p_i - p*_i (wrapped, :meth:`pose_errors`) and
         ev_i = pdot_i - pdot*_i, for callers that have them already (the environment observes
-        them), and q_i for the joint-range term."""
+        them), and q_i for the joint-range term. The via-point term, a function of the pose
+        itself, is not in it: add :meth:`via_point`."""
         w = self.weights
         return CostTerms(
             *stage_terms(
@@ -208,7 +282,7 @@ class TrackingCost:
     def terminal(
         self, pose: np.ndarray, pose_velocity: np.ndarray, joint_positions: np.ndarray | None = None
     ) -> CostTerms:
-        """l_N: the terminal cost (no torque-rate term)."""
+        """l_N: the terminal cost (no torque-rate term; no via point lies at N)."""
         n = self.horizon
         return self.stage_from_errors(
             self.pose_errors(pose, n),
@@ -225,7 +299,8 @@ class TrackingCost:
         joint_positions: np.ndarray | None = None,
     ) -> CostTerms:
         """The terms of J summed over a whole trajectory (poses (N+1, 6), controls (N, 7),
-        joint positions (N+1, 7) where the cost has a joint-range term)."""
+        joint positions (N+1, 7) where the cost has a joint-range term), the via-point term
+        included."""
         self._check_lengths(poses, torque_rates)
         w, half_ts = self.weights, 0.5 * self.timestep
         pose_error = self.pose_errors(poses)
@@ -235,7 +310,14 @@ class TrackingCost:
             velocity=half_ts * float(np.sum(w.velocity * velocity_error**2)),
             torque_rate=half_ts * float(np.sum(w.torque_rate * torque_rates**2)),
             joint_range=self._joint_range_sum(joint_positions, len(poses)),
+            via_point=self._via_point_sum(poses),
         )
+
+    def _via_point_sum(self, poses: np.ndarray) -> float:
+        via = self.via_points
+        if via is None:
+            return 0.0
+        return via.scale * float(np.sum(via.w_pose * via.errors(poses[via.steps]) ** 2))
 
     def derivatives(
         self,
@@ -277,6 +359,12 @@ class TrackingCost:
             lx[:, :nv] += self.joint_range.gradient(positions)
             diagonal = np.arange(nv)
             lxx[:, diagonal, diagonal] += self.joint_range.hessian_diagonal(positions)
+        if self.via_points is not None:
+            via = self.via_points
+            d_pose = kinematics["d_pose_dq"][via.steps]  # (V, 6, nv)
+            weighted = np.swapaxes(d_pose, 1, 2) * (2 * via.scale * via.w_pose)  # (V, nv, 6)
+            lx[via.steps, :nv] += (weighted @ via.errors(poses[via.steps])[..., None])[..., 0]
+            lxx[via.steps, :nv, :nv] += weighted @ d_pose
         w3 = self.timestep * self.weights.torque_rate
         return {
             "lx": lx,

@@ -12,6 +12,7 @@ from mybot_env.dynamics import get_state, set_state, step
 from mybot_env.inverse_kinematics import InverseKinematicsResult, solve_inverse_kinematics
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.task import Task
+from mybot_env.via_point_path import minimum_jerk_via_path
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,8 @@ class ReferenceTrajectory:
     ``states`` (N+1, 21) = [q, qdot, tau]; ``actions`` (N, 7) are eq. (9)'s torque rates
     (tau*_{i+1} - tau*_i) / Ts; ``poses`` and ``pose_velocities`` (N+1, 6) are the end
     effector's; ``times`` (N+1,) in seconds. ``desired`` is the minimum-jerk path it follows and
-    ``start_ik`` / ``target_ik`` the IK solutions of p0 and pN.
+    ``start_ik`` / ``target_ik`` the IK solutions of p0 and pN; ``via_ik`` those of the task's
+    via points, in order (empty without via points).
     """
 
     task: Task
@@ -61,6 +63,7 @@ class ReferenceTrajectory:
     desired: MinimumJerkPath
     start_ik: InverseKinematicsResult
     target_ik: InverseKinematicsResult
+    via_ik: tuple[InverseKinematicsResult, ...] = ()
 
     @property
     def initial_state(self) -> np.ndarray:
@@ -100,11 +103,29 @@ def initial_guess(task: Task) -> np.ndarray:
     return seed
 
 
+def via_point_desired_path(task: Task, knot_positions: np.ndarray) -> MinimumJerkPath:
+    """The minimum-jerk path (:mod:`mybot_env.via_point_path`) through ``knot_positions``
+    (V+2, nv): q0, the task's via postures and qN, at 0, the via times and T, sampled at
+    t_i = i Ts. Sample k of a via step is the start of its segment, so q_d(t_k) is the via
+    posture itself."""
+    steps = np.array([0, *task.via_steps, task.horizon])
+    path = minimum_jerk_via_path(knot_positions, steps * task.timestep)
+    samples = np.arange(task.horizon + 1)
+    segment = np.minimum(np.searchsorted(steps, samples, side="right") - 1, len(steps) - 2)
+    positions, velocities, accelerations = path.evaluate(samples * task.timestep, segment)
+    return MinimumJerkPath(positions, velocities, accelerations)
+
+
 def compute_reference(model: mujoco.MjModel, task: Task) -> ReferenceTrajectory:
     """Build the reference of Sec. III for ``task`` on ``model`` (whose timestep must be Ts).
 
     1. Damped least-squares IK (eq. 3) of p0 (from the zero posture) and pN.
     2. Minimum-jerk joint path between them (eq. 4).
+       With via points (``task.via_points``), the IK of each via pose is seeded by the
+       solution before it along the chain p0, via 1, ..., via V, pN (pN's by the last via
+       solution instead of :func:`initial_guess`), and the path is the minimum-jerk one through
+       them (:func:`via_point_desired_path`: continuous velocity and acceleration). Without
+       via points steps 1 and 2 are the paper's, bit for bit.
     3. Computed torque (eq. 5) along it, integrated by the model's RK4 with the torque held over
        each step (eq. 6); tau*_i is eq. (5) evaluated at the reached state x*_i.
     4. u*_i = (tau*_{i+1} - tau*_i) / Ts (eq. 9), so rolling u* out through
@@ -125,12 +146,19 @@ def compute_reference(model: mujoco.MjModel, task: Task) -> ReferenceTrajectory:
     start_ik = solve_inverse_kinematics(
         kinematics, task.start_pose, np.zeros(model.nq), **ik_settings
     )
-    target_ik = solve_inverse_kinematics(
-        kinematics, task.target_pose, initial_guess(task), **ik_settings
-    )
-    desired = minimum_jerk_path(
-        start_ik.joint_positions, target_ik.joint_positions, task.horizon, task.timestep
-    )
+    via_ik: list[InverseKinematicsResult] = []
+    for point in task.via_points:
+        seed = (via_ik[-1] if via_ik else start_ik).joint_positions
+        via_ik.append(solve_inverse_kinematics(kinematics, point.pose, seed, **ik_settings))
+    target_seed = via_ik[-1].joint_positions if via_ik else initial_guess(task)
+    target_ik = solve_inverse_kinematics(kinematics, task.target_pose, target_seed, **ik_settings)
+    if via_ik:
+        knots = [start_ik, *via_ik, target_ik]
+        desired = via_point_desired_path(task, np.array([ik.joint_positions for ik in knots]))
+    else:
+        desired = minimum_jerk_path(
+            start_ik.joint_positions, target_ik.joint_positions, task.horizon, task.timestep
+        )
 
     data = mujoco.MjData(model)
     states = np.empty((task.horizon + 1, 3 * model.nv))
@@ -164,4 +192,5 @@ def compute_reference(model: mujoco.MjModel, task: Task) -> ReferenceTrajectory:
         desired=desired,
         start_ik=start_ik,
         target_ik=target_ik,
+        via_ik=tuple(via_ik),
     )

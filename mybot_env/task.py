@@ -34,6 +34,36 @@ class CostWeights:
             object.__setattr__(self, name, value)
 
 
+VIA_TIME_TOLERANCE = 1e-6
+"""How far (in samples) a via time t may be from a sample k Ts and still count as on it."""
+
+
+@dataclass(frozen=True)
+class ViaPoint:
+    """A pose [x, y, z, psi, theta, phi] the end effector should pass at ``time`` seconds."""
+
+    time: float
+    pose: np.ndarray
+
+    def __post_init__(self) -> None:
+        try:
+            time = float(self.time)
+            pose = np.asarray(self.pose, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"ViaPoint needs a time in s and 6 numbers, got {self.time!r}, {self.pose!r}"
+            ) from error
+        if not np.isfinite(time):
+            raise ValueError(f"ViaPoint.time must be a finite number of seconds, got {time!r}")
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            raise ValueError(
+                "ViaPoint.pose must be 6 finite numbers [x, y, z, psi, theta, phi], "
+                f"got {self.pose!r}"
+            )
+        object.__setattr__(self, "time", time)
+        object.__setattr__(self, "pose", pose)
+
+
 @dataclass(frozen=True)
 class Task:
     """A point-to-point motion of the end effector and how its reference is built.
@@ -48,6 +78,15 @@ class Task:
     ``margin`` inside the joint ranges, which keeps plans where MuJoCo's limit constraint does
     not act. It is zero along any trajectory that keeps that clear of the ranges, as the paper
     task's reference and optimum do, so their J is eq. (7)'s; w = 0 turns it off.
+
+    ``via_points`` are poses the motion should pass on its way (the paper's further work): a
+    tuple of :class:`ViaPoint` (time, pose), times strictly inside (0, T), strictly increasing
+    and on the sample grid (t = k Ts; a time off the grid raises ValueError naming the nearest
+    samples, it is never snapped silently). The reference then runs through every via pose
+    (:mod:`mybot_env.reference`), and ``via_point_weight`` w_v >= 0 adds to l_k of each via
+    step k the term (Ts/2) w_v e_v' W1 e_v, e_v the pose error to the via pose
+    (:mod:`mybot_env.cost`). Without via points (the default) or with w_v = 0 the cost is
+    today's eq. (7) (plus the joint-range term) exactly.
     """
 
     start_pose: np.ndarray = field(default_factory=lambda: _array([0.0, 0.1, -0.45, 0, 0, 0]))
@@ -62,6 +101,8 @@ class Task:
     kv: float = 10.0
     joint_range_weight: float = 100.0
     joint_range_margin: float = 0.05
+    via_points: tuple[ViaPoint, ...] = ()
+    via_point_weight: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("start_pose", "target_pose"):
@@ -84,6 +125,52 @@ class Task:
                     f"Task.{name} must be finite and >= 0 (0 turns the joint-range term off), "
                     f"got {value!r}"
                 )
+        self._check_via_points()
+
+    def _check_via_points(self) -> None:
+        if not (np.isfinite(self.via_point_weight) and self.via_point_weight >= 0):
+            raise ValueError(
+                "Task.via_point_weight must be finite and >= 0 (0 turns the via-point term "
+                f"off), got {self.via_point_weight!r}"
+            )
+        try:
+            points = tuple(
+                point if isinstance(point, ViaPoint) else ViaPoint(*point)
+                for point in self.via_points
+            )
+        except TypeError as error:
+            raise ValueError(
+                "Task.via_points must be a sequence of ViaPoint(time, pose) or (time, pose) "
+                f"pairs, got {self.via_points!r}"
+            ) from error
+        object.__setattr__(self, "via_points", points)
+        previous = 0
+        for number, point in enumerate(points):
+            step = point.time / self.timestep
+            nearest = round(step)
+            if abs(step - nearest) > VIA_TIME_TOLERANCE:
+                raise ValueError(
+                    f"Task.via_points[{number}].time = {point.time!r} s is not on the sample "
+                    f"grid k Ts (Ts = {self.timestep} s); the nearest samples are "
+                    f"{np.floor(step) * self.timestep:.6g} s and "
+                    f"{np.ceil(step) * self.timestep:.6g} s"
+                )
+            if not 0 < nearest < self.horizon:
+                raise ValueError(
+                    f"Task.via_points[{number}].time = {point.time!r} s must lie strictly "
+                    f"inside (0, T) = (0, {self.duration:.6g}) s"
+                )
+            if nearest <= previous and number > 0:
+                raise ValueError(
+                    f"Task.via_points times must increase strictly, but via point {number} "
+                    f"({point.time!r} s) does not come after via point {number - 1}"
+                )
+            previous = nearest
+
+    @property
+    def via_steps(self) -> tuple[int, ...]:
+        """The sample index k = t / Ts of each via point, increasing, 0 < k < N."""
+        return tuple(round(point.time / self.timestep) for point in self.via_points)
 
     @property
     def duration(self) -> float:

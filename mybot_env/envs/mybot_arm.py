@@ -119,7 +119,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     - ``reward_pose``, ``reward_velocity``, ``reward_torque_rate``, ``reward_joint_range``:
       minus the W1, W2 and W3 terms and the joint-range term (:mod:`mybot_env.joint_range_cost`,
       zero while x_i keeps the task's margin inside the ranges) of this step (on the last step,
-      with l_N's terms added); they sum to the reward;
+      with l_N's terms added), and ``reward_via_point``, minus the via-point term of a task
+      with via points (:mod:`mybot_env.cost`, zero otherwise); they sum to the reward;
     - ``position_error``: |position of x_{i+1} - p*_{i+1}| in m (reset's info gives it for x_0:
       together the curve of the paper's Fig. 4);
     - ``torque_change``: |tau_{i+1} - tau_i| = Ts |u_i| in Nm (Euclidean norm);
@@ -293,8 +294,17 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             xaxis=data.xaxis,
             xanchor=data.xanchor,
         )
+        via_poses, via_scales = (
+            (np.zeros((cost.horizon + 1, 6)), np.zeros(cost.horizon + 1))
+            if cost.via_points is None
+            else cost.via_points.per_step(cost.horizon)
+        )
         tracked = TrackedReference(
-            cost.reference_poses, cost.reference_pose_velocities, cost.horizon
+            cost.reference_poses,
+            cost.reference_pose_velocities,
+            cost.horizon,
+            via_poses,
+            via_scales,
         )
         weights = StageWeights(
             0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
@@ -388,12 +398,13 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
                 self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate, self._obs[:7]
             )
             pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
+            via = self.cost.via_point(i, self._frame[:6])
             error = self._obs[_POSE_ERROR]
             position_error = np.hypot(np.hypot(error[0], error[1]), error[2])
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            pose, velocity, torque, position_error = self._kernels.advance(
+            pose, velocity, torque, via, position_error = self._kernels.advance(
                 i, rotation_to_euler(self._site_rotation), torque_rate
             )
         truncated = not diverged and i == self.cost.horizon
@@ -405,6 +416,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             "reward_velocity": -velocity,
             "reward_torque_rate": -torque,
             "reward_joint_range": -joint_range,
+            "reward_via_point": -via,
             "position_error": float(position_error),
             "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
             "torque_rate": torque_rate,
@@ -415,7 +427,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             self.render()
         return (
             self._obs.copy(),
-            -(pose + velocity + torque + joint_range),
+            -(pose + velocity + torque + joint_range + via),
             diverged,
             truncated,
             info,

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from mybot_env.cost import pose_error_into, stage_terms
+from mybot_env.cost import pose_error_into, stage_terms, via_point_term
 from mybot_env.kinematics import linear_columns_into, pose_velocity_into
 
 
@@ -45,11 +45,15 @@ class StepBuffers(NamedTuple):
 
 
 class TrackedReference(NamedTuple):
-    """The reference p*, pdot* (N + 1, 6) of the episode and its horizon N."""
+    """The reference p*, pdot* (N + 1, 6) of the episode and its horizon N, and the via-point
+    term's via poses (N + 1, 6) and scales Ts/2 w_v (N + 1,), zero away from via steps
+    (:meth:`mybot_env.cost.ViaPointCost.per_step`)."""
 
     poses: np.ndarray
     velocities: np.ndarray
     horizon: int
+    via_poses: np.ndarray
+    via_scales: np.ndarray
 
 
 class StageWeights(NamedTuple):
@@ -91,11 +95,17 @@ def advance(
     i: int,
     angles: np.ndarray,
     torque_rate: np.ndarray,
-) -> tuple[float, float, float, float]:
+) -> tuple[float, float, float, float, float]:
     """The eq.-(7) terms (pose, velocity, torque rate) of l_{i-1} from the errors that
-    ``buffers.obs`` still holds and ``torque_rate``, then :func:`observe` of step i, with l_N's
-    terms added where i = N; and the position error |p_i - p*_i|."""
+    ``buffers.obs`` still holds and ``torque_rate``, and its via-point term from the pose that
+    ``buffers.frame`` still holds, then :func:`observe` of step i, with l_N's terms added where
+    i = N; and the position error |p_i - p*_i|."""
     obs = buffers.obs
+    via = 0.0
+    if reference.via_scales[i - 1] > 0.0:
+        via = via_point_term(
+            reference.via_scales[i - 1], buffers.frame[:6], reference.via_poses[i - 1], weights.pose
+        )
     pose, velocity, torque = stage_terms(
         weights.half_timestep,
         obs[21:27],
@@ -118,7 +128,7 @@ def advance(
         )
         pose += terminal_pose
         velocity += terminal_velocity
-    return pose, velocity, torque, position_error
+    return pose, velocity, torque, via, position_error
 
 
 class BoundStepKernels:
@@ -144,6 +154,6 @@ class BoundStepKernels:
 
     def advance(
         self, i: int, angles: np.ndarray, torque_rate: np.ndarray
-    ) -> tuple[float, float, float, float]:
+    ) -> tuple[float, float, float, float, float]:
         """:func:`advance` to step i with the site's Euler ``angles`` under ``torque_rate``."""
         return self._advance(self.buffers, self.reference, self.weights, i, angles, torque_rate)
