@@ -80,8 +80,8 @@ from numpy.typing import ArrayLike
 
 from mybot.agents.expert_observations import (  # noqa: F401  (PHASE_TOLERANCE re-exported)
     PHASE_TOLERANCE,
-    POSES,
     STATE,
+    TASK,
     episode_starts,
     observation_batch,
     step_indices,
@@ -217,6 +217,8 @@ class DDPExpert:
         self.provider = provider if provider is not None else AnalyticRK4Provider(self.model)
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
+        self._env_type = type(unwrapped)  # how observations name tasks
+        self._observation_dim = unwrapped.observation_dim
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}
         self._plans: OrderedDict[bytes, NominalPlan] = OrderedDict()
         self._tracks: dict[int, _Track] = {}
@@ -237,9 +239,8 @@ class DDPExpert:
             )
         return unwrapped
 
-    @staticmethod
-    def _key_of(task: Any) -> bytes:
-        return np.concatenate([task.start_pose, task.target_pose]).tobytes()
+    def _key_of(self, task: Any) -> bytes:
+        return self._env_type.task_observation(task).tobytes()
 
     # ------------------------------------------------------------------------ public API
     def predict(
@@ -276,7 +277,7 @@ class DDPExpert:
             i/N for a step 0 <= i < N of the expert's horizon, or with poses the IK cannot
             reach.
         """
-        batch, single = observation_batch(observation)
+        batch, single = observation_batch(observation, self._observation_dim)
         starts = episode_starts(episode_start, len(batch))
         steps = step_indices(batch, self.horizon)
         actions = np.empty((len(batch), CONTROL_DIM))
@@ -294,7 +295,7 @@ class DDPExpert:
         Solved from the reference's x*_0 with the reference's controls (eq. 9) as the initial
         guess, exactly as :func:`optimizers.mybot_problem.plan`, and cached.
         """
-        batch, single = observation_batch(observation)
+        batch, single = observation_batch(observation, self._observation_dim)
         if not single:
             raise ValueError(f"nominal_plan takes one observation (46,), got {batch.shape}")
         return self._nominal(batch[0]).plan
@@ -335,7 +336,7 @@ class DDPExpert:
         x = obs[STATE]
         if self.mode != "mpc":
             return nominal.plan.torque_rate(i, x, feedback=self.mode == "closed_loop")
-        key = obs[POSES].tobytes()
+        key = obs[TASK].tobytes()
         track = self._tracks.get(row)
         if (
             episode_start
@@ -352,7 +353,7 @@ class DDPExpert:
         return track.plan.torque_rate(i, x, feedback=True)
 
     def _nominal(self, obs: np.ndarray) -> NominalPlan:
-        key = obs[POSES].tobytes()
+        key = obs[TASK].tobytes()
         if key in self._plans:
             self._plans.move_to_end(key)
             return self._plans[key]
@@ -382,8 +383,8 @@ class DDPExpert:
         return nominal
 
     def _reference_for(self, obs: np.ndarray) -> ReferenceTrajectory:
-        poses = obs[POSES]
-        task = replace(self.task, start_pose=poses[:6].copy(), target_pose=poses[6:].copy())
+        poses = obs[TASK]
+        task = self._env_type.task_from_observation(self.task, poses)
         try:
             return compute_reference(self.model, task)
         except InverseKinematicsError as error:

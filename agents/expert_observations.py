@@ -24,12 +24,18 @@ STATE = slice(0, STATE_DIM)
 """The state x = [q, qdot, tau] (21,) in an observation."""
 POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
 """The start and target poses [p0, pN] (12,) in an observation."""
+TASK = slice(OBSERVATION_LAYOUT["start_pose"].start, None)
+"""What names the episode's task: obs[34:], [p0, pN] and whatever an env appends (the via
+points of MyBotArmViaPoint-v0), see ``MyBotArmEnv.task_observation``."""
 _PHASE = OBSERVATION_LAYOUT["phase"].start
 
 
-def observation_batch(observation: ArrayLike) -> tuple[np.ndarray, bool]:
-    """``observation`` (46,) or (n, 46) as a float batch (n, 46), and whether it was one
-    observation (n = 1).
+def observation_batch(
+    observation: ArrayLike, size: int = OBSERVATION_DIM
+) -> tuple[np.ndarray, bool]:
+    """``observation`` (size,) or (n, size) as a float batch (n, size), and whether it was one
+    observation (n = 1); ``size`` is the env's observation size (46 but for envs that observe
+    more of their task).
 
     Raises
     ------
@@ -40,15 +46,14 @@ def observation_batch(observation: ArrayLike) -> tuple[np.ndarray, bool]:
         batch = np.asarray(observation, dtype=float)
     except (TypeError, ValueError) as error:
         raise ValueError(
-            f"observation must be numeric, shape ({OBSERVATION_DIM},) or "
-            f"(n, {OBSERVATION_DIM}), got {observation!r}"
+            f"observation must be numeric, shape ({size},) or (n, {size}), got {observation!r}"
         ) from error
     single = batch.ndim == 1
     if single:
         batch = batch[None]
-    if batch.ndim != 2 or batch.shape[1] != OBSERVATION_DIM or len(batch) == 0:
+    if batch.ndim != 2 or batch.shape[1] != size or len(batch) == 0:
         raise ValueError(
-            f"observation must have shape ({OBSERVATION_DIM},) or (n, {OBSERVATION_DIM}) "
+            f"observation must have shape ({size},) or (n, {size}) "
             f"with n >= 1 (a MyBot arm observation, see OBSERVATION_LAYOUT), got "
             f"{np.shape(observation)}"
         )

@@ -51,7 +51,10 @@ def reference_tail(
     l_start + ... + l_N of the full problem's: stage j of the tail is stage start + j of the
     full reference. With ``stop`` < N it is l_start + ... + l_{stop-1} plus the terminal form
     of eq. 7 at step ``stop`` (its pose and pose-velocity terms, no torque-rate term). Times
-    keep their absolute values.
+    keep their absolute values. The task's via points strictly between ``start`` and ``stop``
+    move with the window (the via-point term of :mod:`mybot_env.cost` on the same steps); one
+    at ``start`` (a constant: x_start is given) or at ``stop`` (where the window's task cannot
+    hold one) is left out of the window's cost.
 
     Raises
     ------
@@ -70,7 +73,17 @@ def reference_tail(
     window = slice(start, stop + 1)
     return replace(
         reference,
-        task=replace(reference.task, horizon=stop - start),
+        task=replace(
+            reference.task,
+            horizon=stop - start,
+            via_points=tuple(
+                replace(point, time=(step - start) * reference.task.timestep)
+                for step, point in zip(
+                    reference.task.via_steps, reference.task.via_points, strict=True
+                )
+                if start < step < stop
+            ),
+        ),
         states=reference.states[window],
         actions=reference.actions[start:stop],
         poses=reference.poses[window],

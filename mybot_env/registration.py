@@ -15,14 +15,17 @@ PAPER_ENV_ID = "MyBotArm-v0"
 """The paper's task: p0 to pN, N = 200, Ts = 0.01 s, the weights of eq. (17)."""
 REACH_ENV_ID = "MyBotArmReach-v0"
 """A new reachable start and target, and their reference, at each reset."""
+VIA_POINT_ENV_ID = "MyBotArmViaPoint-v0"
+"""A new start, target and 1 to 3 via points, and their reference, at each reset."""
 
 _ENTRY_POINTS = {
     PAPER_ENV_ID: "mybot_env.envs.mybot_arm:MyBotArmEnv",
     REACH_ENV_ID: "mybot_env.envs.mybot_reach:MyBotArmReachEnv",
+    VIA_POINT_ENV_ID: "mybot_env.envs.mybot_via_point:MyBotArmViaPointEnv",
 }
 
 HORIZON = Task.paper().horizon
-"""N of both ids' tasks (200 steps), their ``max_episode_steps``."""
+"""N of the ids' tasks (200 steps), their ``max_episode_steps``."""
 
 for _env_id, _entry_point in _ENTRY_POINTS.items():
     if _env_id not in registry:

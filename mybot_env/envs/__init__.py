@@ -1,6 +1,8 @@
-"""The Gymnasium environments: the paper's task and random reaches (ids: mybot_env.registration)."""
+"""The Gymnasium environments: the paper task, random reaches, via-point reaches (ids:
+mybot_env.registration)."""
 
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.envs.mybot_reach import MyBotArmReachEnv
+from mybot_env.envs.mybot_via_point import MyBotArmViaPointEnv
 
-__all__ = ["MyBotArmEnv", "MyBotArmReachEnv"]
+__all__ = ["MyBotArmEnv", "MyBotArmReachEnv", "MyBotArmViaPointEnv"]

@@ -9,6 +9,7 @@ arguments live in :mod:`mybot_env.envs.arguments`, its pickling in :mod:`mybot_e
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -191,6 +192,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
         "render_fps": 100,
     }
+    observation_dim: int = OBSERVATION_DIM
+    """Size of the observation; a subclass that observes more of its task appends to it."""
 
     def __init__(
         self,
@@ -235,7 +238,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             self,
             str(model_path()),
             frame_skip=1,
-            observation_space=spaces.Box(-np.inf, np.inf, (OBSERVATION_DIM,), np.float64),
+            observation_space=spaces.Box(-np.inf, np.inf, (self.observation_dim,), np.float64),
             render_mode=render_mode,
             width=width,
             height=height,
@@ -248,7 +251,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         self._site_position = self.data.site_xpos[site_id]
         self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
         self._frame = np.zeros(12)  # pose and pose velocity of the current state
-        self._obs = np.zeros(OBSERVATION_DIM)
+        self._obs = np.zeros(self.observation_dim)
         self._needs_reset = True
         self.step_index = 0
         self._install_reference(compute_reference(self.model, task))
@@ -312,6 +315,21 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         self._kernels = BoundStepKernels(buffers, tracked, weights)
 
     # ------------------------------------------------------------------------ public API
+    @classmethod
+    def task_observation(cls, task: Task) -> np.ndarray:
+        """The part of the observation that names the task, obs[34:]: [p0, pN] (12,)."""
+        return np.concatenate([task.start_pose, task.target_pose])
+
+    @classmethod
+    def task_from_observation(cls, template: Task, task_observation: np.ndarray) -> Task:
+        """The task that :meth:`task_observation` names, with ``template``'s N, Ts, weights,
+        IK settings and gains (how the DDP expert finds an episode's reference)."""
+        return replace(
+            template,
+            start_pose=task_observation[:6].copy(),
+            target_pose=task_observation[6:12].copy(),
+        )
+
     @property
     def state(self) -> np.ndarray:
         """The current state x = [q, qdot, tau] (21,), a copy."""
