@@ -49,8 +49,22 @@ def _equal_axes(axes3d, points: np.ndarray) -> None:
     axes3d.set_box_aspect((1, 1, 1))
 
 
-def plot_paths(trajectories: Sequence[LabelledTrajectory], times: np.ndarray, path: Path) -> Path:
-    """Fig. 3: the 3-D end-effector path and the joint positions and velocities over time."""
+@dataclass(frozen=True)
+class ViaPointMark:
+    """A via point to mark on a figure: its time (s) and pose [x, y, z, psi, theta, phi]."""
+
+    time: float
+    pose: np.ndarray
+
+
+def plot_paths(
+    trajectories: Sequence[LabelledTrajectory],
+    times: np.ndarray,
+    path: Path,
+    via_points: Sequence[ViaPointMark] = (),
+) -> Path:
+    """Fig. 3: the 3-D end-effector path and the joint positions and velocities over time;
+    ``via_points`` are marked on the path and as dotted lines at their times."""
     figure = plt.figure(figsize=(13, 7.5))
     grid = figure.add_gridspec(2, 3, width_ratios=[1.3, 1, 1])
     axes3d = figure.add_subplot(grid[:, 0], projection="3d")
@@ -60,6 +74,14 @@ def plot_paths(trajectories: Sequence[LabelledTrajectory], times: np.ndarray, pa
     first = trajectories[0].poses
     axes3d.scatter(*first[0, :3], color="green", label="p0")
     axes3d.scatter(*first[-1, :3], color="red", label="pN (reference end)")
+    if via_points:
+        axes3d.scatter(
+            *np.array([mark.pose[:3] for mark in via_points]).T,
+            color="orange",
+            marker="D",
+            s=40,
+            label="via points",
+        )
     axes3d.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="end-effector path")
     _equal_axes(axes3d, np.vstack([t.poses[:, :3] for t in trajectories]))
     axes3d.legend(loc="upper left")
@@ -80,6 +102,8 @@ def plot_paths(trajectories: Sequence[LabelledTrajectory], times: np.ndarray, pa
                     label=f"{JOINT_NAMES[joint]} {trajectory.label}",
                     **style,
                 )
+        for mark in via_points:
+            axes.axvline(mark.time, color="orange", linestyle=":", linewidth=1)
         axes.set(xlabel="time [s]", ylabel=ylabel)
         axes.legend(fontsize=7)
         axes.grid(alpha=0.3)
@@ -92,9 +116,37 @@ def plot_position_error(
     times: np.ndarray,
     target_pose: np.ndarray,
     path: Path,
+    via_points: Sequence[ViaPointMark] = (),
 ) -> Path:
-    """Fig. 4: the norm of the end-effector position error to the target pN over time."""
-    figure, axes = plt.subplots(figsize=(7, 4.2))
+    """Fig. 4: the norm of the end-effector position error to the target pN over time; with
+    ``via_points`` a second panel shows the distance to each via position, marked at its
+    time (where the path should pass it)."""
+    if not via_points:
+        figure, axes = plt.subplots(figsize=(7, 4.2))
+    else:
+        figure, (axes, via_axes) = plt.subplots(1, 2, figsize=(13, 4.2))
+        for number, mark in enumerate(via_points, start=1):
+            k = int(np.argmin(np.abs(times - mark.time)))
+            for trajectory in trajectories:
+                error = position_error_norms(trajectory.poses, mark.pose)
+                style = trajectory.style() | {"color": f"C{number}"}
+                via_axes.plot(times, error, linewidth=1, **style)
+                via_axes.scatter(
+                    times[k],
+                    error[k],
+                    color=f"C{number}",
+                    marker="o" if trajectory.label == "optimized" else "x",
+                    label=f"via {number}, {trajectory.label}: {error[k]:.4f} m",
+                    zorder=3,
+                )
+            axes.axvline(mark.time, color="orange", linestyle=":", linewidth=1)
+        via_axes.set(
+            xlabel="time [s]",
+            ylabel="|p - p_via| [m]",
+            title="distance to each via position (dot: at its time)",
+        )
+        via_axes.legend(fontsize=7)
+        via_axes.grid(alpha=0.3)
     for trajectory in trajectories:
         error = position_error_norms(trajectory.poses, target_pose)
         axes.plot(

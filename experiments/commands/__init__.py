@@ -11,8 +11,10 @@ from mybot.experiments.commands import (
     reproduce,
     sweep,
     train,
+    viapoint,
 )
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
+    viapoint,
 ]  # fmt: skip

@@ -34,9 +34,10 @@ from mybot_env.task import Task, ViaPoint
 MAX_VIA_POINTS = 3
 """Via-point slots of the observation; each reset draws 1 to this many via points."""
 
-DEFAULT_VIA_POINT_WEIGHT = 100.0
+DEFAULT_VIA_POINT_WEIGHT = 1000.0
 """w_v of the env's task (Task.via_point_weight): the via-point term weighs a via pose's error
-as eq. (7)'s W1 would over 100 samples (1 s) of tracking."""
+as eq. (7)'s W1 would over 1000 samples (10 s) of tracking. A larger w_v holds the via poses
+closer at the price of torque change (``mybot viapoint --via-point-weight`` measures it)."""
 
 VIA_TIME_JITTER = 0.3
 """Via point j of V sits at T (j + d) / (V + 1), d uniform in +-this, snapped to a sample."""
@@ -233,7 +234,7 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
             if knots is None:
                 continue
             path = via_point_desired_path(candidate, knots).positions
-            if np.all(path > lower) and np.all(path < upper):
+            if np.all(path >= lower) and np.all(path <= upper):
                 return candidate
         raise RuntimeError(
             f"no via points in {MAX_SAMPLING_ATTEMPTS} draws whose chain IK converges and whose "
