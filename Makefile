@@ -30,6 +30,7 @@ reproduce: install
 docs: install
 	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
 	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
+	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
 	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE))
 
 test: install system-packages

@@ -1,9 +1,10 @@
 """The README's generated parts: blocks between marker comments, filled from command outputs.
 
 A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of their own.
-``make docs`` runs ``mybot reproduce`` and ``mybot sweep`` into ``results/docs`` and then this
-script, which copies the figures into ``docs/figures``, the comparison report of a finished
-``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, and rewrites
+``make docs`` runs ``mybot reproduce``, ``mybot sweep`` and ``mybot viapoint`` into
+``results/docs`` and then this script, which copies the figures into ``docs/figures``, the
+comparison report of a finished ``mybot compare`` (if ``--compare`` names one) into
+``docs/results/compare``, and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
@@ -33,6 +34,8 @@ FIGURE_SOURCES = {
     "fig5_torques.png": "reproduce",
     "fig6_snapshots.png": "reproduce",
     "sweep.png": "sweep",
+    "viapoint_fig3_paths.png": "viapoint",
+    "viapoint_fig4_position_error.png": "viapoint",
     "learning_curves.png": "compare",
 }
 """Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
@@ -98,7 +101,11 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
 
 def update(results: Path, compare: Path | None) -> None:
     """Copy figures and the comparison report into docs/, then rewrite the README's blocks."""
-    sources = {"reproduce": results / "reproduce", "sweep": results / "sweep"}
+    sources = {
+        "reproduce": results / "reproduce",
+        "sweep": results / "sweep",
+        "viapoint": results / "viapoint",
+    }
     if compare is not None:
         if not (compare / "comparison.md").exists():
             raise SystemExit(f"{compare} has no comparison.md: run mybot compare --out {compare}")
@@ -111,6 +118,7 @@ def update(results: Path, compare: Path | None) -> None:
     text = README.read_text()
     blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
+    blocks["viapoint"] = (sources["viapoint"] / "viapoint.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
     for name, content in blocks.items():

@@ -13,6 +13,7 @@ import pytest
 
 from mybot.experiments.commands.reproduce import PRESETS, metrics_summary, metrics_table
 from mybot.experiments.paper_experiment import PAPER_QUOTES, PAPER_REPORTED, run_preset
+from mybot.experiments.via_point_experiment import run_via_point, via_point_task
 from mybot.experiments.weight_sweep import DEFAULT_SCALES, sweep_torque_rate_weight, write_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -65,6 +66,11 @@ def test_readme_sweep_equals_a_rerun(model, paper_reference, tmp_path):
     points = sweep_torque_rate_weight(model, paper_reference, DEFAULT_SCALES, progress=False)
     write_sweep(points, tmp_path)
     assert blocks.read_block(README_TEXT, "sweep") == (tmp_path / "sweep.md").read_text()
+
+
+def test_readme_via_point_table_equals_a_rerun(model):
+    run = run_via_point(model, via_point_task(seed=0), progress=False)
+    assert blocks.read_block(README_TEXT, "viapoint") == run.table()
 
 
 def test_readme_comparison_table_is_the_committed_report():

@@ -27,8 +27,8 @@ VIA_ID = "mybot_env:MyBotArmViaPoint-v0"
 
 @pytest.fixture(scope="module")
 def via_task():
-    """The paper's p0 and pN through the three via points MyBotArmViaPoint-v0 draws for them
-    at seed 0 (the task of ``mybot viapoint``)."""
+    """The paper's p0 and pN through the via points MyBotArmViaPoint-v0 draws for them at
+    seed 0 (the task of ``mybot viapoint``)."""
     return via_point_task(seed=0)
 
 
@@ -64,7 +64,7 @@ def test_task_takes_pairs_and_gives_their_steps():
 
 def test_reference_passes_through_every_via_pose(model, via_task, via_reference):
     kinematics = ArmKinematics(model)
-    assert len(via_reference.via_ik) == len(via_task.via_points) == 3
+    assert len(via_reference.via_ik) == len(via_task.via_points) >= 2
     for step, point in zip(via_task.via_steps, via_task.via_points, strict=True):
         desired_pose = kinematics.pose(via_reference.desired.positions[step])
         np.testing.assert_allclose(desired_pose, point.pose, atol=1e-5)  # the IK's tolerance

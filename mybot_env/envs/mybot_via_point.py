@@ -46,6 +46,17 @@ VIA_JOINT_SPREAD = 0.3
 """Via postures are drawn this far (rad, uniform per joint) around the joint-space line from
 the start posture to the target's drawn configuration."""
 
+VIA_JOINT_BOX = np.column_stack(
+    [
+        np.minimum(START_JOINT_BOX[:, 0], TARGET_JOINT_BOX[:, 0]),
+        np.maximum(START_JOINT_BOX[:, 1], TARGET_JOINT_BOX[:, 1]),
+    ]
+)
+VIA_JOINT_BOX[_ELY, 1] = TARGET_JOINT_BOX[_ELY, 1]
+"""Joint ranges (rad) via postures are clipped into: the hull of the start and target boxes,
+the elbow bent as for targets (q4 <= -0.2), away from the straight arm, which is both a
+kinematic singularity and the end of ELY's range."""
+
 VIA_OBSERVATION_LAYOUT: dict[str, slice] = {
     "via_phase": slice(OBSERVATION_DIM, OBSERVATION_DIM + 3),
     "via_poses": slice(OBSERVATION_DIM + 3, OBSERVATION_DIM + 21),
@@ -84,11 +95,12 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
     p0 and the target's configuration are drawn as in MyBotArmReach-v0. Via point j of V sits
     at the sample nearest T (j + d) / (V + 1), d uniform in +-:data:`VIA_TIME_JITTER`; its
     posture is the joint-space line from p0's IK to the target configuration at j / (V + 1)
-    plus uniform noise of +-:data:`VIA_JOINT_SPREAD` rad (WRY keeping the hand's pitch, as for
-    targets), and its pose that posture's. A draw of the via points is kept if the chain IK
-    the reference runs reaches every via pose and pN within :data:`SAMPLING_IK_ITERATIONS` and
-    the minimum-jerk path through them stays inside the joint ranges; otherwise they are drawn
-    again, at most :data:`MAX_SAMPLING_ATTEMPTS` times (then RuntimeError).
+    plus uniform noise of +-:data:`VIA_JOINT_SPREAD` rad, clipped into :data:`VIA_JOINT_BOX`
+    (WRY keeping the hand's pitch, as for targets), and its pose that posture's. A draw of the
+    via points is kept if the chain IK the reference runs reaches every via pose and pN within
+    :data:`SAMPLING_IK_ITERATIONS` and the minimum-jerk path through them stays inside the
+    joint ranges; otherwise they (and a drawn target) are drawn again, at most
+    :data:`MAX_SAMPLING_ATTEMPTS` times (then RuntimeError).
 
     ## Reset options
 
@@ -226,8 +238,8 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
                 q = q0 + j / (count + 1) * (q_end - q0)
                 q += self.np_random.uniform(-VIA_JOINT_SPREAD, VIA_JOINT_SPREAD, size=len(q))
                 hand_pitch = self.np_random.uniform(-HAND_PITCH_SPREAD, HAND_PITCH_SPREAD)
-                q[_WRY] = hand_pitch - q[_SHY] - q[_ELY]
-                q = np.clip(q, lower, upper)
+                q = np.clip(q, VIA_JOINT_BOX[:, 0], VIA_JOINT_BOX[:, 1])
+                q[_WRY] = np.clip(hand_pitch - q[_SHY] - q[_ELY], lower[_WRY], upper[_WRY])
                 points.append(ViaPoint(step * task.timestep, self.kinematics.pose(q)))
             candidate = replace(candidate, via_points=tuple(points))
             knots = self._chain(candidate)
