@@ -297,18 +297,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             xaxis=data.xaxis,
             xanchor=data.xanchor,
         )
-        via_poses, via_scales = (
-            (np.zeros((cost.horizon + 1, 6)), np.zeros(cost.horizon + 1))
-            if cost.via_points is None
-            else cost.via_points.per_step(cost.horizon)
-        )
-        tracked = TrackedReference(
-            cost.reference_poses,
-            cost.reference_pose_velocities,
-            cost.horizon,
-            via_poses,
-            via_scales,
-        )
+        tracked = TrackedReference.of_cost(cost)
         weights = StageWeights(
             0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
         )
@@ -324,11 +313,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     def task_from_observation(cls, template: Task, task_observation: np.ndarray) -> Task:
         """The task that :meth:`task_observation` names, with ``template``'s N, Ts, weights,
         IK settings and gains (how the DDP expert finds an episode's reference)."""
-        return replace(
-            template,
-            start_pose=task_observation[:6].copy(),
-            target_pose=task_observation[6:12].copy(),
-        )
+        start, target = task_observation[:6].copy(), task_observation[6:12].copy()
+        return replace(template, start_pose=start, target_pose=target)
 
     @property
     def state(self) -> np.ndarray:

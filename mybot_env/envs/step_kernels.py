@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from mybot_env.cost import pose_error_into, stage_terms, via_point_term
+from mybot_env.cost import TrackingCost, pose_error_into, stage_terms, via_point_term
 from mybot_env.kinematics import linear_columns_into, pose_velocity_into
 
 
@@ -54,6 +54,19 @@ class TrackedReference(NamedTuple):
     horizon: int
     via_poses: np.ndarray
     via_scales: np.ndarray
+
+    @classmethod
+    def of_cost(cls, cost: TrackingCost) -> TrackedReference:
+        """The reference and via-point term that ``cost`` tracks (zero scales without one)."""
+        horizon = cost.horizon
+        via_poses, via_scales = (
+            (np.zeros((horizon + 1, 6)), np.zeros(horizon + 1))
+            if cost.via_points is None
+            else cost.via_points.per_step(horizon)
+        )
+        return cls(
+            cost.reference_poses, cost.reference_pose_velocities, horizon, via_poses, via_scales
+        )
 
 
 class StageWeights(NamedTuple):
