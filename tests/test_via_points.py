@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert import DDPExpert
+from mybot.agents.expert_plans import reference_tail
 from mybot.experiments.cli import main
 from mybot.experiments.via_point_experiment import via_point_task
 from mybot.optimizers.mybot_problem import MyBotProblem, plan
@@ -266,3 +267,21 @@ def test_viapoint_command_runs_at_a_tiny_budget(tmp_path, capsys):
     for name in ("viapoint.md", "viapoint_fig3_paths.png", "viapoint_fig4_position_error.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert "error at via 1" in capsys.readouterr().out
+
+
+def test_mpc_tail_keeps_the_via_points_inside_its_window(model, via_task, via_reference):
+    """A tail i..N of a via-point reference costs the full problem's l_i + ... + l_N."""
+    start = via_task.via_steps[0] - 10
+    tail = reference_tail(via_reference, start)
+    assert tail.task.via_steps == tuple(k - start for k in via_task.via_steps)
+    kinematics = ArmKinematics(model)
+    full_cost = TrackingCost.for_reference(via_reference)
+    X, U = via_reference.states, via_reference.actions
+    poses, velocities = kinematics.trajectory(X[:, :7], X[:, 7:14])
+    head = sum(
+        full_cost.stage(i, poses[i], velocities[i], U[i], X[i, :7]).total for i in range(start)
+    )
+    full = trajectory_cost(full_cost, kinematics, X, U).total
+    tail_cost = trajectory_cost(TrackingCost.for_reference(tail), kinematics, X[start:], U[start:])
+    assert tail_cost.via_point > 0
+    assert tail_cost.total == pytest.approx(full - head, rel=1e-12)
