@@ -2,14 +2,18 @@
 
 :func:`collect_demonstrations` writes with the lead's :class:`agents.demonstrations.
 DemonstrationWriter` (one atomic npz per episode, with the DDP status of the expert's nominal
-plan), so an interrupted collection keeps every finished episode. Episode k of a set
-(k = 0, 1, ...) is always the one reset with seed ``seed + k``: a second call on the same
-directory appends, continuing the seeds after the episodes already there.
+plan). Episode k of a set (k = 0, 1, ...) is always the one reset with seed ``seed + k`` and
+lives in ``episode_k.npz``, whichever worker rolled it out: the episodes are independent work
+units (:mod:`mybot.agents.parallel`, shards of a few episodes each) that come back to this
+process, which writes them. A second call on the same directory skips the episodes already
+there, so an interrupted collection resumes, and a larger ``episodes`` extends the set.
 """
 
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -17,17 +21,21 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from tqdm.auto import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.demonstrations import (
     EPISODE_ARRAYS,
     DemonstrationWriter,
     Episode,
-    iter_episodes,
+    episode_files,
+    episode_index,
     read_metadata,
 )
 from mybot.agents.expert import DDPExpert, ExpertMode
+from mybot.agents.parallel import IN_FLIGHT_PER_SLOT, Backend, as_backend, run_units
+
+MAX_EPISODES_PER_UNIT = 8
+"""The most episodes one work unit rolls out (it builds the env and the expert once)."""
 
 VERSIONED_PACKAGES: tuple[str, ...] = (
     "mybot-arm",
@@ -59,19 +67,19 @@ def collect_demonstrations(
     expert_mode: ExpertMode = "closed_loop",
     progress: bool = True,
     expert_kwargs: dict[str, Any] | None = None,
+    backend: Backend | int | None = 1,
 ) -> Path:
-    """Roll out the DDP expert for ``episodes`` episodes and write them to ``directory``.
+    """Roll out the DDP expert until ``directory`` holds episodes 0 .. ``episodes`` - 1.
 
     Parameters
     ----------
     env_id : str
         A MyBot env id, e.g. ``"mybot_env:MyBotArm-v0"`` or ``"mybot_env:MyBotArmReach-v0"``.
     episodes : int
-        Episodes to add (>= 1).
+        Episodes of the set (>= 1); those already in ``directory`` are skipped.
     directory : path
         The demonstration set (:mod:`agents.demonstrations` format). If it already holds one,
-        its env id, env kwargs, first seed and expert settings must match, and the new
-        episodes continue its seeds.
+        its env id, env kwargs, first seed and expert settings must match.
     seed : int
         Seed of the set's first episode; episode k is reset with ``seed + k``.
     env_kwargs : dict, optional
@@ -83,6 +91,9 @@ def collect_demonstrations(
     expert_kwargs : dict, optional
         Further :class:`DDPExpert` keywords (``replan_every``, ``mpc_iterations``,
         ``options``).
+    backend : Backend or int
+        Where the episodes are rolled out (:mod:`mybot.agents.parallel`): a backend, or a
+        number of local processes (default 1: this process, one episode per unit).
 
     Returns
     -------
@@ -94,72 +105,108 @@ def collect_demonstrations(
     ValueError
         For ``episodes < 1``, or a directory whose set does not match these settings.
     KeyboardInterrupt
-        Re-raised after closing the bar and the env; the finished episodes stay on disk, the
-        one in progress is dropped.
+        Re-raised after stopping the workers; the finished episodes stay on disk, those in
+        progress are dropped, and the same call later rolls out only the missing ones.
 
     Notes
     -----
-    The metadata (written when the set is created, checked on appends) holds ``env_id``,
+    The metadata (written when the set is created, checked on later calls) holds ``env_id``,
     ``env_kwargs``, ``seed`` (the first), ``expert`` (:meth:`DDPExpert.settings`),
-    ``versions`` (:func:`package_versions`) and ``created`` (UTC, ISO 8601).
+    ``versions`` (:func:`package_versions`) and ``created`` (UTC, ISO 8601). The episodes do
+    not depend on the backend, the number of workers or how the episodes are sharded.
     """
     if not (isinstance(episodes, int | np.integer) and episodes >= 1):
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
     directory = Path(directory)
     env_kwargs = dict(env_kwargs or {})
-    env = gym.make(env_id, **env_kwargs)
+    expert_kwargs = dict(expert_kwargs or {})
+    expert = DDPExpert(env_id, mode=expert_mode, env_kwargs=env_kwargs, **expert_kwargs)
+    settings = json.loads(json.dumps(expert.settings()))  # as read back
+    expert.close()
+    metadata = {
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "seed": int(seed),
+        "seed_rule": "episode k of the set is reset with seed + k",
+        "expert": settings,
+        "versions": package_versions(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }
+    finished = _check_existing(directory, metadata)
+    writer = DemonstrationWriter(directory, metadata)
+    todo = [k for k in range(episodes) if k not in finished]
+    backend = as_backend(backend)
+    with backend:
+        size = _episodes_per_unit(len(todo), backend.slots)
+        shards = [
+            Shard(env_id, env_kwargs, expert_mode, expert_kwargs, int(seed), todo[i : i + size])
+            for i in range(0, len(todo), size)
+        ]
+
+        def write(_: int, rolled_out: list[Episode]) -> None:
+            for episode in rolled_out:
+                writer.write(episode, index=episode.seed - int(seed))
+
+        run_units(
+            roll_out_shard,
+            shards,
+            write,
+            backend,
+            progress=progress,
+            description=f"demos {directory.name} ({size} per unit)",
+        )
+    return directory
+
+
+@dataclass(frozen=True)
+class Shard:
+    """Episodes ``indices`` of a set (reset with ``seed + k``): one work unit."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    expert_mode: ExpertMode
+    expert_kwargs: dict[str, Any]
+    seed: int
+    indices: list[int]
+
+
+def roll_out_shard(shard: Shard) -> list[Episode]:
+    """The expert's episodes of ``shard``, each from its own reset seed (run in a worker)."""
+    env = gym.make(shard.env_id, **shard.env_kwargs)
     expert = None
     try:
-        expert = DDPExpert(env, mode=expert_mode, **(expert_kwargs or {}))
-        metadata = {
-            "env_id": env_id,
-            "env_kwargs": env_kwargs,
-            "seed": int(seed),
-            "seed_rule": "episode k of the set is reset with seed + k",
-            "expert": json.loads(json.dumps(expert.settings())),  # as read back
-            "versions": package_versions(),
-            "created": datetime.now(UTC).isoformat(timespec="seconds"),
-        }
-        first = _check_existing(directory, metadata)
-        writer = DemonstrationWriter(directory, metadata)
-        _roll_out(env, expert, writer, range(first, first + episodes), progress)
+        expert = DDPExpert(env, mode=shard.expert_mode, **shard.expert_kwargs)
+        return [_episode(env, expert, shard.seed + k) for k in shard.indices]
     finally:
         if expert is not None:
             expert.close()
         env.close()
-    return directory
 
 
-def _check_existing(directory: Path, metadata: dict[str, Any]) -> int:
-    """The seed of the next episode; raises ValueError if the set there does not match."""
+def _episodes_per_unit(episodes: int, slots: int) -> int:
+    """One episode per unit in this process (an interruption loses at most the current one);
+    otherwise about :data:`IN_FLIGHT_PER_SLOT` units per slot, at most
+    :data:`MAX_EPISODES_PER_UNIT` episodes each."""
+    if slots == 1:
+        return 1
+    per_unit = math.ceil(episodes / (2 * IN_FLIGHT_PER_SLOT * slots))
+    return max(1, min(MAX_EPISODES_PER_UNIT, per_unit))
+
+
+def _check_existing(directory: Path, metadata: dict[str, Any]) -> set[int]:
+    """The numbers of the episodes already there; raises ValueError if the set does not
+    match."""
     if not (directory / "metadata.json").exists():
-        return metadata["seed"]
+        return set()
     existing = read_metadata(directory)
     for key in ("seed", "expert"):
         if existing.get(key) != metadata[key]:
             raise ValueError(
                 f"{directory} holds demonstrations with {key}={existing.get(key)!r}, not "
-                f"{metadata[key]!r}: pass the same settings to append, or use another directory"
+                f"{metadata[key]!r}: pass the same settings to resume or extend it, or use "
+                "another directory"
             )
-    seeds = [episode.seed for episode in iter_episodes(directory)]
-    expected = list(range(metadata["seed"], metadata["seed"] + len(seeds)))
-    if seeds != expected:
-        raise ValueError(
-            f"{directory} holds episodes with seeds {seeds}, not seed + k = {expected}: "
-            "it was not written by collect_demonstrations; use another directory"
-        )
-    return metadata["seed"] + len(seeds)
-
-
-def _roll_out(
-    env: gym.Env, expert: DDPExpert, writer: DemonstrationWriter, seeds: range, progress: bool
-) -> None:
-    with tqdm(total=len(seeds), desc=f"demos {writer.directory.name}", disable=not progress) as bar:
-        for seed in seeds:
-            episode = _episode(env, expert, seed)
-            writer.write(episode)
-            bar.set_postfix(cost=f"{episode.cost:.4g}")
-            bar.update()
+    return {episode_index(path) for path in episode_files(directory)}
 
 
 def _episode(env: gym.Env, expert: DDPExpert, seed: int) -> Episode:

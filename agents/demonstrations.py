@@ -144,26 +144,39 @@ class DemonstrationWriter:
                     )
         else:
             _atomic_write(metadata_path, json.dumps(metadata, indent=2).encode())
-        self.count = len(episode_files(self.directory))
+        files = episode_files(self.directory)
+        self.count = episode_index(files[-1]) + 1 if files else 0
 
-    def write(self, episode: Episode) -> Path:
-        """Validate and write one episode; returns its file."""
+    def write(self, episode: Episode, index: int | None = None) -> Path:
+        """Validate and write one episode as episode number ``index`` (default: after the
+        last one; an existing file of that number is replaced); returns its file."""
+        index = self.count if index is None else index
         arrays = {name: np.asarray(getattr(episode, name)) for name in EPISODE_ARRAYS}
-        validate_episode_arrays(arrays, f"episode {self.count}")
-        path = self.directory / f"episode_{self.count:05d}.npz"
+        validate_episode_arrays(arrays, f"episode {index}")
+        path = self.directory / episode_file_name(index)
         scalars = {"seed": np.int64(episode.seed), "cost": np.float64(episode.cost)}
         if episode.solver_status is not None:
             scalars["solver_status"] = np.str_(episode.solver_status)
         with tempfile.NamedTemporaryFile(dir=self.directory, suffix=".tmp", delete=False) as file:
             np.savez(file, **arrays, **scalars)
         os.replace(file.name, path)
-        self.count += 1
+        self.count = max(self.count, index + 1)
         return path
 
 
+def episode_file_name(index: int) -> str:
+    """The file of episode number ``index`` of a set."""
+    return f"episode_{index:05d}.npz"
+
+
+def episode_index(path: Path) -> int:
+    """The episode number in an episode file's name (``episode_00012.npz`` -> 12)."""
+    return int(Path(path).stem.removeprefix("episode_"))
+
+
 def episode_files(directory: Path) -> list[Path]:
-    """The episode files of a set, in order."""
-    return sorted(Path(directory).glob(EPISODE_PATTERN))
+    """The episode files of a set, in the order of their numbers."""
+    return sorted(Path(directory).glob(EPISODE_PATTERN), key=episode_index)
 
 
 def read_metadata(directory: Path) -> dict[str, Any]:

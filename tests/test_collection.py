@@ -1,4 +1,5 @@
-"""Expert demonstrations: episodes on disk, seeds that continue, interruptions that keep data."""
+"""Expert demonstrations: episodes on disk, reruns that skip or extend, interruptions that keep
+data."""
 
 import json
 
@@ -47,9 +48,12 @@ def test_collection_writes_episodes_with_their_costs_and_metadata(tmp_path):
     }
 
 
-def test_appending_continues_the_seeds_and_checks_the_settings(tmp_path):
+def test_a_rerun_skips_finished_episodes_extends_the_set_and_checks_the_settings(tmp_path):
     collect_demonstrations(PAPER, 1, tmp_path, seed=5, env_kwargs=NOISY, progress=False)
+    first = (tmp_path / "episode_00000.npz").stat().st_mtime_ns
+    collect_demonstrations(PAPER, 3, tmp_path, seed=5, env_kwargs=NOISY, progress=False)
     collect_demonstrations(PAPER, 2, tmp_path, seed=5, env_kwargs=NOISY, progress=False)
+    assert (tmp_path / "episode_00000.npz").stat().st_mtime_ns == first  # not rolled out again
     demonstrations = load_demonstrations(tmp_path)
     np.testing.assert_array_equal(demonstrations.episode_seeds, [5, 6, 7])
     with pytest.raises(ValueError, match="expert="):
@@ -78,10 +82,12 @@ def test_an_interrupted_collection_keeps_exactly_the_finished_episodes(tmp_path,
     demonstrations = load_demonstrations(tmp_path)
     assert demonstrations.episodes == 2 and len(demonstrations) == 400
     assert not list(tmp_path.glob("*.tmp"))
-    # Collecting again continues after the two finished episodes.
-    monkeypatch.setattr(DDPExpert, "predict", predict)
-    collect_demonstrations(PAPER, 1, tmp_path, env_kwargs=NOISY, progress=False)
-    np.testing.assert_array_equal(load_demonstrations(tmp_path).episode_seeds, [0, 1, 2])
+    # The same call again rolls out only the three missing episodes.
+    calls.clear()
+    calls.extend([None] * 1000)  # past the interruption: predict counts on
+    collect_demonstrations(PAPER, 5, tmp_path, env_kwargs=NOISY, progress=False)
+    assert len(calls) == 1000 + 3 * 200
+    np.testing.assert_array_equal(load_demonstrations(tmp_path).episode_seeds, [0, 1, 2, 3, 4])
 
 
 def test_package_versions_leave_out_missing_packages(monkeypatch):

@@ -146,7 +146,7 @@ def test_a_failed_rebuild_keeps_the_previous_dataset(npz_set, root, monkeypatch)
         write_minari_dataset(npz_set, root, DATASET_ID, replace=False)
 
 
-def test_demos_command_writes_minari_datasets_and_a_rerun_appends(tmp_path, monkeypatch, capsys):
+def test_demos_command_writes_minari_datasets_and_a_rerun_extends(tmp_path, monkeypatch, capsys):
     _offline(monkeypatch)
     monkeypatch.chdir(tmp_path)  # a relative --out
     argv = ["demos", "--out", "sets", "--format", "minari", "--paper-and-random", "1"]
@@ -159,8 +159,12 @@ def test_demos_command_writes_minari_datasets_and_a_rerun_appends(tmp_path, monk
         assert reach.total_episodes == 1 and reach.recover_environment().spec.kwargs == {
             "horizon": 5
         }
-    # The npz store keeps the episodes; a rerun appends to it and rebuilds the dataset.
+    # The npz store keeps the episodes; the same command again adds none, a larger count
+    # extends the store and rebuilds the dataset.
     assert load_demonstrations(tmp_path / "sets/npz/mybot/reach/ddp-v0").episodes == 1
+    assert main(argv) == 0
+    assert load_demonstrations("sets/mybot/reach/ddp-v0").episodes == 1
+    argv[argv.index("--paper-and-random") + 1] = "2"
     assert main(argv) == 0
     reach = load_demonstrations("sets/mybot/reach/ddp-v0")
     np.testing.assert_array_equal(reach.episode_seeds, [0, 1])

@@ -8,12 +8,17 @@ By default (no ``--env``) two demonstration sets, in the :mod:`agents.demonstrat
   random start and target each, seeds S, S+1, ...
 
 With ``--env ID`` a single set of ``--episodes N`` episodes of that env goes to ``DIR`` itself.
-Running again on the same directory appends, continuing the seeds.
+Episode k of a set is reset with seed S + k and written to ``episode_k.npz`` as soon as its
+work unit returns; running the same command again skips the episodes already there (an
+interrupted run resumes, a larger count extends the set). ``--workers N`` rolls the episodes
+out on N local processes (default: the cores), ``--cluster auto`` (or ``HOST:PORT``) as Ray
+tasks on a running Ray cluster; the episodes are identical either way, and this process writes
+them all, so the cluster's nodes need no shared filesystem.
 
 With ``--format minari``, ``DIR`` is a Minari datasets root (``MINARI_DATASETS_PATH``): each set
 becomes the local Minari dataset ``DIR/<id>`` (``mybot/paper/ddp-v0``, ``mybot/reach/ddp-v0``;
 ``--dataset-id`` for ``--env``), built from the npz set ``DIR/npz/<id>``, which stays the
-durable store: an interrupted run keeps its finished episodes there, and a rerun appends to it
+durable store: an interrupted run keeps its finished episodes there, and a rerun completes it
 and rebuilds the dataset from all of them. Load it with ``MINARI_DATASETS_PATH=DIR`` and
 ``minari.load_dataset("mybot/reach/ddp-v0")``. Nothing is uploaded.
 """
@@ -24,10 +29,17 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from mybot.agents.collection import collect_demonstrations
-from mybot.agents.demonstrations import load_demonstrations
+from mybot.agents.demonstrations import iter_episodes, load_demonstrations
 from mybot.agents.expert import EXPERT_MODES
 from mybot.agents.minari_dataset import check_dataset_id, dataset_id_for, write_minari_dataset
+from mybot.agents.parallel import Backend
+from mybot.experiments.commands.backend_arguments import (
+    add_backend_arguments,
+    backend_from_arguments,
+)
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
 REACH_ENV = "mybot_env:MyBotArmReach-v0"
@@ -75,6 +87,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAMESPACE/NAME-vN",
         help="Minari dataset id of --env (default: from the env id and the expert mode)",
     )
+    add_backend_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(run=run)
 
@@ -104,31 +117,49 @@ def run(args: argparse.Namespace) -> int:
     ids = [None] * len(sets)
     if args.format == "minari":
         ids = [_dataset_id(args.dataset_id, env_id, args.mode) for env_id, _, _ in sets]
-    for (env_id, episodes, directory), dataset_id in zip(sets, ids, strict=True):
-        target = directory
-        if args.format == "minari":
-            directory, target = args.out / "npz" / dataset_id, args.out / dataset_id
-        collect_demonstrations(
-            env_id,
-            episodes,
-            directory,
-            seed=args.seed,
-            env_kwargs=args.env_kwargs,
-            expert_mode=args.mode,
-            progress=not args.no_progress,
-        )
-        if args.format == "minari":
-            write_minari_dataset(directory, args.out, dataset_id)
-        demonstrations = load_demonstrations(target)
-        costs = demonstrations.episode_costs
-        print(
-            f"{target}: {demonstrations.episodes} episodes of {env_id} "
-            f"({len(demonstrations)} transitions), expert J mean {costs.mean():.6g}, "
-            f"min {costs.min():.6g}, max {costs.max():.6g}"
-        )
+    with backend_from_arguments(args) as backend:
+        for (env_id, episodes, directory), dataset_id in zip(sets, ids, strict=True):
+            _collect(args, env_id, episodes, directory, dataset_id, backend)
     if args.format == "minari":
         print(f"open with MINARI_DATASETS_PATH={args.out} and minari.load_dataset(ID)")
     return 0
+
+
+def _collect(
+    args: argparse.Namespace,
+    env_id: str,
+    episodes: int,
+    directory: Path,
+    dataset_id: str | None,
+    backend: Backend,
+) -> None:
+    """Collect one set (and build its Minari dataset), then print its size and costs."""
+    target = directory
+    if args.format == "minari":
+        directory, target = args.out / "npz" / dataset_id, args.out / dataset_id
+    collect_demonstrations(
+        env_id,
+        episodes,
+        directory,
+        seed=args.seed,
+        env_kwargs=args.env_kwargs,
+        expert_mode=args.mode,
+        progress=not args.no_progress,
+        backend=backend,
+    )
+    if args.format == "minari":
+        write_minari_dataset(directory, args.out, dataset_id)
+    if args.format == "minari":
+        demonstrations = load_demonstrations(target)
+        costs, transitions = demonstrations.episode_costs, len(demonstrations)
+    else:  # one episode in memory at a time, however large the set
+        lengths_and_costs = [(len(e), e.cost) for e in iter_episodes(target)]
+        transitions = sum(length for length, _ in lengths_and_costs)
+        costs = np.array([cost for _, cost in lengths_and_costs])
+    print(
+        f"{target}: {len(costs)} episodes of {env_id} ({transitions} transitions), expert J "
+        f"mean {costs.mean():.6g}, min {costs.min():.6g}, max {costs.max():.6g}"
+    )
 
 
 def _dataset_id(given: str | None, env_id: str, mode: str) -> str:
