@@ -9,6 +9,9 @@ optimum of that task (:mod:`mybot.agents.optimum`), so no planning happens while
 - ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's.
 
 The summary is the mean, median and 90th percentile of the ratios and the success rate.
+Chunks of tasks are independent work units (:mod:`mybot.agents.parallel`) on a local pool or a
+Ray cluster; with a ``store`` directory each finished task is kept there, and a rerun scores
+only the missing ones. The scores do not depend on where or in which chunks they were made.
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ import numpy as np
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.evaluation import Policy, evaluate_policy_cost
 from mybot.agents.optimum import OptimumTable, load_optimum
-from mybot.agents.parallel import map_units
+from mybot.agents.parallel import Backend, as_backend, run_units
+from mybot.agents.unit_store import ResultStore
 
 SUCCESS_RADIUS = 0.01
 """Final position error (m) up to which a reach counts as a success."""
@@ -132,10 +136,11 @@ def benchmark_policy(
     split: str = "test",
     count: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
-    workers: int = 1,
+    backend: Backend | int = 1,
     optimum: OptimumTable | None = None,
     progress: bool = True,
     label: str | None = None,
+    store: Path | None = None,
 ) -> BenchmarkResult:
     """Score ``policy`` on the tasks of ``split`` against their stored DDP optimum.
 
@@ -144,8 +149,8 @@ def benchmark_policy(
     policy : Policy or PolicyFactory
         Anything with SB3's ``predict`` (an SB3 model, a :class:`~mybot.agents.training.
         TrainedAgent`, the DDP expert), or a picklable factory returning ``(policy,
-        normalize_observation)``, which each worker calls once (so ``workers`` > 1 needs no
-        picklable policy, e.g. :func:`mybot.agents.training.load_trained` of a run directory).
+        normalize_observation)``, which each work unit calls once (so a pool or a cluster needs
+        no picklable policy, e.g. :func:`mybot.agents.training.load_trained` of a run directory).
     split : str
         ``"test"`` (default) or another split that has a stored optimum.
     count : int, optional
@@ -153,17 +158,22 @@ def benchmark_policy(
     env_kwargs : dict, optional
         ``gym.make`` keywords of the reach env the policy acts in (for example those of its
         training run); they must not change the task a seed draws, which is checked.
-    workers : int
-        Processes to spread the tasks over (1: this process).
+    backend : Backend or int
+        Where the tasks are scored (:mod:`mybot.agents.parallel`): a backend, or a number of
+        local processes (1: this process).
     optimum : OptimumTable, optional
         Instead of the stored one.
     label : str, optional
         The policy's name in the JSON and the plot.
+    store : path, optional
+        A directory keeping each finished task's score (:class:`~mybot.agents.unit_store.
+        ResultStore`); tasks already there are not scored again.
 
     Raises
     ------
     ValueError
-        If ``count`` exceeds the stored tasks, or a task drawn now differs from the stored one.
+        If ``count`` exceeds the stored tasks, a task drawn now differs from the stored one, or
+        ``store`` holds the scores of another policy or split.
     """
     optimum = load_optimum(split) if optimum is None else optimum
     stored = [task.seed for task in optimum.tasks]
@@ -181,21 +191,36 @@ def benchmark_policy(
             f"{type(policy).__name__}"
         )
     kwargs = {**optimum.env_kwargs, **(env_kwargs or {})}
-    chunks = _chunks(seeds, workers)
-    units = [_Unit(chunk, make_policy, optimum.env_id, kwargs, optimum) for chunk in chunks]
-    scores = [
-        score
-        for part in map_units(_score, units, workers, progress, "task chunks")
-        for score in part
-    ]
     description = {"label": label or type(policy).__name__, "env_kwargs": kwargs}
-    return BenchmarkResult(split=optimum.split, policy=description, tasks=scores)
+    scores: dict[int, TaskScore] = {}
+    results = None
+    if store is not None:
+        identity = {"split": optimum.split, "policy": description, "optimum": optimum.created}
+        results = ResultStore(store, identity)
+        for name in results.names():
+            score = TaskScore(**results.read(name))
+            scores[score.seed] = score
+
+    def keep(_: int, part: list[TaskScore]) -> None:
+        for score in part:
+            scores[score.seed] = score
+            if results is not None:
+                results.write(f"seed_{score.seed:05d}", asdict(score))
+
+    todo = [seed for seed in seeds if seed not in scores]
+    backend = as_backend(backend)
+    with backend:
+        chunks = _chunks(todo, backend.slots)
+        units = [_Unit(chunk, make_policy, optimum.env_id, kwargs, optimum) for chunk in chunks]
+        run_units(_score, units, keep, backend, progress=progress, description="task chunks")
+    tasks = [scores[seed] for seed in seeds]
+    return BenchmarkResult(split=optimum.split, policy=description, tasks=tasks)
 
 
-def _chunks(seeds: Sequence[int], workers: int) -> list[list[int]]:
-    """Contiguous chunks of about four per worker (each worker builds its policy once per
-    chunk), in seed order."""
-    size = max(1, math.ceil(len(seeds) / (4 * max(1, workers))))
+def _chunks(seeds: Sequence[int], slots: int) -> list[list[int]]:
+    """Contiguous chunks of about four per slot (each unit builds its policy once per chunk),
+    in seed order."""
+    size = max(1, math.ceil(len(seeds) / (4 * max(1, slots))))
     return [list(seeds[start : start + size]) for start in range(0, len(seeds), size)]
 
 

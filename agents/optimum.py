@@ -21,7 +21,7 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
-from mybot.agents.parallel import map_units
+from mybot.agents.parallel import Backend, map_units
 from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
 from mybot.optimizers.mybot_problem import plan
 
@@ -145,12 +145,14 @@ def optimum_of_task(
 def compute_optimum(
     split: str = "test",
     count: int | None = None,
-    workers: int | None = None,
+    backend: Backend | int | None = None,
     progress: bool = True,
 ) -> OptimumTable:
-    """Plan every task of ``split`` (its first ``count``) with the default DDP preset."""
+    """Plan every task of ``split`` (its first ``count``) with the default DDP preset, one
+    task per work unit on ``backend`` (:mod:`mybot.agents.parallel`; an int: local processes,
+    None: one per core)."""
     seeds = split_seeds(split, count)
-    tasks = map_units(optimum_of_task, seeds, workers, progress, f"optimum of {split}")
+    tasks = map_units(optimum_of_task, seeds, backend, progress, f"optimum of {split}")
     return OptimumTable(
         split=split,
         env_id=REACH_ENV_ID,

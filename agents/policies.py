@@ -6,24 +6,35 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 from typing import Any
 
 from mybot.agents.expert import DDPExpert, ExpertMode
+from mybot.agents.shipped_files import read_files, write_files
 from mybot.agents.task_splits import REACH_ENV_ID
 
 
 class RunPolicy:
     """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json).
 
+    The factory carries those files' contents, so a worker that does not see ``run_dir`` (a
+    node of a Ray cluster) builds the agent from a temporary copy.
+
     Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds no run record.
     """
 
     def __init__(self, run_dir: Path | str) -> None:
-        from mybot.agents.training.artifacts import RunRecord  # SB3 only when needed
+        from mybot.agents.training.artifacts import (  # SB3 only when needed
+            MODEL_FILE,
+            RUN_FILE,
+            VECNORMALIZE_FILE,
+            RunRecord,
+        )
 
         self.run_dir = Path(run_dir)
         self.record = RunRecord.read(self.run_dir)
+        self.files = read_files(self.run_dir, (RUN_FILE, MODEL_FILE, VECNORMALIZE_FILE))
 
     def env_kwargs(self) -> dict[str, Any]:
         """The ``gym.make`` keywords the run trained with."""
@@ -32,7 +43,8 @@ class RunPolicy:
     def __call__(self) -> tuple[Any, None]:
         from mybot.agents.training import load_trained
 
-        return load_trained(self.run_dir, device="cpu"), None
+        with tempfile.TemporaryDirectory(prefix="mybot-run-") as copy:
+            return load_trained(write_files(self.files, copy), device="cpu"), None
 
 
 class ExpertPolicy:

@@ -6,6 +6,10 @@ env keywords of its run.json); ``--expert MODE`` scores the DDP expert instead. 
 by the stored optimum of the same task (:mod:`mybot.agents.optimum`), so nothing is planned
 again. Writes ``benchmark.json`` (mean, median and p90 ratio, success rate, every task),
 ``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios) into ``--out``.
+
+The tasks run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster; the
+scores are the same either way. With ``--out`` each finished task is kept in ``OUT/units``,
+so the same command again after an interruption scores only the missing tasks.
 """
 
 from __future__ import annotations
@@ -16,7 +20,10 @@ from pathlib import Path
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.expert import EXPERT_MODES
 from mybot.agents.policies import ExpertPolicy, RunPolicy
+from mybot.experiments.commands.backend_arguments import backend_from_arguments
 from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
+
+UNITS_FOLDER = "units"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -41,8 +48,15 @@ def run(args: argparse.Namespace) -> int:
     else:
         factory = ExpertPolicy(args.expert)
         env_kwargs, label = {}, f"DDP expert ({args.expert})"
+    store = None if args.out is None else args.out / UNITS_FOLDER
     result = benchmark_policy(
-        factory, args.split, args.count, env_kwargs, args.workers, label=label
+        factory,
+        args.split,
+        args.count,
+        env_kwargs,
+        backend_from_arguments(args),
+        label=label,
+        store=store,
     )
     print(f"{label}: {result.line()}")
     if args.out is not None:

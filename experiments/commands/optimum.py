@@ -13,6 +13,7 @@ import argparse
 from collections import Counter
 
 from mybot.agents.optimum import compute_optimum, stored_optimum_path, write_optimum
+from mybot.experiments.commands.backend_arguments import backend_from_arguments
 from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
 
 
@@ -29,7 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_task_arguments(args)
-    table = compute_optimum(args.split, args.count, args.workers)
+    table = compute_optimum(args.split, args.count, backend_from_arguments(args))
     path = write_optimum(table, args.out or stored_optimum_path(args.split))
     statuses = Counter(task.status for task in table.tasks)
     print(f"{len(table.tasks)} {args.split} tasks planned: {dict(statuses)}")
