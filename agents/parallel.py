@@ -48,12 +48,14 @@ def default_workers() -> int:
 class Backend(Protocol):
     """Runs units somewhere and yields ``(index, result)`` as each finishes.
 
-    ``slots`` is how many units run at once. A backend is a context manager: ``__enter__``
-    starts (or connects to) its workers, ``__exit__`` stops them; entered again while open, it
-    stays open until the outermost block ends.
+    ``slots`` is how many units run at once; ``shares_filesystem`` whether the workers see
+    this process's files (a local pool) or may not (a cluster). A backend is a context
+    manager: ``__enter__`` starts (or connects to) its workers, ``__exit__`` stops them;
+    entered again while open, it stays open until the outermost block ends.
     """
 
     slots: int
+    shares_filesystem: bool
 
     def __enter__(self) -> Backend: ...
 
@@ -87,6 +89,7 @@ class LocalPool:
         if not (isinstance(workers, int) and workers >= 1):
             raise ValueError(f"workers must be a positive integer, got {workers!r}")
         self.slots = workers
+        self.shares_filesystem = True
         self._pool: ProcessPoolExecutor | None = None
         self._depth = 0
 

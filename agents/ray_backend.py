@@ -69,6 +69,7 @@ class RayCluster:
         self.max_retries = max_retries
         self.cpus_per_unit = float(cpus_per_unit)
         self.slots = 1
+        self.shares_filesystem = False
         self._depth = 0
         self._connected_here = False
         self._remote: dict[Callable[[Any], Any], Any] = {}

@@ -3,12 +3,13 @@
 A worker of a Ray cluster may run on a node that does not see the driver's filesystem:
 :func:`read_files` turns files into a ``{relative path: bytes}`` mapping that travels with a
 unit (or its result), and :func:`write_files` puts such a mapping into a directory, each file
-atomically.
+atomically; :func:`replace_directory` swaps a whole directory for such a mapping.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -46,4 +47,21 @@ def write_files(files: Mapping[str, bytes], directory: Path | str) -> Path:
         with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as file:
             file.write(contents)
         os.replace(file.name, path)
+    return directory
+
+
+def replace_directory(files: Mapping[str, bytes], directory: Path | str) -> Path:
+    """Make ``directory`` hold exactly ``files``: they are written into a hidden sibling, which
+    then takes the old directory's place by renames (a reader sees the old or the new one)."""
+    directory = Path(directory)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    fresh = Path(tempfile.mkdtemp(prefix=f".{directory.name}-", dir=directory.parent))
+    write_files(files, fresh)
+    if directory.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{directory.name}-old-", dir=directory.parent))
+        os.replace(directory, old / "previous")
+        os.replace(fresh, directory)
+        shutil.rmtree(old)
+    else:
+        os.replace(fresh, directory)
     return directory

@@ -6,12 +6,18 @@ the DDP expert open- and closed-loop, behaviour cloning alone) on the same envir
 writes ``comparison.md``, ``comparison.csv``, ``comparison.json`` and
 ``learning_curves.png``. Each training lives in ``OUT/runs/ALGO-WARMSTART-sSEED``; a finished
 run is reused and an interrupted one resumed, so stopping the comparison loses nothing.
+
+The trainings are independent work units (:mod:`mybot.agents.parallel`): on a local pool each
+trains in its run directory; on a Ray cluster each trains in a temporary directory of its
+worker, from the demonstrations (and any interrupted run) that travel with the unit, and the
+run's files come back to this process, which writes them into ``OUT/runs``.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from importlib.resources import files
@@ -28,7 +34,11 @@ import mybot_env  # noqa: F401  (registers the env ids)
 from mybot.agents.collection import collect_demonstrations
 from mybot.agents.evaluation import EvaluationResult, evaluate_policy_cost
 from mybot.agents.expert import DDPExpert
+from mybot.agents.parallel import Backend, as_backend, run_units
+from mybot.agents.shipped_files import Files, read_files, replace_directory, write_files
 from mybot.agents.training import (
+    CHECKPOINT_DIR,
+    REPLAY_BUFFER_FILE,
     RUN_FILE,
     RunRecord,
     TrainedAgent,
@@ -133,8 +143,13 @@ class ReplayPolicy:
         return (actions if len(actions) > 1 else actions[0]), state
 
 
-def run_comparison(out: Path, plan: ComparisonPlan, progress: bool = True) -> list[Row]:
-    """Train, evaluate and report (see the module docstring); returns the table's rows."""
+def run_comparison(
+    out: Path, plan: ComparisonPlan, progress: bool = True, backend: Backend | int = 1
+) -> list[Row]:
+    """Train, evaluate and report (see the module docstring); returns the table's rows.
+
+    ``backend`` runs the trainings (and the demonstrations): a :class:`~mybot.agents.
+    parallel.Backend`, or a number of local processes (1: this process)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     env = gym.make(plan.env_id)
@@ -150,14 +165,12 @@ def run_comparison(out: Path, plan: ComparisonPlan, progress: bool = True) -> li
         Row.of("DDP closed-loop", [evaluate(DDPExpert(plan.env_id, mode="closed_loop"))]),
     ]
     demos = out / "demos"
-    if len(list(demos.glob("episode_*.npz"))) < plan.demo_episodes:
-        collect_demonstrations(plan.env_id, plan.demo_episodes, demos, progress=progress)
-
-    trained: dict[tuple[str, str], list[Path]] = {}
-    for algo, warm, seed in plan.runs():
-        run_dir = out / "runs" / f"{algo}-{warm}-s{seed}"
-        _train_or_resume(run_dir, algo, warm, seed, plan, demos, progress)
-        trained.setdefault((algo, warm), []).append(run_dir)
+    backend = as_backend(backend)
+    with backend:
+        collect_demonstrations(
+            plan.env_id, plan.demo_episodes, demos, progress=progress, backend=backend
+        )
+        trained = _train_all(out / "runs", plan, demos, backend, progress)
 
     for (algo, warm), dirs in trained.items():
         if warm == "none":
@@ -174,34 +187,109 @@ def run_comparison(out: Path, plan: ComparisonPlan, progress: bool = True) -> li
     return rows
 
 
-def _train_or_resume(
-    run_dir: Path,
-    algo: str,
-    warm: str,
-    seed: int,
-    plan: ComparisonPlan,
-    demos: Path,
-    progress: bool,
-) -> None:
+@dataclass(frozen=True)
+class TrainingUnit:
+    """One training of a comparison, as a work unit.
+
+    ``run_dir`` is where it trains when the worker sees the driver's filesystem; otherwise
+    (None) it trains in a temporary directory, from ``run_files`` (an interrupted run, or
+    nothing) and ``demo_files``, and returns the run's files.
+    """
+
+    algo: str
+    warm: str
+    seed: int
+    plan: ComparisonPlan
+    hyperparameters: dict[str, Any]
+    config_file: str
+    demos: str
+    run_dir: str | None
+    run_files: Files
+    demo_files: Files
+    threads: int | None
+    progress: bool
+
+
+def train_unit(unit: TrainingUnit) -> Files:
+    """Train (or resume) one run; returns its files, or nothing where it trained in
+    ``unit.run_dir`` (run in a worker)."""
+    if unit.threads is not None:
+        import torch
+
+        torch.set_num_threads(unit.threads)
+    if unit.run_dir is not None:
+        _train_or_resume(Path(unit.run_dir), unit, Path(unit.demos))
+        return {}
+    with tempfile.TemporaryDirectory(prefix="mybot-training-") as scratch:
+        run_dir = write_files(unit.run_files, Path(scratch) / "run")
+        demos = write_files(unit.demo_files, Path(scratch) / "demos")
+        _train_or_resume(run_dir, unit, demos)
+        record = RunRecord.read(run_dir)
+        record.demos = unit.demos if record.demos is not None else None  # the driver's path
+        record.write(run_dir)
+        run_files = read_files(run_dir)
+        if record.status == "finished":  # never resumed: its replay buffer need not travel
+            run_files.pop(f"{CHECKPOINT_DIR}/{REPLAY_BUFFER_FILE}", None)
+        return run_files
+
+
+def _train_all(
+    runs: Path, plan: ComparisonPlan, demos: Path, backend: Backend, progress: bool
+) -> dict[tuple[str, str], list[Path]]:
+    """Every run of ``plan`` under ``runs``, skipping the finished ones."""
+    configs = plan.config_dir or Path(str(files("mybot.experiments") / "configs"))
+    local = backend.shares_filesystem
+    demo_files = {} if local else read_files(demos)
+    trained: dict[tuple[str, str], list[Path]] = {}
+    units: list[TrainingUnit] = []
+    directories: list[Path] = []
+    finished: set[int] = set()
+    for algo, warm, seed in plan.runs():
+        run_dir = runs / f"{algo}-{warm}-s{seed}"
+        trained.setdefault((algo, warm), []).append(run_dir)
+        directories.append(run_dir)
+        if (run_dir / RUN_FILE).exists() and RunRecord.read(run_dir).status == "finished":
+            finished.add(len(units))
+        config_file = Path(configs) / f"{algo}.yml"
+        hyperparameters = load_hyperparameters(config_file, algo, plan.env_id)
+        units.append(
+            TrainingUnit(
+                algo, warm, seed, plan, hyperparameters, str(config_file), str(demos),
+                str(run_dir) if local else None,
+                {} if local or len(units) in finished else read_files(run_dir),
+                demo_files if warm != "none" else {},
+                None if backend.slots == 1 else 1,
+                progress and backend.slots == 1,
+            )
+        )  # fmt: skip
+
+    def write(index: int, run_files: Files) -> None:
+        if run_files:
+            replace_directory(run_files, directories[index])
+
+    run_units(train_unit, units, write, backend, finished, progress, "trainings")
+    return trained
+
+
+def _train_or_resume(run_dir: Path, unit: TrainingUnit, demos: Path) -> None:
     if (run_dir / RUN_FILE).exists():
         if RunRecord.read(run_dir).status != "finished":
-            resume_training(run_dir, progress=progress)
+            resume_training(run_dir, progress=unit.progress)
         return
-    configs = plan.config_dir or Path(str(files("mybot.experiments") / "configs"))
-    config_file = Path(configs) / f"{algo}.yml"
+    plan = unit.plan
     callbacks = [EvaluateWarmStart(run_dir / WARM_START_EVALUATION, plan.env_id, plan.eval_seeds)]
     train(
         TrainingConfig(
-            algo=algo,
+            algo=unit.algo,
             env_id=plan.env_id,
             out=run_dir,
-            hyperparameters=load_hyperparameters(config_file, algo, plan.env_id),
-            total_timesteps=plan.timesteps[algo],
-            seed=seed,
-            warm_start=warm,
-            demos=demos if warm != "none" else None,
-            progress=progress,
-            config_file=config_file,
+            hyperparameters=unit.hyperparameters,
+            total_timesteps=plan.timesteps[unit.algo],
+            seed=unit.seed,
+            warm_start=unit.warm,
+            demos=demos if unit.warm != "none" else None,
+            progress=unit.progress,
+            config_file=Path(unit.config_file),
         ),
         callbacks=callbacks,
     )

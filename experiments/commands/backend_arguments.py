@@ -12,13 +12,15 @@ import argparse
 from mybot.agents.parallel import Backend, default_workers, make_backend
 
 
-def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--workers`` and ``--cluster`` to ``parser``."""
+def add_backend_arguments(parser: argparse.ArgumentParser, workers: int | None = None) -> None:
+    """Add ``--workers`` (default ``workers``; None: the cores) and ``--cluster`` to
+    ``parser``."""
+    default = "the cores" if workers is None else str(workers)
     parser.add_argument(
         "--workers",
         type=int,
-        default=default_workers(),
-        help="local processes (default: the cores; 1: this process)",
+        default=default_workers() if workers is None else workers,
+        help=f"local processes (default: {default}; 1: this process)",
     )
     parser.add_argument(
         "--cluster",

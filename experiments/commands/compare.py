@@ -3,7 +3,10 @@
 Trains each algorithm from scratch and warm-started from DDP demonstrations over several
 seeds, evaluates them beside the reference and the DDP expert, and writes comparison.md,
 comparison.csv, comparison.json and learning_curves.png. Re-running with the same DIR reuses
-finished trainings and resumes interrupted ones.
+finished trainings and resumes interrupted ones. Each (algorithm, warm start, seed) training is
+one work unit: ``--workers N`` trains N at once on this machine (default 1), ``--cluster
+auto`` (or ``HOST:PORT``) trains them as Ray tasks on a running Ray cluster, whose nodes send
+each finished run back to be written under DIR/runs.
 """
 
 from __future__ import annotations
@@ -12,6 +15,10 @@ import argparse
 from pathlib import Path
 
 from mybot.agents.algorithms import ALGORITHM_NAMES
+from mybot.experiments.commands.backend_arguments import (
+    add_backend_arguments,
+    backend_from_arguments,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -32,6 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="agent steps per training: one value for all algorithms, or one per --algos entry "
         "(default: ppo 50000, sac 20000, td3 20000)",
     )
+    add_backend_arguments(parser, workers=1)  # a training uses several cores by itself
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.set_defaults(run=run)
 
@@ -53,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if min(budgets.values()) < 1 or not args.seeds:
         raise SystemExit("--timesteps must be positive and --seeds non-empty")
     plan = ComparisonPlan(timesteps=budgets, seeds=tuple(args.seeds))
-    run_comparison(args.out, plan, progress=not args.no_progress)
+    run_comparison(args.out, plan, not args.no_progress, backend_from_arguments(args))
     print((args.out / "comparison.md").read_text())
     print(f"wrote {args.out}")
     return 0
