@@ -139,3 +139,36 @@ def test_the_package_imports_without_ray():
     )
     assert completed.returncode == 0, completed.stderr
     assert completed.stdout.strip() == "imported"
+
+
+class ShippingPool(LocalPool):
+    """This process, but treated like a cluster node that does not see the driver's files."""
+
+    def __init__(self) -> None:
+        super().__init__(1)
+        self.shares_filesystem = False
+
+
+def test_a_training_on_a_node_without_the_drivers_files_comes_back_whole(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import yaml
+
+    from mybot.agents.training import RunRecord, load_trained
+    from mybot.experiments.comparison import ComparisonPlan, run_comparison
+
+    entry = {"policy": "MlpPolicy", "n_envs": 1, "normalize": False, "n_steps": 32}
+    entry |= {"batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [16]}}
+    (tmp_path / "ppo.yml").write_text(yaml.safe_dump({"MyBotArm-v0": entry}))
+    plan = ComparisonPlan(
+        timesteps={"ppo": 32}, warm_starts={"ppo": ()}, seeds=(0,), config_dir=tmp_path
+    )
+    rows = run_comparison(tmp_path / "out", plan, progress=False, backend=ShippingPool())
+    run_dir = tmp_path / "out" / "runs" / "ppo-none-s0"
+    record = RunRecord.read(run_dir)
+    assert record.status == "finished" and record.num_timesteps == 32
+    assert load_trained(run_dir).run.seed == 0
+    assert not list(run_dir.parent.glob(".*"))  # no scratch directory left behind
+    before = (run_dir / "run.json").stat().st_mtime_ns
+    again = run_comparison(tmp_path / "out", plan, progress=False, backend=ShippingPool())
+    assert (run_dir / "run.json").stat().st_mtime_ns == before  # finished: not trained again
+    assert [row.per_seed for row in again] == [row.per_seed for row in rows]
