@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 
@@ -172,3 +173,24 @@ def test_a_training_on_a_node_without_the_drivers_files_comes_back_whole(tmp_pat
     again = run_comparison(tmp_path / "out", plan, progress=False, backend=ShippingPool())
     assert (run_dir / "run.json").stat().st_mtime_ns == before  # finished: not trained again
     assert [row.per_seed for row in again] == [row.per_seed for row in rows]
+
+
+def test_a_run_policy_carries_its_run_to_a_worker_that_cannot_see_it(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from mybot.agents.benchmark import benchmark_policy
+    from mybot.agents.policies import RunPolicy
+    from mybot.agents.training import TrainingConfig, load_trained, train
+
+    hyperparameters = {"policy": "MlpPolicy", "n_envs": 1, "n_steps": 32, "batch_size": 32}
+    hyperparameters |= {"n_epochs": 1, "normalize": True, "policy_kwargs": {"net_arch": [8]}}
+    train(
+        TrainingConfig(
+            "ppo", REACH, tmp_path / "run", hyperparameters, 32, checkpoint_freq=0,
+            eval_freq=0, eval_episodes=1, progress=False,
+        )
+    )  # fmt: skip
+    direct = benchmark_policy(load_trained(tmp_path / "run"), count=2, progress=False)
+    factory = RunPolicy(tmp_path / "run")
+    (tmp_path / "run").rename(tmp_path / "elsewhere")  # the worker has only what travels
+    shipped = benchmark_policy(pickle.loads(pickle.dumps(factory)), count=2, progress=False)
+    np.testing.assert_array_equal(shipped.ratios, direct.ratios)
