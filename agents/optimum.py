@@ -21,8 +21,9 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
-from mybot.agents.parallel import Backend, map_units
+from mybot.agents.parallel import Backend, run_units
 from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.unit_store import ResultStore
 from mybot.optimizers.mybot_problem import plan
 
 OPTIMUM_FORMAT = "mybot-optimum"
@@ -147,12 +148,28 @@ def compute_optimum(
     count: int | None = None,
     backend: Backend | int | None = None,
     progress: bool = True,
+    store: Path | None = None,
 ) -> OptimumTable:
     """Plan every task of ``split`` (its first ``count``) with the default DDP preset, one
     task per work unit on ``backend`` (:mod:`mybot.agents.parallel`; an int: local processes,
-    None: one per core)."""
+    None: one per core). With ``store``, each finished task is kept in that directory
+    (:class:`~mybot.agents.unit_store.ResultStore`) and not planned again."""
     seeds = split_seeds(split, count)
-    tasks = map_units(optimum_of_task, seeds, backend, progress, f"optimum of {split}")
+    done: dict[int, TaskOptimum] = {}
+    results = None
+    if store is not None:
+        results = ResultStore(store, {"split": split, "env_id": REACH_ENV_ID})
+        done = {k: TaskOptimum(**results.read(f"seed_{s:06d}")) for k, s in enumerate(seeds)
+                if f"seed_{s:06d}" in results.names()}  # fmt: skip
+
+    def keep(index: int, task: TaskOptimum) -> None:
+        done[index] = task
+        if results is not None:
+            results.write(f"seed_{task.seed:06d}", asdict(task))
+
+    description = f"optimum of {split}"
+    run_units(optimum_of_task, seeds, keep, backend, set(done), progress, description)
+    tasks = [done[k] for k in range(len(seeds))]
     return OptimumTable(
         split=split,
         env_id=REACH_ENV_ID,

@@ -194,3 +194,30 @@ def test_a_run_policy_carries_its_run_to_a_worker_that_cannot_see_it(tmp_path):
     (tmp_path / "run").rename(tmp_path / "elsewhere")  # the worker has only what travels
     shipped = benchmark_policy(pickle.loads(pickle.dumps(factory)), count=2, progress=False)
     np.testing.assert_array_equal(shipped.ratios, direct.ratios)
+
+
+def test_an_interrupted_optimum_plans_only_the_missing_tasks(tmp_path, monkeypatch):
+    from mybot.agents import optimum
+
+    plan_task, planned = optimum.optimum_of_task, []
+
+    def interrupted(seed):
+        planned.append(seed)
+        if len(planned) == 2:
+            raise KeyboardInterrupt
+        return plan_task(seed)
+
+    monkeypatch.setattr(optimum, "optimum_of_task", interrupted)
+    out = tmp_path / "optimum-test.json"
+    argv = ["optimum", "--split", "test", "--count", "3", "--workers", "1", "--out", str(out)]
+    assert main(argv) == 130
+    assert len(list((tmp_path / ".optimum-test.json.units").glob("seed_*.json"))) == 1
+    planned.clear()
+    monkeypatch.setattr(optimum, "optimum_of_task", lambda s: planned.append(s) or plan_task(s))
+    assert main(argv) == 0
+    stored = optimum.load_optimum("test").tasks[:3]
+    assert planned == [task.seed for task in stored[1:]]  # the first one was kept
+    table = optimum.load_optimum("test", out)
+    assert [t.seed for t in table.tasks] == [t.seed for t in stored]
+    assert [t.cost for t in table.tasks] == pytest.approx([t.cost for t in stored], rel=1e-6)
+    assert not (tmp_path / ".optimum-test.json.units").exists()

@@ -4,12 +4,15 @@ The default writes the table that ``mybot benchmark`` reads, inside the package
 (``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each
 task is planned with the default DDP preset and its plan replayed through ``env.step``: J,
 total torque change, final position error, solver status and iterations, the task's poses, and
-the versions of the packages that produced it.
+the versions of the packages that produced it. The tasks run on ``--workers`` local processes
+or, with ``--cluster``, on a Ray cluster; finished tasks are kept beside FILE until the table
+is written, so the same command after an interruption plans only the missing ones.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 from collections import Counter
 
 from mybot.agents.optimum import compute_optimum, stored_optimum_path, write_optimum
@@ -30,8 +33,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_task_arguments(args)
-    table = compute_optimum(args.split, args.count, backend_from_arguments(args))
-    path = write_optimum(table, args.out or stored_optimum_path(args.split))
+    path = args.out or stored_optimum_path(args.split)
+    store = path.with_name(f".{path.name}.units")  # finished tasks, until the table is written
+    table = compute_optimum(args.split, args.count, backend_from_arguments(args), store=store)
+    write_optimum(table, path)
+    shutil.rmtree(store)
     statuses = Counter(task.status for task in table.tasks)
     print(f"{len(table.tasks)} {args.split} tasks planned: {dict(statuses)}")
     print(f"wrote {path}")
