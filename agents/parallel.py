@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import closing
 from dataclasses import dataclass
 from multiprocessing import get_context
 from types import TracebackType
@@ -178,6 +179,7 @@ def run_units(
     that raises stops the run and its exception propagates after the backend is stopped.
     """
     backend = as_backend(backend)
+    finished = set(finished)
     todo = [(index, unit) for index, unit in enumerate(units) if index not in finished]
     bar = tqdm(
         total=len(units),
@@ -186,8 +188,8 @@ def run_units(
         disable=not progress,
         unit="unit",
     )
-    with bar, backend:
-        for index, result in backend.completed(function, todo):
+    with bar, backend, closing(backend.completed(function, todo)) as results:
+        for index, result in results:
             on_result(index, result)
             bar.update()
 

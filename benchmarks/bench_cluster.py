@@ -12,7 +12,7 @@ empty unit and of one carrying an episode's bytes back, on the local pool and on
 cluster (per slot: wall time x slots / units). Last, the wall time these give for
 ``--target`` reach episodes on ``--nodes`` nodes of ``--cores`` cores.
 
-Run from the repository root: ``python benchmarks/bench_cluster.py [--episodes 24 --rounds 2]``.
+Run from the repository root: ``python benchmarks/bench_cluster.py [--episodes 72 --rounds 2]``.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ def round_trip(backend, size: int) -> tuple[float, int]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=24, help="episodes of the large run")
-    parser.add_argument("--small", type=int, default=4, help="episodes of the small run")
+    parser.add_argument("--episodes", type=int, default=72, help="episodes of the large run")
+    parser.add_argument("--small", type=int, default=8, help="episodes of the small run")
     parser.add_argument("--rounds", type=int, default=2, help="runs of each command (fastest)")
     parser.add_argument("--target", type=int, default=100_000, help="episodes to estimate")
     parser.add_argument("--nodes", type=int, default=32, help="nodes of the estimate")
