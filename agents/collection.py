@@ -33,6 +33,7 @@ from mybot.agents.demonstrations import (
 )
 from mybot.agents.expert import DDPExpert, ExpertMode
 from mybot.agents.parallel import IN_FLIGHT_PER_SLOT, Backend, as_backend, run_units
+from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 
 MAX_EPISODES_PER_UNIT = 8
 """The most episodes one work unit rolls out (it builds the env and the expert once)."""
@@ -138,8 +139,17 @@ def collect_demonstrations(
     backend = as_backend(backend)
     with backend:
         size = _episodes_per_unit(len(todo), backend.slots)
+        threads = None if backend.slots == 1 else 1  # one core per unit where units share
         shards = [
-            Shard(env_id, env_kwargs, expert_mode, expert_kwargs, int(seed), todo[i : i + size])
+            Shard(
+                env_id,
+                env_kwargs,
+                expert_mode,
+                expert_kwargs,
+                int(seed),
+                todo[i : i + size],
+                threads,
+            )
             for i in range(0, len(todo), size)
         ]
 
@@ -160,7 +170,8 @@ def collect_demonstrations(
 
 @dataclass(frozen=True)
 class Shard:
-    """Episodes ``indices`` of a set (reset with ``seed + k``): one work unit."""
+    """Episodes ``indices`` of a set (reset with ``seed + k``): one work unit. ``threads``:
+    those of the expert's derivative provider (None: one per core of the worker)."""
 
     env_id: str
     env_kwargs: dict[str, Any]
@@ -168,18 +179,20 @@ class Shard:
     expert_kwargs: dict[str, Any]
     seed: int
     indices: list[int]
+    threads: int | None = None
 
 
 def roll_out_shard(shard: Shard) -> list[Episode]:
-    """The expert's episodes of ``shard``, each from its own reset seed (run in a worker)."""
+    """The expert's episodes of ``shard``, each from its own reset seed (run in a worker).
+    The threads split the derivatives by time step, so the episodes do not depend on them."""
     env = gym.make(shard.env_id, **shard.env_kwargs)
+    provider = AnalyticRK4Provider(env.unwrapped.model, threads=shard.threads)
     expert = None
     try:
-        expert = DDPExpert(env, mode=shard.expert_mode, **shard.expert_kwargs)
+        expert = DDPExpert(env, mode=shard.expert_mode, provider=provider, **shard.expert_kwargs)
         return [_episode(env, expert, shard.seed + k) for k in shard.indices]
     finally:
-        if expert is not None:
-            expert.close()
+        provider.close()
         env.close()
 
 
