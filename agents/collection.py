@@ -91,7 +91,7 @@ def collect_demonstrations(
         Show a tqdm progress bar.
     expert_kwargs : dict, optional
         Further :class:`DDPExpert` keywords (``replan_every``, ``mpc_iterations``,
-        ``options``).
+        ``options``; not ``provider``).
     backend : Backend or int
         Where the episodes are rolled out (:mod:`mybot.agents.parallel`): a backend, or a
         number of local processes (default 1: this process, one episode per unit).
@@ -104,7 +104,8 @@ def collect_demonstrations(
     Raises
     ------
     ValueError
-        For ``episodes < 1``, or a directory whose set does not match these settings.
+        For ``episodes < 1``, a ``provider`` in ``expert_kwargs``, or a directory whose set does
+        not match these settings.
     KeyboardInterrupt
         Re-raised after stopping the workers; the finished episodes stay on disk, those in
         progress are dropped, and the same call later rolls out only the missing ones.
@@ -121,6 +122,8 @@ def collect_demonstrations(
     directory = Path(directory)
     env_kwargs = dict(env_kwargs or {})
     expert_kwargs = dict(expert_kwargs or {})
+    if "provider" in expert_kwargs:
+        raise ValueError("expert_kwargs may not hold a provider: each work unit makes its own")
     expert = DDPExpert(env_id, mode=expert_mode, env_kwargs=env_kwargs, **expert_kwargs)
     settings = json.loads(json.dumps(expert.settings()))  # as read back
     expert.close()
