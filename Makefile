@@ -11,7 +11,7 @@ COMPARE ?=
 
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev,zoo,minari]"
+	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev,zoo,minari,tune]"
 	touch $@
 
 install: $(BIN)/mybot

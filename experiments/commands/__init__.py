@@ -11,8 +11,10 @@ from mybot.experiments.commands import (
     reproduce,
     sweep,
     train,
+    tune,
 )
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
+    tune,
 ]  # fmt: skip

@@ -1,0 +1,139 @@
+"""``mybot tune --out DIR --trials N``: W1, W2, W3 tuned by NSGA-II and CMA-ES (beyond the paper).
+
+Runs, or continues, three Optuna studies in one storage: the NSGA-II front of torque-change
+reduction against final position error, and one CMA-ES study per error budget (``--budgets``),
+each to N completed trials. The storage is ``DIR/study.sqlite3`` unless ``--storage`` names
+another database: rerunning the same command resumes the studies with nothing lost, and
+several processes or machines running it on one database (a shared SQLite file on one machine,
+PostgreSQL or MySQL across machines: ``--storage postgresql://user:pass@host/db``) share the
+trials. Writes DIR/front.csv, sweep.csv (the W3-only baseline), budgets.json, tune.md, tune.png.
+
+``--family`` tunes on the first ``--tasks`` K training reaches of ``MyBotArmReach-v0`` (mean
+reduction and mean final error over them) and re-scores the budgets' weights on the first
+``--validation`` validation reaches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+from pathlib import Path
+
+from sqlalchemy.exc import ArgumentError, OperationalError
+
+from mybot.agents.task_splits import SPLITS, split_seeds
+from mybot.experiments.tuning_report import budget_entries, trial_rows, write_report
+from mybot.experiments.weight_tuning import (
+    SWEEP_SCALES,
+    open_storage,
+    reach_tasks,
+    score_weights,
+    tune,
+    w3_sweep,
+    weights_from_columns,
+)
+from mybot_env.task import CostWeights, Task
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "tune",
+        help="tune W1, W2, W3 by evolutionary search: Pareto front and error budgets",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output directory")
+    parser.add_argument(
+        "--trials", type=int, required=True, help="completed trials per study (in total)"
+    )
+    parser.add_argument(
+        "--budgets", type=float, nargs="+", default=[0.01, 0.05],
+        help="final-error budgets in m, one CMA-ES study each (default: %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--storage", help="Optuna database URL (default: sqlite:///DIR/study.sqlite3)"
+    )
+    parser.add_argument(
+        "--family", action="store_true", help="tune on training reaches, not the paper task"
+    )
+    parser.add_argument("--tasks", type=int, help="training reaches per trial (default: 4)")
+    parser.add_argument(
+        "--validation", type=int, help="validation reaches re-scoring the budgets (default: 20)"
+    )
+    parser.add_argument(
+        "--max-iterations", type=int, default=50,
+        help="per plan (default: %(default)s; the sweep's plans converge within 7)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--sweep-scales", type=float, nargs="+", default=list(SWEEP_SCALES),
+        help="W3 factors of the W3-only baseline (default: 0.1 to 100, four per decade)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="sampler seed (vary per worker)")
+    parser.set_defaults(run=run)
+
+
+def _check(args: argparse.Namespace) -> None:
+    if args.trials < 1:
+        raise SystemExit(f"--trials must be at least 1, got {args.trials}")
+    if args.max_iterations < 1:
+        raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
+    if min(args.budgets) <= 0:
+        raise SystemExit(f"--budgets must be positive errors in m, got {args.budgets}")
+    if min(args.sweep_scales) <= 0:
+        raise SystemExit(f"--sweep-scales must all be positive, got {args.sweep_scales}")
+    if not args.family and (args.tasks is not None or args.validation is not None):
+        raise SystemExit("--tasks and --validation choose reaches: they need --family")
+    for name, split in (("tasks", "train"), ("validation", "validation")):
+        value = getattr(args, name)
+        if value is not None and not 1 <= value <= len(SPLITS[split]):
+            raise SystemExit(
+                f"--{name} must be between 1 and {len(SPLITS[split])} (the {split} split), "
+                f"got {value}"
+            )
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check(args)
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill PID` stops as Ctrl-C does
+    try:
+        return _tune(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _tune(args: argparse.Namespace) -> int:
+    args.out.mkdir(parents=True, exist_ok=True)
+    url = args.storage or f"sqlite:///{(args.out / 'study.sqlite3').resolve()}"
+    try:
+        storage = open_storage(url)
+    except (ArgumentError, OperationalError, ImportError) as error:
+        raise SystemExit(f"--storage {url!r} is no usable database URL: {error}") from error
+    if args.family:
+        count = args.tasks or 4
+        tasks, scope = reach_tasks(split_seeds("train", count)), f"family-train{count}"
+    else:
+        tasks, scope = [Task.paper()], "paper"
+    sweep = w3_sweep(tasks, args.sweep_scales, args.max_iterations)
+    try:
+        studies = tune(tasks, storage, args.trials, args.budgets, scope, args.max_iterations,
+                       args.seed, sweep=sweep)  # fmt: skip
+    except ValueError as error:
+        raise SystemExit(str(error)) from error
+    rows = trial_rows(studies, CostWeights())
+    budgets = budget_entries(rows, args.budgets)
+    if args.family:
+        validation = reach_tasks(split_seeds("validation", args.validation or 20))
+        for entry in budgets:
+            if entry["found"]:
+                weights = weights_from_columns(entry["weights"])
+                entry["validation"] = score_weights(
+                    weights, validation, args.max_iterations
+                ).summary()
+    write_report(args.out, rows, sweep, budgets, scope)
+    print((args.out / "tune.md").read_text())
+    print(f"wrote {args.out} (studies in {url})")
+    return 0
