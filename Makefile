@@ -6,6 +6,8 @@ BIN := $(VENV)/bin
 OUT ?= results
 DOCS_RESULTS ?= results/docs
 COMPARE ?=
+TUNE ?=
+TUNE_FAMILY ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
@@ -26,11 +28,13 @@ reproduce: install
 	$(BIN)/mybot reproduce --out $(OUT)
 
 # The README's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
-# `mybot compare --out dir` too (training takes minutes, so it is not rerun here).
+# `mybot compare --out dir` too, TUNE=dir and TUNE_FAMILY=dir finished `mybot tune --out dir`
+# runs (training and tuning take minutes, so they are not rerun here).
 docs: install
 	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
 	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
-	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE))
+	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
+		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY))
 
 test: install system-packages
 	$(BIN)/pytest

@@ -3,13 +3,16 @@
 A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of their own.
 ``make docs`` runs ``mybot reproduce`` and ``mybot sweep`` into ``results/docs`` and then this
 script, which copies the figures into ``docs/figures``, the comparison report of a finished
-``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, and rewrites
+``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, the outputs of a
+finished ``mybot tune`` (``--tune``, ``--tune-family``) into ``docs/results/tune`` and
+``docs/results/tune-family``, and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
-(training takes minutes, so the tests do not retrain).
+(training and tuning take minutes, so the tests do not retrain or retune).
 
-Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]``.
+Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]
+[--tune results/tune] [--tune-family results/tune-family]``.
 """
 
 from __future__ import annotations
@@ -24,6 +27,13 @@ ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
 FIGURES = ROOT / "docs" / "figures"
 COMPARE_REPORT = ROOT / "docs" / "results" / "compare" / "comparison.md"
+TUNE_RESULTS = {
+    "tune": ROOT / "docs" / "results" / "tune",
+    "tune:family": ROOT / "docs" / "results" / "tune-family",
+}
+"""Each tuning block and the ``--out`` of its ``mybot tune`` run (the paper task, ``--family``),
+less the study database."""
+TUNE_FILES = ("front.csv", "sweep.csv", "budgets.json", "tune.md")
 BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
 
@@ -34,6 +44,7 @@ FIGURE_SOURCES = {
     "fig6_snapshots.png": "reproduce",
     "sweep.png": "sweep",
     "learning_curves.png": "compare",
+    "tune.png": "tune",
 }
 """Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
 
@@ -96,8 +107,11 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     return "\n".join(lines) + "\n"
 
 
-def update(results: Path, compare: Path | None) -> None:
-    """Copy figures and the comparison report into docs/, then rewrite the README's blocks."""
+def update(
+    results: Path, compare: Path | None, tune: Path | None = None, family: Path | None = None
+) -> None:
+    """Copy figures and the comparison and tuning reports into docs/, then rewrite the
+    README's blocks."""
     sources = {"reproduce": results / "reproduce", "sweep": results / "sweep"}
     if compare is not None:
         if not (compare / "comparison.md").exists():
@@ -105,6 +119,15 @@ def update(results: Path, compare: Path | None) -> None:
         sources["compare"] = compare
         COMPARE_REPORT.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(compare / "comparison.md", COMPARE_REPORT)
+    for block, run in (("tune", tune), ("tune:family", family)):
+        if run is None:
+            continue
+        if not (run / "tune.md").exists():
+            raise SystemExit(f"{run} has no tune.md: run mybot tune --out {run}")
+        sources[block] = run
+        TUNE_RESULTS[block].mkdir(parents=True, exist_ok=True)
+        for name in TUNE_FILES:
+            shutil.copyfile(run / name, TUNE_RESULTS[block] / name)
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)
@@ -113,6 +136,8 @@ def update(results: Path, compare: Path | None) -> None:
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
+    for block, directory in TUNE_RESULTS.items():
+        blocks[block] = (directory / "tune.md").read_text()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     README.write_text(text)
@@ -122,8 +147,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--results", type=Path, default=ROOT / "results" / "docs")
     parser.add_argument("--compare", type=Path, default=None)
+    parser.add_argument("--tune", type=Path, default=None)
+    parser.add_argument("--tune-family", type=Path, default=None)
     args = parser.parse_args()
-    update(args.results, args.compare)
+    update(args.results, args.compare, args.tune, args.tune_family)
     print(f"updated {README} and {FIGURES}")
 
 

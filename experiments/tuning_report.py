@@ -66,7 +66,8 @@ def non_dominated(rows: Sequence[Row]) -> list[Row]:
 
 
 def trial_rows(studies: Sequence[optuna.Study], base: CostWeights) -> list[Row]:
-    """Every completed trial of ``studies``: its scores (user attrs), weights and origin."""
+    """Every completed trial of ``studies``: its scores (user attr ``score``), weights and
+    origin."""
     rows = []
     for study in studies:
         for trial in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
@@ -141,16 +142,16 @@ def budget_entries(rows: Sequence[Row], budgets: Sequence[float]) -> list[dict[s
 
 def write_report(
     out: Path, rows: Sequence[Row], sweep: Sequence[Row], budgets: list[dict[str, Any]],
-    scope: str,
+    scope: str, max_iterations: int,
 ) -> None:  # fmt: skip
-    """``front.csv`` (non-dominated trials), ``sweep.csv``, ``budgets.json``, ``tune.md``
-    (:func:`render_markdown`) and ``tune.png`` (:func:`plot_front`) in ``out``."""
+    """``front.csv`` (non-dominated trials), ``sweep.csv``, ``budgets.json`` (with the scope
+    and the plans' ``max_iterations``), ``tune.md`` (:func:`render_markdown`) and ``tune.png``
+    (:func:`plot_front`) in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     _write_csv(non_dominated(rows), FRONT_COLUMNS, out / "front.csv")
     _write_csv(sweep, SWEEP_COLUMNS, out / "sweep.csv")
-    (out / "budgets.json").write_text(
-        json.dumps({"scope": scope, "trials": len(rows), "budgets": budgets}, indent=2) + "\n"
-    )
+    summary = {"scope": scope, "trials": len(rows), "max_iterations": max_iterations}
+    (out / "budgets.json").write_text(json.dumps(summary | {"budgets": budgets}, indent=2) + "\n")
     (out / "tune.md").write_text(render_markdown(out))
     plot_front(out, out / "tune.png")
 

@@ -6,6 +6,7 @@ the design notes, the shared folder or an issue tracker.
 
 import ast
 import importlib.util
+import json
 import re
 from pathlib import Path
 
@@ -13,7 +14,10 @@ import pytest
 
 from mybot.experiments.commands.reproduce import PRESETS, metrics_summary, metrics_table
 from mybot.experiments.paper_experiment import PAPER_QUOTES, PAPER_REPORTED, run_preset
+from mybot.experiments.tuning_report import margins, read_csv, render_markdown
 from mybot.experiments.weight_sweep import DEFAULT_SCALES, sweep_torque_rate_weight, write_sweep
+from mybot.experiments.weight_tuning import score_weights, weights_from_columns
+from mybot_env.task import Task
 
 ROOT = Path(__file__).resolve().parent.parent
 README_TEXT = (ROOT / "README.md").read_text()
@@ -158,3 +162,36 @@ def test_nothing_cites_design_notes_shared_files_or_issues():
 def test_readme_benchmark_table_is_the_committed_benchmark_outputs():
     assert list(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json")), "no committed benchmark"
     assert blocks.read_block(README_TEXT, "benchmark:expert") == blocks.benchmark_table()
+
+
+def test_readme_tuning_blocks_are_the_committed_reports():
+    """Each tuning block is its committed ``tune.md``, which is what the committed front,
+    sweep and budgets give."""
+    for block, directory in blocks.TUNE_RESULTS.items():
+        report = (directory / "tune.md").read_text()
+        assert report == render_markdown(directory)
+        assert blocks.read_block(README_TEXT, block) == report
+
+
+def test_committed_tuned_weights_give_their_reported_scores():
+    """Replanning the paper task with each budget's weights gives the reported reduction and
+    an error within the budget."""
+    summary = json.loads((blocks.TUNE_RESULTS["tune"] / "budgets.json").read_text())
+    assert summary["scope"] == "paper" and summary["budgets"]
+    for entry in summary["budgets"]:
+        weights = weights_from_columns(entry["weights"])
+        score = score_weights(weights, [Task.paper()], summary["max_iterations"])
+        reported = entry["score"]
+        assert score.torque_change_reduction_pct == pytest.approx(
+            reported["torque_change_reduction_pct"], rel=1e-6
+        )
+        assert score.final_position_error_m == pytest.approx(
+            reported["final_position_error_m"], rel=1e-6
+        )
+        assert score.final_position_error_m <= entry["budget_m"]
+
+
+def test_committed_tuned_front_dominates_the_w3_sweep_at_three_error_levels():
+    directory = blocks.TUNE_RESULTS["tune"]
+    found = margins(read_csv(directory / "front.csv"), read_csv(directory / "sweep.csv"))
+    assert sum(margin > 0 for *_, margin in found) >= 3

@@ -19,15 +19,17 @@ from mybot.experiments.tuning_report import (
     read_csv,
     render_markdown,
 )
-from mybot.experiments.weight_tuning import (
-    WEIGHT_GROUPS,
-    factors_to_weights,
+from mybot.experiments.tuning_studies import (
     open_storage,
     open_study,
     run_study,
-    score_weights,
     study_name,
     trial_objective,
+)
+from mybot.experiments.weight_tuning import (
+    WEIGHT_GROUPS,
+    factors_to_weights,
+    score_weights,
     w3_scale_factors,
     weight_columns,
     weights_from_columns,

@@ -23,12 +23,11 @@ from sqlalchemy.exc import ArgumentError, OperationalError
 
 from mybot.agents.task_splits import SPLITS, split_seeds
 from mybot.experiments.tuning_report import budget_entries, trial_rows, write_report
+from mybot.experiments.tuning_studies import open_storage, tune
 from mybot.experiments.weight_tuning import (
     SWEEP_SCALES,
-    open_storage,
     reach_tasks,
     score_weights,
-    tune,
     w3_sweep,
     weights_from_columns,
 )
@@ -133,7 +132,7 @@ def _tune(args: argparse.Namespace) -> int:
                 entry["validation"] = score_weights(
                     weights, validation, args.max_iterations
                 ).summary()
-    write_report(args.out, rows, sweep, budgets, scope)
+    write_report(args.out, rows, sweep, budgets, scope, args.max_iterations)
     print((args.out / "tune.md").read_text())
     print(f"wrote {args.out} (studies in {url})")
     return 0
