@@ -183,14 +183,24 @@ def render_markdown(out: Path) -> str:
         values = [f"{base[name]:.3g}"] + [f"{e['weights'][name]:.3g}" for e in entries]
         lines.append(f"| {name} | " + " | ".join(values) + " |")
     family = summary["scope"] != "paper"
-    labels = {"score": "tuning tasks (mean)" if family else "", "validation": "validation (mean)"}
+    labels = {
+        "score": "tuning tasks (mean)" if family else "",
+        "validation": "validation (mean)",
+        "sweep_validation": "validation (mean), W3-only sweep's pick",
+    }
+    paper_weights = next((row for row in sweep if row["w3_scale"] == 1.0), None)
     for split, label in labels.items():
         if not entries or not all(split in e for e in entries):
             continue
         for key, name, digits in ((REDUCTION, "reduction [%]", 1), (ERROR, "error [m]", 4)):
             values = [f"{e[split][key]:.{digits}f}" for e in entries]
+            first = (
+                f"{paper_weights[key]:.{digits}f}" if split == "score" and paper_weights else "-"
+            )
             row = f"{name}, {label}" if label else name
-            lines.append(f"| {row} | - | " + " | ".join(values) + " |")
+            lines.append(f"| {row} | {first} | " + " | ".join(values) + " |")
+    found_by = [f"{e['study']} #{e['trial']}" for e in entries]
+    lines.append("| found by (study, trial) | - | " + " | ".join(found_by) + " |")
     missing = [f"{e['budget_m']:g} m" for e in summary["budgets"] if not e["found"]]
     if missing:
         lines += ["", f"No trial met the budget(s) {', '.join(missing)}."]

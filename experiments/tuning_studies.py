@@ -162,6 +162,8 @@ def run_study(
     Trials that another process is running count as pending: this process waits for them
     (or for their heartbeat to stop) instead of overshooting. On KeyboardInterrupt the trial
     in progress is failed and its parameters queued again, then the interrupt propagates.
+    Queued trials (enqueued starts, retries) run before any new draw, in the order queued, so
+    a retry runs once ``trials`` exceeds the completed and queued trials before it.
 
     Raises
     ------

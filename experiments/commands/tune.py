@@ -9,8 +9,8 @@ PostgreSQL or MySQL across machines: ``--storage postgresql://user:pass@host/db`
 trials. Writes DIR/front.csv, sweep.csv (the W3-only baseline), budgets.json, tune.md, tune.png.
 
 ``--family`` tunes on the first ``--tasks`` K training reaches of ``MyBotArmReach-v0`` (mean
-reduction and mean final error over them) and re-scores the budgets' weights on the first
-``--validation`` validation reaches.
+reduction and mean final error over them) and re-scores on the first ``--validation``
+validation reaches each budget's tuned weights and the W3-only sweep's best point within it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 from sqlalchemy.exc import ArgumentError, OperationalError
 
 from mybot.agents.task_splits import SPLITS, split_seeds
-from mybot.experiments.tuning_report import budget_entries, trial_rows, write_report
+from mybot.experiments.tuning_report import best_within, budget_entries, trial_rows, write_report
 from mybot.experiments.tuning_studies import open_storage, tune
 from mybot.experiments.weight_tuning import (
     SWEEP_SCALES,
@@ -127,11 +127,15 @@ def _tune(args: argparse.Namespace) -> int:
     if args.family:
         validation = reach_tasks(split_seeds("validation", args.validation or 20))
         for entry in budgets:
-            if entry["found"]:
-                weights = weights_from_columns(entry["weights"])
-                entry["validation"] = score_weights(
-                    weights, validation, args.max_iterations
-                ).summary()
+            baseline = best_within(sweep, entry["budget_m"])
+            if entry["found"] and baseline is not None:
+                for key, columns in (
+                    ("validation", entry["weights"]),
+                    ("sweep_validation", baseline),
+                ):
+                    weights = weights_from_columns(columns)
+                    entry[key] = score_weights(weights, validation, args.max_iterations).summary()
+                entry["sweep_validation"]["w3_scale"] = baseline["w3_scale"]
     write_report(args.out, rows, sweep, budgets, scope, args.max_iterations)
     print((args.out / "tune.md").read_text())
     print(f"wrote {args.out} (studies in {url})")
