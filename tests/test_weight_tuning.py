@@ -15,6 +15,7 @@ from mybot.experiments.cli import main
 from mybot.experiments.tuning_report import (
     FRONT_COLUMNS,
     best_within,
+    margins,
     non_dominated,
     read_csv,
     render_markdown,
@@ -184,6 +185,20 @@ def test_the_front_keeps_exactly_the_non_dominated_points(points):
         and row["final_position_error_m"] <= budget
         for row in front
     )
+
+
+def _row(reduction: float, error: float) -> dict:
+    return {"torque_change_reduction_pct": reduction, "final_position_error_m": error}
+
+
+def test_margins_compare_an_evaluated_point_within_each_error_with_the_interpolated_sweep():
+    sweep = [_row(10.0, 0.01), _row(30.0, 0.03), _row(5.0, 0.02)]  # (5, 0.02) is dominated
+    front = [_row(12.0, 0.005), _row(25.0, 0.019), _row(40.0, 0.05)]
+    assert margins(front, sweep, levels=(0.005, 0.01, 0.02, 0.03)) == [
+        (0.01, 10.0, 12.0, 2.0),  # 0.005 lies outside the sweep's range
+        (0.02, 20.0, 25.0, 5.0),  # the sweep between its points (0.01, 10) and (0.03, 30)
+        (0.03, 30.0, 25.0, -5.0),  # the front's point at 0.05 m does not count at 0.03 m
+    ]
 
 
 def test_tune_command_writes_the_front_and_continues_its_studies(tmp_path, capsys):
