@@ -85,12 +85,14 @@ def open_storage(url: str) -> RDBStorage:
     dozen small writes otherwise cost more than its plan); several processes may share it on
     one machine's local disk, machines share a PostgreSQL or MySQL server instead.
     """
-    storage = RDBStorage(
-        url,
-        heartbeat_interval=HEARTBEAT_INTERVAL_S,
-        grace_period=HEARTBEAT_GRACE_S,
-        heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=None),
-    )
+    with warnings.catch_warnings():  # heartbeats are "experimental" since Optuna 2.8
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        storage = RDBStorage(
+            url,
+            heartbeat_interval=HEARTBEAT_INTERVAL_S,
+            grace_period=HEARTBEAT_GRACE_S,
+            heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=None),
+        )
     if storage.engine.url.get_backend_name() == "sqlite":
         sqlalchemy.event.listen(storage.engine, "connect", _sqlite_write_ahead_log)
         storage.engine.dispose()  # pooled connections predate the listener
@@ -172,7 +174,9 @@ def run_study(
     """
     if trials < 1:
         raise ValueError(f"trials must be at least 1, got {trials}")
-    retry = RetryHeartbeatStaleTrialCallback(max_retry=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry = RetryHeartbeatStaleTrialCallback(max_retry=None)
     numbers: list[int] = []  # this process's trials
 
     def tracked(trial: optuna.Trial) -> float | tuple[float, float]:
