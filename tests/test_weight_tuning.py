@@ -1,6 +1,7 @@
 """Cost-weight tuning: resumable studies, the Pareto front writer and trials against replays."""
 
 import csv
+import time
 from dataclasses import replace
 
 import gymnasium as gym
@@ -11,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from optuna.trial import TrialState
 
+from mybot.experiments import tuning_studies
 from mybot.experiments.cli import main
 from mybot.experiments.tuning_report import (
     FRONT_COLUMNS,
@@ -90,6 +92,24 @@ def test_an_interrupted_study_resumes_to_n_trials_with_none_lost_or_repeated(tmp
     assert len(set(params)) == n  # no trial evaluated twice
     assert interrupted.params in [t.params for t in done]  # the interrupted one was redone
     assert [t.params for t in done[: len(SEEDS)]] == SEEDS  # in order, the redone one too
+
+
+def test_a_trial_left_running_by_a_dead_process_is_redone(tmp_path, monkeypatch):
+    monkeypatch.setattr(tuning_studies, "HEARTBEAT_INTERVAL_S", 1)
+    monkeypatch.setattr(tuning_studies, "HEARTBEAT_GRACE_S", 1)
+    url = f"sqlite:///{tmp_path / 'study.sqlite3'}"
+    study = _open(url)
+    orphan = study.ask()  # a worker takes the first enqueued start, beats once, then dies
+    study._storage.record_heartbeat(orphan._trial_id)
+    time.sleep(2.0)
+    run_study(_open(url), trial_objective([SHORT_TASK], None, MAX_ITERATIONS), 3, progress=False)
+    trials = study.get_trials()
+    assert trials[orphan.number].state == TrialState.FAIL
+    assert [t.params for t in trials if t.state == TrialState.COMPLETE] == [
+        SEEDS[1],
+        SEEDS[2],
+        SEEDS[0],  # the orphan's start redone after those queued before it
+    ]
 
 
 def test_a_study_made_with_other_settings_is_not_resumed(tmp_path):
