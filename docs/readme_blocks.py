@@ -1,11 +1,11 @@
 """The README's generated parts: blocks between marker comments, filled from command outputs.
 
 A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of their own.
-``make docs`` runs ``mybot reproduce`` and ``mybot sweep`` into ``results/docs`` and then this
-script, which copies the figures into ``docs/figures``, the comparison report of a finished
-``mybot compare`` (if ``--compare`` names one) into ``docs/results/compare``, the outputs of a
-finished ``mybot tune`` (``--tune``, ``--tune-family``) into ``docs/results/tune`` and
-``docs/results/tune-family``, and rewrites
+``make docs`` runs ``mybot reproduce``, ``mybot sweep`` and ``mybot viapoint`` into
+``results/docs`` and then this script, which copies the figures into ``docs/figures``, the
+comparison report of a finished ``mybot compare`` (if ``--compare`` names one) into
+``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
+``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
@@ -43,6 +43,8 @@ FIGURE_SOURCES = {
     "fig5_torques.png": "reproduce",
     "fig6_snapshots.png": "reproduce",
     "sweep.png": "sweep",
+    "viapoint_fig3_paths.png": "viapoint",
+    "viapoint_fig4_position_error.png": "viapoint",
     "learning_curves.png": "compare",
     "tune.png": "tune",
 }
@@ -112,7 +114,11 @@ def update(
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the
     README's blocks."""
-    sources = {"reproduce": results / "reproduce", "sweep": results / "sweep"}
+    sources = {
+        "reproduce": results / "reproduce",
+        "sweep": results / "sweep",
+        "viapoint": results / "viapoint",
+    }
     if compare is not None:
         if not (compare / "comparison.md").exists():
             raise SystemExit(f"{compare} has no comparison.md: run mybot compare --out {compare}")
@@ -134,6 +140,7 @@ def update(
     text = README.read_text()
     blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
+    blocks["viapoint"] = (sources["viapoint"] / "viapoint.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
     for block, directory in TUNE_RESULTS.items():

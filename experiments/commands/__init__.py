@@ -12,9 +12,10 @@ from mybot.experiments.commands import (
     sweep,
     train,
     tune,
+    viapoint,
 )
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    tune,
+    viapoint, tune,
 ]  # fmt: skip

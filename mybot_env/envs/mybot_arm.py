@@ -9,6 +9,7 @@ arguments live in :mod:`mybot_env.envs.arguments`, its pickling in :mod:`mybot_e
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -119,7 +120,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     - ``reward_pose``, ``reward_velocity``, ``reward_torque_rate``, ``reward_joint_range``:
       minus the W1, W2 and W3 terms and the joint-range term (:mod:`mybot_env.joint_range_cost`,
       zero while x_i keeps the task's margin inside the ranges) of this step (on the last step,
-      with l_N's terms added); they sum to the reward;
+      with l_N's terms added), and ``reward_via_point``, minus the via-point term of a task
+      with via points (:mod:`mybot_env.cost`, zero otherwise); they sum to the reward;
     - ``position_error``: |position of x_{i+1} - p*_{i+1}| in m (reset's info gives it for x_0:
       together the curve of the paper's Fig. 4);
     - ``torque_change``: |tau_{i+1} - tau_i| = Ts |u_i| in Nm (Euclidean norm);
@@ -190,6 +192,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
         "render_fps": 100,
     }
+    observation_dim: int = OBSERVATION_DIM
+    """Size of the observation; a subclass that observes more of its task appends to it."""
 
     def __init__(
         self,
@@ -234,7 +238,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             self,
             str(model_path()),
             frame_skip=1,
-            observation_space=spaces.Box(-np.inf, np.inf, (OBSERVATION_DIM,), np.float64),
+            observation_space=spaces.Box(-np.inf, np.inf, (self.observation_dim,), np.float64),
             render_mode=render_mode,
             width=width,
             height=height,
@@ -247,7 +251,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         self._site_position = self.data.site_xpos[site_id]
         self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
         self._frame = np.zeros(12)  # pose and pose velocity of the current state
-        self._obs = np.zeros(OBSERVATION_DIM)
+        self._obs = np.zeros(self.observation_dim)
         self._needs_reset = True
         self.step_index = 0
         self._install_reference(compute_reference(self.model, task))
@@ -293,15 +297,25 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             xaxis=data.xaxis,
             xanchor=data.xanchor,
         )
-        tracked = TrackedReference(
-            cost.reference_poses, cost.reference_pose_velocities, cost.horizon
-        )
+        tracked = TrackedReference.of_cost(cost)
         weights = StageWeights(
             0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
         )
         self._kernels = BoundStepKernels(buffers, tracked, weights)
 
     # ------------------------------------------------------------------------ public API
+    @classmethod
+    def task_observation(cls, task: Task) -> np.ndarray:
+        """The part of the observation that names the task, obs[34:]: [p0, pN] (12,)."""
+        return np.concatenate([task.start_pose, task.target_pose])
+
+    @classmethod
+    def task_from_observation(cls, template: Task, task_observation: np.ndarray) -> Task:
+        """The task that :meth:`task_observation` names, with ``template``'s N, Ts, weights,
+        IK settings and gains (how the DDP expert finds an episode's reference)."""
+        start, target = task_observation[:6].copy(), task_observation[6:12].copy()
+        return replace(template, start_pose=start, target_pose=target)
+
     @property
     def state(self) -> np.ndarray:
         """The current state x = [q, qdot, tau] (21,), a copy."""
@@ -388,12 +402,13 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
                 self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate, self._obs[:7]
             )
             pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
+            via = self.cost.via_point(i, self._frame[:6])
             error = self._obs[_POSE_ERROR]
             position_error = np.hypot(np.hypot(error[0], error[1]), error[2])
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
             self._update_kinematics()
-            pose, velocity, torque, position_error = self._kernels.advance(
+            pose, velocity, torque, via, position_error = self._kernels.advance(
                 i, rotation_to_euler(self._site_rotation), torque_rate
             )
         truncated = not diverged and i == self.cost.horizon
@@ -405,6 +420,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             "reward_velocity": -velocity,
             "reward_torque_rate": -torque,
             "reward_joint_range": -joint_range,
+            "reward_via_point": -via,
             "position_error": float(position_error),
             "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
             "torque_rate": torque_rate,
@@ -415,7 +431,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             self.render()
         return (
             self._obs.copy(),
-            -(pose + velocity + torque + joint_range),
+            -(pose + velocity + torque + joint_range + via),
             diverged,
             truncated,
             info,
