@@ -161,11 +161,14 @@ def render_markdown(out: Path) -> str:
     front, sweep = read_csv(out / "front.csv"), read_csv(out / "sweep.csv")
     summary = json.loads((out / "budgets.json").read_text())
     lines = [
-        "| final error [m] | W3-only sweep: reduction [%] | tuned front [%] | margin [points] |",
-        "|---|---|---|---|",
+        "| final error [m] | W3-only sweep: reduction [%] | tuned front [%] | margin [points] "
+        "| tuned plan's solver status |",
+        "|---|---|---|---|---|",
     ]
     found = margins(front, sweep)
-    lines += [f"| {lv:g} | {s:.1f} | {t:.1f} | {m:+.1f} |" for lv, s, t, m in found]
+    for level, swept, tuned, margin in found:
+        status = best_within(front, level)["status"]
+        lines.append(f"| {level:g} | {swept:.1f} | {tuned:.1f} | {margin:+.1f} | {status} |")
     ahead = [m for *_, m in found if m > 0]
     lines += [
         "",
