@@ -11,10 +11,11 @@ from mybot.experiments.commands import (
     reproduce,
     sweep,
     train,
+    tune,
     viapoint,
 )
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    viapoint,
+    viapoint, tune,
 ]  # fmt: skip
