@@ -11,7 +11,7 @@ from mybot.agents.expert import DDPExpert
 from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import TrackingCost, trajectory_cost
-from mybot_env.joint_range_cost import JointRangeBarrier, joint_range_term
+from mybot_env.joint_range_cost import ONSET, JointRangeBarrier, barrier_profile, joint_range_term
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.task import Task
 
@@ -53,7 +53,7 @@ def test_thresholds_keep_the_margin_except_where_the_start_lies_inside_it(barrie
 
 def test_gradient_and_hessian_match_finite_differences(barrier):
     rng = np.random.default_rng(0)
-    # Configurations on both sides of every threshold, kept 1e-3 rad off the kinks.
+    # Configurations on both sides of every threshold, in and beyond the onset.
     offsets = rng.choice([-1, 1], (40, 7)) * rng.uniform(1e-3, 0.1, (40, 7))
     ends = np.where(rng.random((40, 7)) < 0.5, barrier.lower, barrier.upper)
     q = ends + offsets
@@ -74,6 +74,23 @@ def test_gradient_and_hessian_match_finite_differences(barrier):
         joint_range_term(row, barrier.half_ts_weight, barrier.lower, barrier.upper) for row in q
     ]
     np.testing.assert_allclose(compiled, barrier.values(q), rtol=1e-14, atol=0)
+
+
+def test_the_profile_is_twice_continuously_differentiable_and_below_the_quadratic():
+    """psi, psi', psi'' agree from both sides of the onset's ends d = 0 and d = s, psi'' is 0
+    at the threshold and 2 beyond the onset, and psi <= d^2 (the plain quadratic barrier)."""
+    for end in (0.0, ONSET):
+        below, above = (barrier_profile(np.array([end - 1e-9, end + 1e-9])[i]) for i in (0, 1))
+        for side_below, side_above in zip(below, above, strict=True):
+            assert abs(side_above - side_below) < 1e-6  # a kink of the plain barrier: 2
+    e = np.linspace(-0.1, 0.1, 2001)  # the excess, both signs
+    value, slope, curvature = barrier_profile(e)
+    np.testing.assert_allclose(value, value[::-1], rtol=1e-12)  # psi of |excess|
+    onset = np.abs(e) <= ONSET
+    np.testing.assert_allclose(value[onset], np.abs(e[onset]) ** 3 / (3 * ONSET), rtol=1e-14)
+    assert np.all(value <= e**2)
+    np.testing.assert_allclose(curvature[~onset], 2.0)
+    np.testing.assert_allclose(np.gradient(value, e)[1:-1], (slope * np.sign(e))[1:-1], atol=1e-5)
 
 
 def test_cost_derivatives_carry_the_term_into_lx_and_lxx(model, paper_reference):
