@@ -21,6 +21,7 @@ from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot_env import dynamics
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import trajectory_cost
+from mybot_env.joint_range_cost import ONSET
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
@@ -264,12 +265,13 @@ def test_full_cost_hessian_is_gauss_newton_at_zero_residual(problem, paper_refer
     X, U = paper_reference.states, paper_reference.actions
     gauss_newton = problem.derivatives(X, U, second_order=False).lxx
     full = problem.cost_hessian(X, U)
-    # x_0 and x_1 have q4 = 0, on the joint-range term's threshold at ELY's end: there the
-    # central difference of its gradient is the mean of the one-sided curvatures, Ts w / 2.
-    barrier = problem.cost_model.joint_range
+    # x_0 and x_1 have q4 = 0, on the joint-range term's threshold at ELY's end, where its
+    # curvature is 0 but that of its onset rises as Ts w d / s: the central difference (step h)
+    # of its gradient there is (Ts w / 2) h / (2 s).
+    barrier, h = problem.cost_model.joint_range, 1e-6  # h: cost_hessian's default step
     steps, joints = np.nonzero((X[:, :7] == barrier.lower) | (X[:, :7] == barrier.upper))
     assert steps.tolist() == [0, 1] and joints.tolist() == [3, 3]
-    full[steps, joints, joints] -= 0.5 * barrier.timestep * barrier.weight
+    full[steps, joints, joints] -= barrier.half_ts_weight * h / (2 * ONSET)
     assert np.abs(full - gauss_newton).max() < 1e-8 * np.abs(gauss_newton).max()
 
 
