@@ -6,6 +6,7 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -14,22 +15,35 @@ from mybot.agents.task_splits import REACH_ENV_ID
 
 
 class RunPolicy:
-    """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json).
+    """The policy of a run directory: a ``mybot train`` run (model, VecNormalize, run.json) or a
+    ``mybot distill`` policy (policy.pt, policy.json).
 
-    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds no run record.
+    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds neither.
     """
 
     def __init__(self, run_dir: Path | str) -> None:
-        from mybot.agents.training.artifacts import RunRecord  # SB3 only when needed
+        from mybot.agents.residual_policy import PolicyRecord, is_residual_policy_dir
 
         self.run_dir = Path(run_dir)
-        self.record = RunRecord.read(self.run_dir)
+        self.distilled = is_residual_policy_dir(self.run_dir)
+        if self.distilled:
+            content = json.loads((self.run_dir / "policy.json").read_text())
+            self.kwargs = dict(PolicyRecord(**content).env_kwargs)
+        else:
+            from mybot.agents.training.artifacts import RunRecord  # SB3 only when needed
+
+            record = RunRecord.read(self.run_dir)
+            self.kwargs = dict(record.hyperparameters.get("env_kwargs") or {})
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The ``gym.make`` keywords the run trained with."""
-        return dict(self.record.hyperparameters.get("env_kwargs") or {})
+        """The ``gym.make`` keywords the policy was trained with."""
+        return dict(self.kwargs)
 
     def __call__(self) -> tuple[Any, None]:
+        if self.distilled:
+            from mybot.agents.residual_policy import load_residual_policy
+
+            return load_residual_policy(self.run_dir), None
         from mybot.agents.training import load_trained
 
         return load_trained(self.run_dir, device="cpu"), None

@@ -5,6 +5,11 @@
 too. Each id declares ``max_episode_steps`` equal to its task's horizon N, the step at which the
 env truncates itself. An env made with ``horizon=H`` truncates itself at H; give ``gym.make``
 ``max_episode_steps=H`` as well, so the spec and its ``TimeLimit`` agree with the env.
+
+Both ids take the env's keywords plus ``reference_residual=True`` (and ``residual_scale``),
+which wraps the env in :class:`mybot_env.envs.reference_residual.ReferenceResidual`: residual
+torque rates on top of the reference's own feedforward, with it and the joint-space reference
+error observed. Without the keyword ``gym.make`` returns the env class itself.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -17,8 +22,8 @@ REACH_ENV_ID = "MyBotArmReach-v0"
 """A new reachable start and target, and their reference, at each reset."""
 
 _ENTRY_POINTS = {
-    PAPER_ENV_ID: "mybot_env.envs.mybot_arm:MyBotArmEnv",
-    REACH_ENV_ID: "mybot_env.envs.mybot_reach:MyBotArmReachEnv",
+    PAPER_ENV_ID: "mybot_env.envs.reference_residual:make_paper_env",
+    REACH_ENV_ID: "mybot_env.envs.reference_residual:make_reach_env",
 }
 
 HORIZON = Task.paper().horizon

@@ -5,6 +5,7 @@ from mybot.experiments.commands import (
     compare,
     ddp,
     demos,
+    distill,
     evaluate,
     optimum,
     reference,
@@ -15,4 +16,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
+    distill,
 ]  # fmt: skip

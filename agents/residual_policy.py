@@ -1,0 +1,177 @@
+"""A learned reach policy on the reference-residual env: linear feedback plus an MLP.
+
+It acts on ``gym.make(..., reference_residual=True)``
+(:mod:`mybot_env.envs.reference_residual`), whose action is a torque-rate residual r on top of
+the reference's feedforward u*_i, and outputs
+
+    r(o) = K (x - x*) + s * MLP((o - m) / d),      action = r / residual_scale,
+
+with K a constant 7 x 21 feedback gain on the observed joint-space reference error (fitted to
+the DDP's time-varying gains, :func:`mean_feedback_gain`), m and d the observation mean and
+spread of the training data and s the spread of the labels (all stored in the network, so
+``predict`` takes raw observations). The linear term gives every task a stable tracking loop
+from the first fit on; the MLP learns the correction that turns tracking the reference into
+the DDP optimum's behaviour, as a function of the task (p0, pN), the phase and the state.
+
+:class:`ResidualReachPolicy` has SB3's ``predict``, so every evaluation and benchmark of this
+package (and :func:`mybot.agents.benchmark.benchmark_policy`) scores it like an SB3 model.
+A policy directory holds ``policy.pt`` (weights and statistics) and ``policy.json`` (its
+architecture, env and training record); :func:`load_residual_policy` reads it back.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from mybot_env.envs.reference_residual import RESIDUAL_OBSERVATION_DIM, STATE_ERROR
+from mybot_env.model import CONTROL_DIM
+
+POLICY_WEIGHTS = "policy.pt"
+POLICY_RECORD = "policy.json"
+STATE_DIM = STATE_ERROR.stop - STATE_ERROR.start
+
+
+class ResidualNetwork(nn.Module):
+    """r(o) = K (x - x*) + s * MLP((o - m) / d) in Nm/s (module docstring)."""
+
+    def __init__(self, hidden: tuple[int, ...] = (256, 256)) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = RESIDUAL_OBSERVATION_DIM
+        for size in hidden:
+            layers += [nn.Linear(width, size), nn.SiLU()]
+            width = size
+        layers.append(nn.Linear(width, CONTROL_DIM))
+        self.mlp = nn.Sequential(*layers)
+        self.register_buffer("feedback", th.zeros(CONTROL_DIM, STATE_DIM, dtype=th.float64))
+        self.register_buffer("observation_mean", th.zeros(RESIDUAL_OBSERVATION_DIM))
+        self.register_buffer("observation_std", th.ones(RESIDUAL_OBSERVATION_DIM))
+        self.register_buffer("label_std", th.ones(CONTROL_DIM))
+
+    def set_statistics(
+        self,
+        feedback: np.ndarray,
+        observations: np.ndarray,
+        labels: np.ndarray,
+    ) -> None:
+        """Fix K and the normalization from training data (before fitting the MLP)."""
+        self.feedback.copy_(th.as_tensor(feedback, dtype=th.float64))
+        self.observation_mean.copy_(th.as_tensor(observations.mean(0), dtype=th.float32))
+        self.observation_std.copy_(th.as_tensor(observations.std(0) + 1e-8, dtype=th.float32))
+        residual = labels - self.linear_part(observations)
+        self.label_std.copy_(th.as_tensor(residual.std(0) + 1e-8, dtype=th.float32))
+
+    def linear_part(self, observations: np.ndarray) -> np.ndarray:
+        """K (x - x*) of observations (n, 74), in float64."""
+        return observations[:, STATE_ERROR] @ self.feedback.numpy().T
+
+    def normalized_mlp(self, observations: th.Tensor) -> th.Tensor:
+        """The MLP's output in units of the label spread (what the loss compares)."""
+        return self.mlp((observations - self.observation_mean) / self.observation_std)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        """Residual torque rates (n, 7) in Nm/s of raw observations (n, 74), float64."""
+        linear = observations.double()[:, STATE_ERROR] @ self.feedback.T
+        return linear + (self.normalized_mlp(observations.float()) * self.label_std).double()
+
+
+@dataclass
+class PolicyRecord:
+    """``policy.json``: what the policy acts in and how it was trained."""
+
+    env_id: str
+    env_kwargs: dict[str, Any]
+    hidden: list[int]
+    training: dict[str, Any] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
+
+
+class ResidualReachPolicy:
+    """A :class:`ResidualNetwork` with SB3's ``predict`` on the reference-residual env."""
+
+    def __init__(self, network: ResidualNetwork, record: PolicyRecord) -> None:
+        self.network = network.eval()
+        self.record = record
+        self.residual_scale = float(record.env_kwargs["residual_scale"])
+
+    def residual(self, observations: np.ndarray) -> np.ndarray:
+        """Residual torque rates (n, 7) in Nm/s of observations (n, 74)."""
+        with th.no_grad():
+            return self.network(th.as_tensor(observations, dtype=th.float64)).numpy()
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """Actions for one observation (74,) or a batch (n, 74), clipped to [-1, 1] like SB3's.
+
+        Raises ``ValueError`` for an observation that is not the reference-residual env's.
+        """
+        observation = np.asarray(observation, dtype=float)
+        single = observation.ndim == 1
+        batch = observation[None] if single else observation
+        if batch.ndim != 2 or batch.shape[1] != RESIDUAL_OBSERVATION_DIM:
+            raise ValueError(
+                f"observations must have shape ({RESIDUAL_OBSERVATION_DIM},) or (n, "
+                f"{RESIDUAL_OBSERVATION_DIM}) (gym.make(..., reference_residual=True)), got "
+                f"{observation.shape}"
+            )
+        action = np.clip(self.residual(batch) / self.residual_scale, -1.0, 1.0)
+        return (action[0] if single else action), None
+
+    def save(self, directory: Path | str) -> Path:
+        """Write ``policy.pt`` and ``policy.json`` into ``directory`` (atomically each)."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        weights = directory / POLICY_WEIGHTS
+        th.save(self.network.state_dict(), weights.with_suffix(".tmp"))
+        os.replace(weights.with_suffix(".tmp"), weights)
+        record = directory / POLICY_RECORD
+        record.with_suffix(".tmp").write_text(json.dumps(asdict(self.record), indent=2) + "\n")
+        os.replace(record.with_suffix(".tmp"), record)
+        return directory
+
+
+def is_residual_policy_dir(directory: Path | str) -> bool:
+    """Whether ``directory`` holds a saved :class:`ResidualReachPolicy`."""
+    directory = Path(directory)
+    return (directory / POLICY_RECORD).is_file() and (directory / POLICY_WEIGHTS).is_file()
+
+
+def load_residual_policy(directory: Path | str) -> ResidualReachPolicy:
+    """The policy saved in ``directory``.
+
+    Raises
+    ------
+    ValueError
+        If ``directory`` lacks ``policy.json`` or ``policy.pt``, or they do not fit together.
+    """
+    directory = Path(directory)
+    if not is_residual_policy_dir(directory):
+        raise ValueError(
+            f"{directory} holds no residual reach policy ({POLICY_RECORD} and {POLICY_WEIGHTS})"
+        )
+    try:
+        record = PolicyRecord(**json.loads((directory / POLICY_RECORD).read_text()))
+        network = ResidualNetwork(tuple(record.hidden))
+        network.load_state_dict(th.load(directory / POLICY_WEIGHTS, weights_only=True))
+    except (TypeError, json.JSONDecodeError, RuntimeError) as error:
+        raise ValueError(f"{directory}: not a loadable residual reach policy: {error}") from error
+    return ResidualReachPolicy(network, record)
+
+
+def mean_feedback_gain(gains: list[np.ndarray], window: slice = slice(20, 150)) -> np.ndarray:
+    """K: the DDP feedback gains K_i (each (N, 7, 21)) averaged over tasks and the steps of
+    ``window``, away from the start and from the terminal cost's end-game gains."""
+    return np.mean([np.asarray(k)[window].mean(0) for k in gains], axis=0)

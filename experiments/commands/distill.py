@@ -1,0 +1,94 @@
+"""``mybot distill``: learn a reach policy from the DDP expert on the reference-residual env.
+
+Plans ``--tasks`` reaches of the train split (cached in ``OUT/plans/``, so a rerun with the
+same ``--out`` plans nothing twice), collects the expert's closed-loop labels on and around its
+plans (DART noise) and on the learner's own states (DAgger), and fits a linear-feedback-plus-MLP
+policy (:mod:`mybot.agents.distillation`). Writes ``OUT/policy.pt`` and ``OUT/policy.json``;
+``mybot benchmark --policy OUT`` scores it. With ``--validation-tasks K`` it also scores the
+policy on the first K validation reaches (their optimum planned once, into
+``OUT/optimum-validation.json``) and writes ``OUT/validation/benchmark.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.distillation import DistillationConfig, distill
+from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+from mybot.agents.parallel import default_workers
+
+_DEFAULTS = DistillationConfig()
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(part) for part in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from error
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from error
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "distill",
+        help="learn a reach policy from DDP plans (DART + DAgger, residual on the reference)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--out", type=Path, required=True, help="policy directory")
+    parser.add_argument("--tasks", type=int, default=_DEFAULTS.tasks, help="training reaches")
+    parser.add_argument("--rounds", type=int, default=_DEFAULTS.dagger_rounds, help="DAgger rounds")
+    parser.add_argument(
+        "--noise",
+        type=_floats,
+        default=_DEFAULTS.noise_levels,
+        help="DART noise levels in Nm/s, one expert rollout per task each (default: 0,1,3)",
+    )
+    parser.add_argument("--hidden", type=_ints, default=_DEFAULTS.hidden, help="MLP widths")
+    parser.add_argument("--epochs", type=int, default=_DEFAULTS.epochs, help="first-fit epochs")
+    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    parser.add_argument("--validation-tasks", type=int, default=0, metavar="K")
+    parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = DistillationConfig(
+            tasks=args.tasks, noise_levels=args.noise, dagger_rounds=args.rounds,
+            hidden=args.hidden, epochs=args.epochs, seed=args.seed,
+        )  # fmt: skip
+    except ValueError as error:
+        raise SystemExit(f"mybot distill: {error}") from error
+    if args.workers < 1 or args.validation_tasks < 0:
+        raise SystemExit("--workers must be at least 1 and --validation-tasks at least 0")
+    policy = distill(config, args.out, args.workers)
+    for entry in policy.record.training["rounds"]:
+        print(f"round {entry['round']}: {entry['samples']} samples, loss {entry['loss']:.4g}")
+    print(f"wrote {args.out}")
+    if args.validation_tasks:
+        path = args.out / "optimum-validation.json"
+        if path.is_file():
+            table = load_optimum("validation", path)
+        else:
+            table = compute_optimum("validation", args.validation_tasks, args.workers)
+            write_optimum(table, path)
+        result = benchmark_policy(
+            policy, "validation", min(args.validation_tasks, len(table.tasks)),
+            policy.record.env_kwargs, optimum=table, label=str(args.out),
+        )  # fmt: skip
+        print(f"validation: {result.line()}")
+        result.write(args.out / "validation")
+    return 0

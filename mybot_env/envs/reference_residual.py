@@ -1,0 +1,158 @@
+"""Residual actions on top of the reference's own feedforward: the ``reference_residual`` keyword.
+
+``gym.make("mybot_env:MyBotArmReach-v0", reference_residual=True)`` (or ``MyBotArm-v0``) wraps
+the env in :class:`ReferenceResidual`. The reference of Sec. III is a feedforward torque-rate
+sequence u*_i that, replayed, drives the arm along x*_i exactly (computed torque, eq. 5, then
+u*_i = (tau*_{i+1} - tau*_i) / Ts). A policy on the wrapped env acts on top of it:
+
+    u_i = u*_i + residual_scale * a_i,        a_i in [-1, 1]^7,
+
+and observes, after the env's 46 entries, the joint-space error to the reference and the
+reference's own feedforward:
+
+| Num   | Observation                                     | Unit              |
+|-------|-------------------------------------------------|-------------------|
+| 0-45  | the env's observation (``OBSERVATION_LAYOUT``)   |                   |
+| 46-66 | x_i - x*_i = [q - q*, qdot - qdot*, tau - tau*]  | rad, rad/s, Nm    |
+| 67-73 | u*_i, the reference's torque rate at step i      | Nm/s              |
+
+Both are functions of (p0, pN, i) and the state, which the env already observes, so the
+observation stays Markov. The task, the reward (eq. 7 on the applied u_i), ``info`` and the
+episode end are the env's own: minus the return is still the J of the applied torque rates, and
+a zero action replays the reference. The default envs (no keyword) are unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike
+
+from mybot_env.envs.arguments import OBSERVATION_DIM
+from mybot_env.envs.mybot_arm import MyBotArmEnv
+from mybot_env.envs.mybot_reach import MyBotArmReachEnv
+from mybot_env.model import CONTROL_DIM
+
+DEFAULT_RESIDUAL_SCALE = 8.0
+"""Nm/s of a unit residual action: above the largest gap between the DDP optimum's and the
+reference's torque rates on the reach family (a power of two keeps the scaling exact)."""
+
+STATE_ERROR = slice(OBSERVATION_DIM, OBSERVATION_DIM + 21)
+"""Observation slice of x_i - x*_i."""
+REFERENCE_TORQUE_RATE = slice(STATE_ERROR.stop, STATE_ERROR.stop + CONTROL_DIM)
+"""Observation slice of u*_i."""
+RESIDUAL_OBSERVATION_DIM = REFERENCE_TORQUE_RATE.stop
+
+
+class ReferenceResidual(gym.Wrapper):
+    """A MyBot env whose actions are residual torque rates on the reference's (module docstring).
+
+    Parameters
+    ----------
+    env : MyBotArmEnv
+        The arm env (paper task or reaches), not yet wrapped.
+    residual_scale : float
+        Nm/s of a unit action (> 0).
+
+    Raises
+    ------
+    TypeError
+        If ``env`` is not a :class:`MyBotArmEnv`.
+    ValueError
+        For a non-positive or non-finite ``residual_scale``, or an action of the wrong shape
+        or with non-finite entries.
+    """
+
+    def __init__(self, env: MyBotArmEnv, residual_scale: float = DEFAULT_RESIDUAL_SCALE) -> None:
+        if not isinstance(env, MyBotArmEnv):
+            raise TypeError(
+                f"ReferenceResidual wraps a MyBotArmEnv (not yet wrapped), got {type(env).__name__}"
+            )
+        scale = float(residual_scale)
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(
+                f"residual_scale must be a positive number (Nm/s), got {residual_scale!r}"
+            )
+        super().__init__(env)
+        self.residual_scale = scale
+        self.action_space = spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
+        self.observation_space = spaces.Box(
+            -np.inf, np.inf, (RESIDUAL_OBSERVATION_DIM,), np.float64
+        )
+
+    @property
+    def arm(self) -> MyBotArmEnv:
+        """The wrapped arm env."""
+        return self.env  # type: ignore[return-value]
+
+    def reference_torque_rate(self) -> np.ndarray:
+        """u*_i of the current step (zero once the episode's N steps are done)."""
+        arm = self.arm
+        i = arm.step_index
+        actions = arm.reference.actions
+        return actions[i].copy() if i < len(actions) else np.zeros(CONTROL_DIM)
+
+    def action(self, action: ArrayLike) -> np.ndarray:
+        """The arm env's action (float64, unclipped) of a residual action."""
+        residual = np.asarray(action, dtype=float)
+        if residual.shape != (CONTROL_DIM,) or not np.all(np.isfinite(residual)):
+            raise ValueError(
+                f"action must be {CONTROL_DIM} finite numbers (residual torque rates in units of "
+                f"residual_scale = {self.residual_scale} Nm/s), got {action!r}"
+            )
+        residual = np.clip(residual, -1.0, 1.0)
+        torque_rate = self.reference_torque_rate() + self.residual_scale * residual
+        return self.arm.action_from_torque_rate(torque_rate)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        """The arm's observation with x_i - x*_i and u*_i appended."""
+        arm = self.arm
+        i = min(arm.step_index, arm.cost.horizon)
+        return np.concatenate(
+            [observation, arm.state - arm.reference.states[i], self.reference_torque_rate()]
+        )
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        observation, info = self.env.reset(seed=seed, options=options)
+        return self.observation(observation), info
+
+    def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = self.env.step(self.action(action))
+        return self.observation(observation), reward, terminated, truncated, info
+
+
+def _factory(env_class: type[MyBotArmEnv]):
+    def make(
+        reference_residual: bool = False,
+        residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+        **kwargs: Any,
+    ) -> gym.Env:
+        if not isinstance(reference_residual, bool):
+            raise ValueError(
+                f"reference_residual must be True or False, got {reference_residual!r}"
+            )
+        if not reference_residual and residual_scale != DEFAULT_RESIDUAL_SCALE:
+            raise ValueError(
+                "residual_scale applies only with reference_residual=True; pass both or neither"
+            )
+        env = env_class(**kwargs)
+        return ReferenceResidual(env, residual_scale) if reference_residual else env
+
+    make.__name__ = make.__qualname__ = f"make_{env_class.__name__}"
+    make.__doc__ = (
+        f"A :class:`{env_class.__name__}`; with ``reference_residual=True`` wrapped in "
+        ":class:`ReferenceResidual` (``residual_scale`` Nm/s per unit action)."
+    )
+    make.metadata = env_class.metadata  # type: ignore[attr-defined]  (read by gym.make)
+    return make
+
+
+make_paper_env = _factory(MyBotArmEnv)
+"""Entry point of ``MyBotArm-v0``."""
+make_reach_env = _factory(MyBotArmReachEnv)
+"""Entry point of ``MyBotArmReach-v0``."""
