@@ -60,16 +60,17 @@ class ReferenceResidual(gym.Wrapper):
     Raises
     ------
     TypeError
-        If ``env`` is not a :class:`MyBotArmEnv`.
+        If ``env`` is not a :class:`MyBotArmEnv` with the default 46 observations.
     ValueError
         For a non-positive or non-finite ``residual_scale``, or an action of the wrong shape
         or with non-finite entries.
     """
 
     def __init__(self, env: MyBotArmEnv, residual_scale: float = DEFAULT_RESIDUAL_SCALE) -> None:
-        if not isinstance(env, MyBotArmEnv):
+        if not isinstance(env, MyBotArmEnv) or env.observation_space.shape != (OBSERVATION_DIM,):
             raise TypeError(
-                f"ReferenceResidual wraps a MyBotArmEnv (not yet wrapped), got {type(env).__name__}"
+                "ReferenceResidual wraps a MyBotArmEnv or MyBotArmReachEnv (not yet wrapped, "
+                f"{OBSERVATION_DIM} observations), got {type(env).__name__}"
             )
         scale = float(residual_scale)
         if not (np.isfinite(scale) and scale > 0):

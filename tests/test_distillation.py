@@ -1,0 +1,116 @@
+"""Distillation of the DDP expert into the residual reach policy: labels, fit, save and load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+from mybot.agents import distillation
+from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.distillation import (
+    DistillationConfig,
+    distill,
+    fit,
+    load_or_plan,
+    plan_task,
+    residual_env,
+    rollout_samples,
+)
+from mybot.agents.policies import RunPolicy
+from mybot.agents.residual_policy import (
+    ResidualNetwork,
+    load_residual_policy,
+    mean_feedback_gain,
+)
+from mybot_env.envs.reference_residual import STATE_ERROR
+
+
+@pytest.fixture(scope="module")
+def expert():
+    return plan_task(3)
+
+
+def test_labels_on_the_plan_are_the_plans_controls_and_replay_its_cost(expert):
+    env = residual_env(8.0)
+    observations, labels = rollout_samples(env, expert, np.random.default_rng(0))
+    reference = env.unwrapped.reference
+    assert np.allclose(labels + reference.actions, expert.controls, rtol=0, atol=1e-9)
+    assert (
+        np.max(np.abs(observations[:, STATE_ERROR] + reference.states[:-1] - expert.states[:-1]))
+        < 1e-9
+    )
+    total = 0.0
+    env.reset(seed=expert.seed)
+    for label in labels:
+        total += env.step(label / 8.0)[1]
+    assert -total == pytest.approx(expert.cost, rel=1e-9)
+
+
+def test_labels_off_the_plan_follow_the_ddp_feedback_law(expert):
+    env = residual_env(8.0)
+    rng = np.random.default_rng(1)
+    observations, labels = rollout_samples(env, expert, rng, noise=2.0)
+    arm = env.unwrapped
+    states = observations[:, STATE_ERROR] + arm.reference.states[: len(labels)]
+    assert np.max(np.abs(states - expert.states[: len(labels)])) > 1e-4  # it did leave the plan
+    law = [expert.torque_rate(i, x) - arm.reference.actions[i] for i, x in enumerate(states)]
+    assert np.allclose(labels, law, rtol=0, atol=1e-9)
+
+
+def test_fit_lowers_the_loss_and_the_linear_part_is_the_mean_gain(expert):
+    env = residual_env(8.0)
+    rng = np.random.default_rng(0)
+    samples = [rollout_samples(env, expert, rng, noise) for noise in (0.0, 1.0)]
+    observations = np.concatenate([o for o, _ in samples])
+    labels = np.concatenate([y for _, y in samples])
+    network = ResidualNetwork((32,))
+    gain = mean_feedback_gain([expert.gains])
+    network.set_statistics(gain, observations, labels)
+    assert np.allclose(network.linear_part(observations), observations[:, STATE_ERROR] @ gain.T)
+    generator = th.Generator().manual_seed(0)
+    first = fit(network, observations, labels, 1, 1e-3, 64, generator)
+    later = fit(network, observations, labels, 20, 1e-3, 64, generator)
+    assert later < 0.5 * first
+
+
+def test_distill_saves_a_policy_that_reloads_identically_and_plans_nothing_twice(
+    tmp_path, monkeypatch
+):
+    config = DistillationConfig(
+        tasks=2, noise_levels=(0.0,), dagger_rounds=1, hidden=(16,), epochs=2, dagger_epochs=1
+    )
+    policy = distill(config, tmp_path)
+    loaded = load_residual_policy(tmp_path)
+    env = residual_env(config.residual_scale)
+    observation, _ = env.reset(seed=100_000)
+    assert np.array_equal(policy.predict(observation)[0], loaded.predict(observation)[0])
+    assert [r["round"] for r in loaded.record.training["rounds"]] == [0, 1]
+
+    def no_planning(seed):
+        raise AssertionError("planned again although the plans are cached")
+
+    monkeypatch.setattr(distillation, "plan_task", no_planning)
+    again = load_or_plan([0, 1], tmp_path / "plans")
+    assert [p.seed for p in again] == [0, 1]
+    factory = RunPolicy(tmp_path)
+    assert factory.env_kwargs() == {"reference_residual": True, "residual_scale": 8.0}
+    result = benchmark_policy(factory, count=2, env_kwargs=factory.env_kwargs(), progress=False)
+    assert len(result.tasks) == 2 and all(np.isfinite(t.ratio) for t in result.tasks)
+
+
+def test_bad_inputs_raise_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="noise_levels"):
+        DistillationConfig(noise_levels=(-1.0,))
+    with pytest.raises(ValueError, match="dagger_beta"):
+        DistillationConfig(dagger_beta=1.0)
+    with pytest.raises(ValueError, match="holds no residual reach policy"):
+        load_residual_policy(tmp_path)
+    policy_dir = tmp_path / "p"
+    with pytest.raises(ValueError, match="observations must have shape"):
+        distill(
+            DistillationConfig(
+                tasks=1, noise_levels=(0.0,), dagger_rounds=0, hidden=(8,), epochs=1
+            ),
+            policy_dir,
+        ).predict(np.zeros(46))
