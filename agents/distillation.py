@@ -225,6 +225,7 @@ def distill(config: DistillationConfig, out: Path | str, workers: int = 1) -> Re
     data size and loss.
     """
     out = Path(out)
+    th.set_num_threads(1)  # small batches: more threads only contend with the env and planners
     th.manual_seed(config.seed)
     generator = th.Generator().manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
