@@ -12,9 +12,10 @@ from mybot.experiments.commands import (
     reproduce,
     sweep,
     train,
+    viapoint,
 )
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill,
+    distill, viapoint,
 ]  # fmt: skip
