@@ -2,8 +2,13 @@
 
 The learner acts on the reference-residual reach env (:mod:`mybot_env.envs.reference_residual`).
 Its labels are the DDP closed-loop law of each training task, u_i(x) = U_i + K_i (x - X_i)
-(the plan's controls U, states X and feedback gains K), minus the reference's feedforward u*_i,
-at whatever state x the arm is in. Three ways of visiting states, one after the other:
+(the plan's controls U and states X), minus the reference's feedforward u*_i, at whatever state
+x the arm is in. The gains K are those of the plan's final backward pass with a small
+joint-space tracking weight added to l_xx (:func:`stabilized_gains`): eq. (7) weighs only the
+hand's pose, so the DDP's own gains leave the redundant arm's self-motion unchecked, and a
+learner that strays from the plan drifts by up to radians in joint space while the hand stays
+within centimetres, into states where the linear law is no label at all. On the plan the law
+is the plan itself, whatever K. Three ways of visiting states, one after the other:
 
 1. **On the plan and around it (DART).** The expert's own law drives the arm, with white
    torque-rate noise of each of ``noise_levels`` (Nm/s) added to what is executed (Laskey et
@@ -43,11 +48,18 @@ from mybot.agents.residual_policy import (
     mean_feedback_gain,
 )
 from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
-from mybot.optimizers.mybot_problem import plan
+from mybot.optimizers.backward_pass import backward_pass, expand
+from mybot.optimizers.mybot_presets import preset_provider
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.envs.reference_residual import DEFAULT_RESIDUAL_SCALE
 
 PLAN_BLOCK = 50
 """Training tasks per cached plan file."""
+
+JOINT_TRACKING_WEIGHT = 1e-3
+"""Added to l_xx's joint-position block at every step (per rad^2) for :func:`stabilized_gains`;
+a tenth of it on the joint velocities. Against the DDP's own gains it cut the joint drift of the
+expert under 1-3 Nm/s torque-rate noise 3-7 fold and raised its noisy cost by about 1 %."""
 
 
 @dataclass(frozen=True)
@@ -95,16 +107,42 @@ class DistillationConfig:
             raise ValueError(f"dagger_beta must lie in [0, 1), got {self.dagger_beta}")
 
 
+def stabilized_gains(
+    problem: MyBotProblem, states: np.ndarray, controls: np.ndarray, weight: float
+) -> np.ndarray:
+    """Feedback gains (N, 7, 21) of the backward pass along a plan, with ``weight`` I added to
+    l_xx's joint-position block and ``weight / 10`` I to its joint-velocity block.
+
+    Raises ``RuntimeError`` if the pass finds Q_uu not positive definite (it does not at a
+    converged plan, whose Q_uu the weight does not touch).
+    """
+    n, nq = len(controls), problem.model.nq
+    expansion = expand(problem.derivatives(states, controls, False), 2 * nq + problem.model.na,
+                       problem.control_dim, n, False)  # fmt: skip
+    expansion.lxx[:, :nq, :nq] += weight * np.eye(nq)
+    expansion.lxx[:, nq : 2 * nq, nq : 2 * nq] += 0.1 * weight * np.eye(nq)
+    backward = backward_pass(expansion, 1e-9, None, None)
+    if backward is None:
+        raise RuntimeError("the stabilized backward pass found Q_uu not positive definite")
+    return backward.K
+
+
 def plan_task(seed: int) -> ExpertPlan:
-    """Plan the reach that ``MyBotArmReach-v0``'s ``reset(seed=seed)`` draws (default preset)."""
+    """Plan the reach that ``MyBotArmReach-v0``'s ``reset(seed=seed)`` draws (default preset),
+    with the :func:`stabilized_gains` of its plan."""
     env = gym.make(REACH_ENV_ID)
     try:
         env.reset(seed=seed)
-        result = plan(task=env.unwrapped.task, model=env.unwrapped.model)
+        arm = env.unwrapped
+        result = plan(task=arm.task, model=arm.model)
+        problem = MyBotProblem(
+            arm.model, arm.reference, provider=preset_provider(arm.model, "default")
+        )
+        gains = stabilized_gains(problem, result.X, result.U, JOINT_TRACKING_WEIGHT)
     finally:
         env.close()
     return ExpertPlan(
-        seed, result.X, result.U, result.K.astype(np.float32), result.cost, result.status.value
+        seed, result.X, result.U, gains.astype(np.float32), result.cost, result.status.value
     )
 
 
@@ -218,18 +256,25 @@ def residual_env(residual_scale: float) -> gym.Env:
     return env
 
 
-def distill(config: DistillationConfig, out: Path | str, workers: int = 1) -> ResidualReachPolicy:
+def distill(
+    config: DistillationConfig,
+    out: Path | str,
+    workers: int = 1,
+    plan_cache: Path | str | None = None,
+) -> ResidualReachPolicy:
     """Plan ``config.tasks`` training reaches, fit the policy (module docstring), save it in OUT.
 
-    Returns the policy of the last round; ``OUT/policy.json`` records the config, each round's
-    data size and loss.
+    Plans are cached in ``plan_cache`` (default ``OUT/plans``; runs may share one). Returns the
+    policy of the last round; ``OUT/policy.json`` records the config, each round's data size
+    and loss.
     """
     out = Path(out)
+    plan_cache = out / "plans" if plan_cache is None else Path(plan_cache)
     th.set_num_threads(1)  # small batches: more threads only contend with the env and planners
     th.manual_seed(config.seed)
     generator = th.Generator().manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    experts = load_or_plan(split_seeds("train", config.tasks), out / "plans", workers)
+    experts = load_or_plan(split_seeds("train", config.tasks), plan_cache, workers)
     env = residual_env(config.residual_scale)
     record = PolicyRecord(
         env_id=REACH_ENV_ID,

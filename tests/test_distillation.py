@@ -16,6 +16,7 @@ from mybot.agents.distillation import (
     plan_task,
     residual_env,
     rollout_samples,
+    stabilized_gains,
 )
 from mybot.agents.policies import RunPolicy
 from mybot.agents.residual_policy import (
@@ -23,6 +24,8 @@ from mybot.agents.residual_policy import (
     load_residual_policy,
     mean_feedback_gain,
 )
+from mybot.optimizers.mybot_presets import preset_provider
+from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.envs.reference_residual import STATE_ERROR
 
 
@@ -114,3 +117,27 @@ def test_bad_inputs_raise_clear_errors(tmp_path):
             ),
             policy_dir,
         ).predict(np.zeros(46))
+
+
+def test_stabilized_gains_add_joint_tracking_to_the_plans_own_feedback():
+    env = residual_env(8.0)
+    env.reset(seed=3)
+    arm = env.unwrapped
+    result = plan(task=arm.task, model=arm.model)
+    problem = MyBotProblem(arm.model, arm.reference, provider=preset_provider(arm.model, "default"))
+    unweighted = stabilized_gains(problem, result.X, result.U, 0.0)
+    assert np.allclose(unweighted, result.K, rtol=1e-3, atol=1e-3 * np.abs(result.K).max())
+
+    def joint_drift(gains: np.ndarray) -> float:
+        rng = np.random.default_rng(5)
+        env.reset(seed=3)
+        drift = 0.0
+        for i in range(len(result.U)):
+            x = arm.state
+            drift = max(drift, float(np.abs(x[:7] - result.X[i, :7]).max()))
+            u = result.U[i] + gains[i] @ (x - result.X[i]) + 2.0 * rng.standard_normal(7)
+            env.step((u - arm.reference.actions[i]) / 8.0)
+        return drift
+
+    stabilized = stabilized_gains(problem, result.X, result.U, 1e-3)
+    assert joint_drift(stabilized) < 0.7 * joint_drift(result.K)
