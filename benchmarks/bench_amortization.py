@@ -3,9 +3,9 @@
 For each of ``--tasks`` new MyBotArmReach-v0 targets (validation seeds, never trained on), one
 episode per controller, timing every ``predict`` call:
 
-- learned policy: an SB3 MLP policy's ``predict`` on one observation (``--policy RUN_DIR``
-  loads a trained one; without it an untrained PPO policy of the packaged ``ppo.yml`` network
-  size is timed, which costs the same per call);
+- learned policy: its ``predict`` on one observation (``--policy DIR`` loads a ``mybot train``
+  run or a ``mybot distill`` policy, which acts on the reference-residual env its record names;
+  without it an untrained PPO policy of the packaged ``ppo.yml`` network size is timed);
 - DDP closed loop: the first call plans the whole reach (the default iLQR), later calls apply
   the plan's feedback gains;
 - DDP-MPC: as closed loop, then re-planning every step over a 30-step window with one
@@ -54,14 +54,17 @@ def _time_episode(policy, env: gym.Env, seed: int) -> list[float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", type=int, default=10, help="new targets (validation seeds)")
-    parser.add_argument("--policy", type=Path, help="a mybot train run directory")
+    parser.add_argument("--policy", type=Path, help="a mybot train run or mybot distill policy")
     args = parser.parse_args()
 
     env = gym.make(REACH_ENV_ID)
+    learned_env = env
     if args.policy is not None:
-        from mybot.agents.training import load_trained
+        from mybot.agents.policies import RunPolicy
 
-        learned = load_trained(args.policy, device="cpu")
+        factory = RunPolicy(args.policy)
+        learned, _ = factory()
+        learned_env = gym.make(REACH_ENV_ID, **factory.env_kwargs())
     else:
         learned = _untrained_policy(env)
     controllers = {
@@ -76,10 +79,11 @@ def main() -> None:
     print(f"{args.tasks} new reaches (validation seeds {seeds[0]}..{seeds[-1]})")
     print(f"{'controller':<18} {'first action ms':>16} {'per step ms':>12} {'p99 ms':>8}")
     for label, policy in controllers.items():
-        _time_episode(policy, env, warm_up)  # compile and load everything once
+        policy_env = learned_env if policy is learned else env
+        _time_episode(policy, policy_env, warm_up)  # compile and load everything once
         first, later = [], []
         for seed in seeds:
-            times = _time_episode(policy, env, seed)
+            times = _time_episode(policy, policy_env, seed)
             first.append(times[0])
             later += times[1:]
         print(

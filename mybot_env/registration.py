@@ -6,10 +6,11 @@ too. Each id declares ``max_episode_steps`` equal to its task's horizon N, the s
 env truncates itself. An env made with ``horizon=H`` truncates itself at H; give ``gym.make``
 ``max_episode_steps=H`` as well, so the spec and its ``TimeLimit`` agree with the env.
 
-The paper and reach ids take the env's keywords plus ``reference_residual=True`` (and ``residual_scale``),
-which wraps the env in :class:`mybot_env.envs.reference_residual.ReferenceResidual`: residual
-torque rates on top of the reference's own feedforward, with it and the joint-space reference
-error observed. Without the keyword ``gym.make`` returns the env class itself.
+The paper and reach ids take the env's keywords plus ``reference_residual=True`` (and
+``residual_scale``), which wraps the env in
+:class:`mybot_env.envs.reference_residual.ReferenceResidual`: residual torque rates on top of
+the reference's own feedforward, with it and the joint-space reference error observed. Without
+the keyword ``gym.make`` returns the env class itself.
 """
 
 from gymnasium.envs.registration import register, registry

@@ -10,6 +10,7 @@ from mybot.experiments.commands import (
     optimum,
     reference,
     reproduce,
+    scaling,
     sweep,
     train,
     viapoint,
@@ -17,5 +18,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, viapoint,
+    distill, scaling, viapoint,
 ]  # fmt: skip
