@@ -86,7 +86,7 @@ class DistillationConfig:
     noise_levels: tuple[float, ...] = (0.0, 1.0, 3.0)
     dagger_rounds: int = 2
     dagger_beta: float = 0.5
-    hidden: tuple[int, ...] = (512, 512)
+    hidden: tuple[int, ...] = (256, 256)
     epochs: int = 25
     dagger_epochs: int = 8
     learning_rate: float = 1e-3

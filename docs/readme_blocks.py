@@ -27,6 +27,8 @@ FIGURES = ROOT / "docs" / "figures"
 COMPARE_REPORT = ROOT / "docs" / "results" / "compare" / "comparison.md"
 BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
+SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
+"""The ``scaling.json`` of a finished ``mybot scaling`` run."""
 
 FIGURE_SOURCES = {
     "fig3_paths.png": "reproduce",
@@ -81,6 +83,20 @@ def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
     return dict(zip(METRICS_PARAGRAPHS, paragraphs, strict=True))
 
 
+def scaling_table(path: Path = SCALING_RESULTS) -> str:
+    """A markdown table of a ``mybot scaling`` curve (test ratio against training reaches)."""
+    rows = [
+        "| expert episodes (training reaches) | mean ratio | median | p90 | success (<= 1 cm) |",
+        "|---|---|---|---|---|",
+    ]
+    for point in json.loads(path.read_text()):
+        rows.append(
+            f"| {point['tasks']} | {point['mean_ratio']:.3f} | {point['median_ratio']:.3f} | "
+            f"{point['p90_ratio']:.3f} | {100 * point['success_rate']:.0f} % |"
+        )
+    return "\n".join(rows) + "\n"
+
+
 def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     """A markdown table of the ``benchmark.json`` of every folder in ``directory``."""
 
@@ -121,6 +137,7 @@ def update(results: Path, compare: Path | None) -> None:
     blocks["viapoint"] = (sources["viapoint"] / "viapoint.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
+    blocks["scaling"] = scaling_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     README.write_text(text)

@@ -164,3 +164,7 @@ def test_nothing_cites_design_notes_shared_files_or_issues():
 def test_readme_benchmark_table_is_the_committed_benchmark_outputs():
     assert list(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json")), "no committed benchmark"
     assert blocks.read_block(README_TEXT, "benchmark:expert") == blocks.benchmark_table()
+
+
+def test_readme_scaling_table_is_the_committed_scaling_curve():
+    assert blocks.read_block(README_TEXT, "scaling") == blocks.scaling_table()
