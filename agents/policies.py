@@ -6,6 +6,7 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 
 from __future__ import annotations
 
+import json
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -16,35 +17,55 @@ from mybot.agents.task_splits import REACH_ENV_ID
 
 
 class RunPolicy:
-    """The trained agent of a ``mybot train`` run directory (model, VecNormalize, run.json).
+    """The policy of a run directory: a ``mybot train`` run (model, VecNormalize, run.json) or a
+    ``mybot distill`` policy (policy.pt, policy.json).
 
     The factory carries those files' contents, so a worker that does not see ``run_dir`` (a
-    node of a Ray cluster) builds the agent from a temporary copy.
+    node of a Ray cluster) builds the policy from a temporary copy.
 
-    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds no run record.
+    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds neither.
     """
 
     def __init__(self, run_dir: Path | str) -> None:
-        from mybot.agents.training.artifacts import (  # SB3 only when needed
-            MODEL_FILE,
-            RUN_FILE,
-            VECNORMALIZE_FILE,
-            RunRecord,
+        from mybot.agents.residual_policy import (
+            POLICY_RECORD,
+            POLICY_WEIGHTS,
+            PolicyRecord,
+            is_residual_policy_dir,
         )
 
         self.run_dir = Path(run_dir)
-        self.record = RunRecord.read(self.run_dir)
-        self.files = read_files(self.run_dir, (RUN_FILE, MODEL_FILE, VECNORMALIZE_FILE))
+        self.distilled = is_residual_policy_dir(self.run_dir)
+        if self.distilled:
+            content = json.loads((self.run_dir / POLICY_RECORD).read_text())
+            self.kwargs = dict(PolicyRecord(**content).env_kwargs)
+            self.files = read_files(self.run_dir, (POLICY_RECORD, POLICY_WEIGHTS))
+        else:
+            from mybot.agents.training.artifacts import (  # SB3 only when needed
+                MODEL_FILE,
+                RUN_FILE,
+                VECNORMALIZE_FILE,
+                RunRecord,
+            )
+
+            record = RunRecord.read(self.run_dir)
+            self.kwargs = dict(record.hyperparameters.get("env_kwargs") or {})
+            self.files = read_files(self.run_dir, (RUN_FILE, MODEL_FILE, VECNORMALIZE_FILE))
 
     def env_kwargs(self) -> dict[str, Any]:
-        """The ``gym.make`` keywords the run trained with."""
-        return dict(self.record.hyperparameters.get("env_kwargs") or {})
+        """The ``gym.make`` keywords the policy was trained with."""
+        return dict(self.kwargs)
 
     def __call__(self) -> tuple[Any, None]:
-        from mybot.agents.training import load_trained
-
         with tempfile.TemporaryDirectory(prefix="mybot-run-") as copy:
-            return load_trained(write_files(self.files, copy), device="cpu"), None
+            directory = write_files(self.files, copy)
+            if self.distilled:
+                from mybot.agents.residual_policy import load_residual_policy
+
+                return load_residual_policy(directory), None
+            from mybot.agents.training import load_trained
+
+            return load_trained(directory, device="cpu"), None
 
 
 class ExpertPolicy:

@@ -36,6 +36,8 @@ less the study database."""
 TUNE_FILES = ("front.csv", "sweep.csv", "budgets.json", "tune.md")
 BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
+SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
+"""The ``scaling.json`` of a finished ``mybot scaling`` run."""
 
 FIGURE_SOURCES = {
     "fig3_paths.png": "reproduce",
@@ -89,6 +91,20 @@ def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
             f"timing), found {len(paragraphs)}: rerun mybot reproduce"
         )
     return dict(zip(METRICS_PARAGRAPHS, paragraphs, strict=True))
+
+
+def scaling_table(path: Path = SCALING_RESULTS) -> str:
+    """A markdown table of a ``mybot scaling`` curve (test ratio against training reaches)."""
+    rows = [
+        "| expert episodes (training reaches) | mean ratio | median | p90 | success (<= 1 cm) |",
+        "|---|---|---|---|---|",
+    ]
+    for point in json.loads(path.read_text()):
+        rows.append(
+            f"| {point['tasks']} | {point['mean_ratio']:.3f} | {point['median_ratio']:.3f} | "
+            f"{point['p90_ratio']:.3f} | {100 * point['success_rate']:.0f} % |"
+        )
+    return "\n".join(rows) + "\n"
 
 
 def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
@@ -145,6 +161,7 @@ def update(
     blocks["benchmark:expert"] = benchmark_table()
     for block, directory in TUNE_RESULTS.items():
         blocks[block] = (directory / "tune.md").read_text()
+    blocks["scaling"] = scaling_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     README.write_text(text)

@@ -5,6 +5,12 @@
 too. Each id declares ``max_episode_steps`` equal to its task's horizon N, the step at which the
 env truncates itself. An env made with ``horizon=H`` truncates itself at H; give ``gym.make``
 ``max_episode_steps=H`` as well, so the spec and its ``TimeLimit`` agree with the env.
+
+The paper and reach ids take the env's keywords plus ``reference_residual=True`` (and
+``residual_scale``), which wraps the env in
+:class:`mybot_env.envs.reference_residual.ReferenceResidual`: residual torque rates on top of
+the reference's own feedforward, with it and the joint-space reference error observed. Without
+the keyword ``gym.make`` returns the env class itself.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -19,8 +25,8 @@ VIA_POINT_ENV_ID = "MyBotArmViaPoint-v0"
 """A new start, target and 1 to 3 via points, and their reference, at each reset."""
 
 _ENTRY_POINTS = {
-    PAPER_ENV_ID: "mybot_env.envs.mybot_arm:MyBotArmEnv",
-    REACH_ENV_ID: "mybot_env.envs.mybot_reach:MyBotArmReachEnv",
+    PAPER_ENV_ID: "mybot_env.envs.reference_residual:make_paper_env",
+    REACH_ENV_ID: "mybot_env.envs.reference_residual:make_reach_env",
     VIA_POINT_ENV_ID: "mybot_env.envs.mybot_via_point:MyBotArmViaPointEnv",
 }
 

@@ -201,3 +201,7 @@ def test_committed_tuned_front_dominates_the_w3_sweep_at_three_error_levels():
     directory = blocks.TUNE_RESULTS["tune"]
     found = margins(read_csv(directory / "front.csv"), read_csv(directory / "sweep.csv"))
     assert sum(margin > 0 for *_, margin in found) >= 3
+
+
+def test_readme_scaling_table_is_the_committed_scaling_curve():
+    assert blocks.read_block(README_TEXT, "scaling") == blocks.scaling_table()

@@ -5,10 +5,12 @@ from mybot.experiments.commands import (
     compare,
     ddp,
     demos,
+    distill,
     evaluate,
     optimum,
     reference,
     reproduce,
+    scaling,
     sweep,
     train,
     tune,
@@ -17,5 +19,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    viapoint, tune,
+    distill, scaling, viapoint, tune,
 ]  # fmt: skip
