@@ -3,8 +3,9 @@
 For each number of training reaches N, :func:`run_scaling` distills a policy from the first N
 reaches of the train split (:func:`mybot.agents.distillation.distill`, all runs sharing one
 plan cache) and scores it on the test split against the stored optimum
-(:func:`mybot.agents.benchmark.benchmark_policy`). A finished N (its ``test/benchmark.json``)
-is not run again, so an interrupted curve resumes where it stopped.
+(:func:`mybot.agents.benchmark.benchmark_policy`). A policy whose record holds all its rounds is
+not distilled again and a scored one (its ``test/benchmark.json``) not scored again, so an
+interrupted curve resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from mybot.agents.benchmark import BENCHMARK_FILE, benchmark_policy  # noqa: E402
 from mybot.agents.distillation import DistillationConfig, distill  # noqa: E402
-from mybot.agents.residual_policy import load_residual_policy  # noqa: E402
+from mybot.agents.residual_policy import (  # noqa: E402
+    is_residual_policy_dir,
+    load_residual_policy,
+)
 
 SCALING_FILE = "scaling.json"
 SCALING_PLOT = "scaling.png"
@@ -46,10 +50,11 @@ def run_scaling(
         run = out / f"tasks-{count}"
         scored = run / "test" / BENCHMARK_FILE
         if not scored.is_file():
-            distill(replace(config, tasks=count), run, workers, plan_cache=out / "plans")
+            if not _finished(run, config.dagger_rounds):
+                distill(replace(config, tasks=count), run, workers, plan_cache=out / "plans")
             policy = load_residual_policy(run)
             result = benchmark_policy(
-                policy, "test", env_kwargs=policy.record.env_kwargs, workers=workers,
+                policy, "test", env_kwargs=policy.record.env_kwargs, backend=workers,
                 label=f"distilled, {count} reaches",
             )  # fmt: skip
             result.write(run / "test")
@@ -62,6 +67,13 @@ def run_scaling(
     (out / SCALING_FILE).write_text(json.dumps(points, indent=2) + "\n")
     plot_scaling(points, out / SCALING_PLOT)
     return points
+
+
+def _finished(run: Path, dagger_rounds: int) -> bool:
+    """Whether ``run`` holds a distilled policy with all its DAgger rounds."""
+    if not is_residual_policy_dir(run):
+        return False
+    return len(load_residual_policy(run).record.training["rounds"]) == dagger_rounds + 1
 
 
 def plot_scaling(points: list[dict[str, float]], path: Path) -> Path:

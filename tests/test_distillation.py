@@ -141,3 +141,15 @@ def test_stabilized_gains_add_joint_tracking_to_the_plans_own_feedback():
 
     stabilized = stabilized_gains(problem, result.X, result.U, 1e-3)
     assert joint_drift(stabilized) < 0.7 * joint_drift(result.K)
+
+
+def test_command_defaults_are_the_configs():
+    from mybot.experiments.commands import distill as command
+
+    config = DistillationConfig()
+    assert (
+        config.tasks,
+        config.noise_levels,
+        config.dagger_rounds,
+    ) == (command.TASKS, command.NOISE_LEVELS, command.DAGGER_ROUNDS)
+    assert (config.hidden, config.epochs) == (command.HIDDEN, command.EPOCHS)

@@ -98,8 +98,8 @@ def test_registered_ids_make_from_a_fresh_interpreter():
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines() == [
-        "MyBotArm-v0 mybot_env.envs.mybot_arm:MyBotArmEnv 200 (46,)",
-        "MyBotArmReach-v0 mybot_env.envs.mybot_reach:MyBotArmReachEnv 200 (46,)",
+        "MyBotArm-v0 mybot_env.envs.reference_residual:make_paper_env 200 (46,)",
+        "MyBotArmReach-v0 mybot_env.envs.reference_residual:make_reach_env 200 (46,)",
     ]
 
 

@@ -14,12 +14,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mybot.agents.benchmark import benchmark_policy
-from mybot.agents.distillation import DistillationConfig, distill
-from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
 from mybot.agents.parallel import default_workers
 
-_DEFAULTS = DistillationConfig()
+TASKS, NOISE_LEVELS, DAGGER_ROUNDS, HIDDEN, EPOCHS = 1000, (0.0, 1.0, 3.0), 2, (256, 256), 25
+"""The defaults of :class:`mybot.agents.distillation.DistillationConfig` (which imports torch,
+so the parser does not)."""
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -48,23 +47,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, required=True, help="policy directory")
-    parser.add_argument("--tasks", type=int, default=_DEFAULTS.tasks, help="training reaches")
-    parser.add_argument("--rounds", type=int, default=_DEFAULTS.dagger_rounds, help="DAgger rounds")
+    parser.add_argument("--tasks", type=int, default=TASKS, help="training reaches")
+    parser.add_argument("--rounds", type=int, default=DAGGER_ROUNDS, help="DAgger rounds")
     parser.add_argument(
         "--noise",
         type=_floats,
-        default=_DEFAULTS.noise_levels,
+        default=NOISE_LEVELS,
         help="DART noise levels in Nm/s, one expert rollout per task each (default: 0,1,3)",
     )
-    parser.add_argument("--hidden", type=_ints, default=_DEFAULTS.hidden, help="MLP widths")
-    parser.add_argument("--epochs", type=int, default=_DEFAULTS.epochs, help="first-fit epochs")
-    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    parser.add_argument("--hidden", type=_ints, default=HIDDEN, help="MLP widths")
+    parser.add_argument("--epochs", type=int, default=EPOCHS, help="first-fit epochs")
+    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--validation-tasks", type=int, default=0, metavar="K")
     parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from mybot.agents.benchmark import benchmark_policy
+    from mybot.agents.distillation import DistillationConfig, distill
+    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+
     try:
         config = DistillationConfig(
             tasks=args.tasks, noise_levels=args.noise, dagger_rounds=args.rounds,

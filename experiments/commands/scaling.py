@@ -12,9 +12,8 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from mybot.agents.distillation import DistillationConfig
 from mybot.agents.parallel import default_workers
-from mybot.experiments.data_scaling import run_scaling
+from mybot.experiments.commands.distill import DAGGER_ROUNDS
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,12 +27,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--tasks", default="10,100,1000", help="comma-separated N (default: 10,100,1000)"
     )
-    parser.add_argument("--rounds", type=int, default=DistillationConfig.dagger_rounds)
+    parser.add_argument("--rounds", type=int, default=DAGGER_ROUNDS)
     parser.add_argument("--workers", type=int, default=default_workers())
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from mybot.agents.distillation import DistillationConfig
+    from mybot.experiments.data_scaling import run_scaling
+
     try:
         counts = [int(part) for part in args.tasks.split(",")]
         config = replace(DistillationConfig(), dagger_rounds=args.rounds)
