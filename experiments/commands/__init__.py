@@ -7,6 +7,7 @@ from mybot.experiments.commands import (
     demos,
     distill,
     evaluate,
+    finetune,
     optimum,
     reference,
     reproduce,
@@ -16,5 +17,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill,
+    distill, finetune,
 ]  # fmt: skip

@@ -1,0 +1,102 @@
+"""``mybot finetune``: improve a ``mybot distill`` policy by RL on the reference-residual env.
+
+Keeps the prior frozen and trains a zero-initialized correction on top of it with Augmented
+Random Search, the loss being each training reach's J / J* (J* from its DDP plan) plus a pull to
+the prior's actions (:mod:`mybot.agents.fine_tuning`). ``--timesteps`` counts training env
+steps. Writes OUT/policy.pt and OUT/policy.json (the best policy on the first
+``--validation-tasks`` validation reaches so far; ``mybot benchmark --policy OUT`` scores it),
+OUT/last/ (the final one) and OUT/checkpoint.json after every iteration: the same command
+again resumes (a larger ``--timesteps`` continues), other settings are refused with the reason.
+
+The training tasks' plans come from ``--plans`` (a ``mybot distill`` plan cache, e.g.
+PRIOR/plans); tasks missing there are planned and stored (slow). The validation optimum is
+read from ``--validation-optimum`` or OUT/optimum-validation.json, else planned once into it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+from mybot.agents.distillation import load_or_plan
+from mybot.agents.fine_tuning import FineTuningConfig, fine_tune
+from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+from mybot.agents.parallel import default_workers
+from mybot.agents.residual_policy import is_residual_policy_dir
+from mybot.agents.task_splits import split_seeds
+
+_DEFAULTS = FineTuningConfig()
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "finetune",
+        help="improve a distilled reach policy by residual random search (keeps the prior)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--prior", type=Path, required=True, help="a `mybot distill` policy dir")
+    parser.add_argument("--out", type=Path, required=True, help="fine-tuned policy directory")
+    parser.add_argument("--timesteps", type=int, default=_DEFAULTS.timesteps, help="env steps")
+    parser.add_argument("--plans", type=Path, default=None, help="plan cache (default PRIOR/plans)")
+    parser.add_argument("--train-tasks", type=int, default=300, help="first train reaches used")
+    parser.add_argument("--validation-tasks", type=int, default=_DEFAULTS.validation_tasks)
+    parser.add_argument("--validation-optimum", type=Path, default=None, metavar="JSON")
+    parser.add_argument("--validation-every", type=int, default=_DEFAULTS.validation_every)
+    parser.add_argument("--directions", type=int, default=_DEFAULTS.directions)
+    parser.add_argument("--top-directions", type=int, default=_DEFAULTS.top_directions)
+    parser.add_argument("--tasks-per-iteration", type=int, default=_DEFAULTS.tasks_per_iteration)
+    parser.add_argument("--noise", type=float, default=_DEFAULTS.noise, help="ARS sigma")
+    parser.add_argument("--step-size", type=float, default=_DEFAULTS.step_size)
+    parser.add_argument("--prior-pull", type=float, default=_DEFAULTS.prior_pull, help="lambda")
+    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
+    parser.add_argument("--no-progress", action="store_true")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        config = FineTuningConfig(
+            timesteps=args.timesteps, directions=args.directions,
+            top_directions=args.top_directions, tasks_per_iteration=args.tasks_per_iteration,
+            noise=args.noise, step_size=args.step_size, prior_pull=args.prior_pull,
+            validation_tasks=args.validation_tasks, validation_every=args.validation_every,
+            seed=args.seed,
+        )  # fmt: skip
+        if not is_residual_policy_dir(args.prior):
+            raise ValueError(f"--prior {args.prior} holds no policy.pt and policy.json")
+        if args.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {args.workers}")
+        train_seeds = split_seeds("train", args.train_tasks)
+        plans = load_or_plan(train_seeds, args.plans or args.prior / "plans", args.workers)
+        table_path = args.out / "optimum-validation.json"
+        if not table_path.is_file():
+            args.out.mkdir(parents=True, exist_ok=True)
+            if args.validation_optimum is not None:
+                shutil.copyfile(args.validation_optimum, table_path)
+            else:
+                table = compute_optimum("validation", args.validation_tasks, args.workers)
+                write_optimum(table, table_path)
+        table = load_optimum("validation", table_path)
+        if len(table.tasks) < args.validation_tasks:
+            raise ValueError(
+                f"{table_path} holds {len(table.tasks)} validation tasks, fewer than "
+                f"--validation-tasks {args.validation_tasks}"
+            )
+        state = fine_tune(
+            args.prior, args.out, config,
+            [p.seed for p in plans], [p.cost for p in plans],
+            [t.seed for t in table.tasks], [t.cost for t in table.tasks],
+            progress=not args.no_progress,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"mybot finetune: {error}") from error
+    for entry in state["history"]:
+        print(
+            f"env steps {entry['env_steps']:>8}: validation mean ratio {entry['mean_ratio']:.4f}"
+            f", median {entry['median_ratio']:.4f}, max {entry['max_ratio']:.3f}"
+        )
+    print(f"best validation mean ratio {state['best_ratio']:.4f}; wrote {args.out}")
+    return 0
