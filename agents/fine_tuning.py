@@ -4,13 +4,17 @@ The prior is a :class:`~mybot.agents.residual_policy.ResidualReachPolicy` (``myb
 on the reference-residual env. Fine-tuning keeps it frozen and learns a small correction on top,
 zero at the start (so step 0 *is* the prior), in action units (a = r / residual_scale):
 
-    a_theta(o) = a_prior(o) + dK z / sqrt(21) + beta * m(o) + c,
+    a_theta(o)_j = a_prior(o)_j + sum_b gamma_jb (K_jb e_b)_j / s + beta_j m_j(o) + 0.1 c_j,
 
-with z = (x - x*) / sd the normalized reference error of the observation, m(o) the prior's
-MLP term in action units, dK (7 x 21), beta (7) and c (7) the 161 entries of theta. The
-correction folds exactly into the prior's own parameters (the feedback gain K and the MLP's
-last layer, :meth:`PriorCorrection.fold`), so the fine-tuned policy is again a
-``ResidualReachPolicy`` in the same directory format.
+with e_b the q, qdot and tau blocks of the observed reference error x - x*, K_jb the prior's
+feedback gain on them, m(o) its MLP term in action units and s the residual scale: theta holds
+the 35 numbers gamma (7 x 3, relative changes of each joint's position, velocity and torque
+feedback), beta (7, relative changes of the MLP term) and c (7, offsets). These few, well
+scaled directions are where a cloned policy's closed-loop cost is most sensitive (too weak or
+too strong feedback, an MLP that extrapolates badly off the demonstrations), and the
+correction folds exactly into the prior's own parameters (K and the MLP's last layer,
+:meth:`PriorCorrection.fold`), so the fine-tuned policy is again a ``ResidualReachPolicy`` in
+the same directory format.
 
 theta is trained by Augmented Random Search (ARS V2-t, Mania et al. 2018), a return-based
 method that needs no critic: the env is deterministic and each training task's DDP optimum
@@ -53,8 +57,11 @@ from mybot.agents.task_splits import REACH_ENV_ID
 from mybot_env.envs.reference_residual import STATE_ERROR
 from mybot_env.model import CONTROL_DIM
 
-STATE_DIM = STATE_ERROR.stop - STATE_ERROR.start
-PARAMETER_DIM = CONTROL_DIM * STATE_DIM + 2 * CONTROL_DIM
+STATE_BLOCKS = (slice(0, 7), slice(7, 14), slice(14, 21))
+"""The q, qdot and tau entries of x - x* (of the observation's STATE_ERROR slice)."""
+PARAMETER_DIM = CONTROL_DIM * (len(STATE_BLOCKS) + 2)
+OFFSET_UNIT = 0.1
+"""Action units (of residual_scale Nm/s) of a unit c entry."""
 CHECKPOINT_FILE = "checkpoint.json"
 LAST_DIR = "last"
 
@@ -107,49 +114,49 @@ class PriorCorrection:
     def __init__(self, prior: ResidualReachPolicy) -> None:
         self.prior = prior
         self.scale = prior.residual_scale
-        network = prior.network
-        self.state_std = network.observation_std[STATE_ERROR].double().numpy()
 
     @staticmethod
     def split(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(dK (.., 7, 21), beta (.., 7), c (.., 7)) of parameter rows (.., 161)."""
+        """(gamma (.., 7, 3), beta (.., 7), c (.., 7)) of parameter rows (.., 35)."""
         theta = np.asarray(theta, dtype=float)
         if theta.shape[-1] != PARAMETER_DIM:
             raise ValueError(f"theta must have {PARAMETER_DIM} entries, got {theta.shape}")
-        gain = theta[..., : CONTROL_DIM * STATE_DIM].reshape(*theta.shape[:-1], 7, STATE_DIM)
-        beta = theta[..., CONTROL_DIM * STATE_DIM : -CONTROL_DIM]
-        return gain, beta, theta[..., -CONTROL_DIM:]
+        gain_size = CONTROL_DIM * len(STATE_BLOCKS)
+        gamma = theta[..., :gain_size].reshape(*theta.shape[:-1], CONTROL_DIM, len(STATE_BLOCKS))
+        return gamma, theta[..., gain_size:-CONTROL_DIM], theta[..., -CONTROL_DIM:]
 
     def actions(self, observations: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, ...]:
         """Unclipped actions of row k's theta on observation k, and the correction part.
 
-        ``observations`` (n, 74), ``thetas`` (n, 161); returns (a_theta, a_theta - a_prior).
+        ``observations`` (n, 74), ``thetas`` (n, 35); returns (a_theta, a_theta - a_prior).
         """
         network = self.prior.network
         with th.no_grad():
             obs = th.as_tensor(observations, dtype=th.float64)
             mlp = (network.normalized_mlp(obs.float()) * network.label_std).double().numpy()
-            linear = (obs[:, STATE_ERROR] @ network.feedback.T).numpy()
-        prior = (linear + mlp) / self.scale
-        gain, beta, offset = self.split(thetas)
-        z = observations[:, STATE_ERROR] / self.state_std
-        correction = np.einsum("nij,nj->ni", gain, z) / np.sqrt(STATE_DIM)
-        correction += beta * mlp / self.scale + offset
+        error = observations[:, STATE_ERROR]
+        gain = network.feedback.numpy()
+        blocks = np.stack([error[:, b] @ gain[:, b].T for b in STATE_BLOCKS], axis=-1)
+        prior = (blocks.sum(-1) + mlp) / self.scale
+        gamma, beta, offset = self.split(thetas)
+        correction = np.sum(gamma * blocks, axis=-1) / self.scale
+        correction += beta * mlp / self.scale + OFFSET_UNIT * offset
         return prior + correction, correction
 
     def fold(self, theta: np.ndarray) -> ResidualNetwork:
         """A copy of the prior's network whose output is a_theta's (times residual_scale)."""
-        gain, beta, offset = self.split(theta)
+        gamma, beta, offset = self.split(theta)
         network = ResidualNetwork(tuple(self.prior.record.hidden))
         network.load_state_dict(self.prior.network.state_dict())
-        delta_k = self.scale * gain / (np.sqrt(STATE_DIM) * self.state_std[None, :])
         last = network.mlp[-1]
         with th.no_grad():
-            network.feedback += th.as_tensor(delta_k, dtype=th.float64)
+            for k, block in enumerate(STATE_BLOCKS):
+                factor = th.as_tensor(1.0 + gamma[:, k], dtype=th.float64)
+                network.feedback[:, block] *= factor[:, None]
             factor = th.as_tensor(1.0 + beta, dtype=th.float32)
             last.weight.mul_(factor[:, None])
-            shift = th.as_tensor(self.scale * offset, dtype=th.float32) / network.label_std
-            last.bias.copy_(last.bias * factor + shift)
+            shift = th.as_tensor(self.scale * OFFSET_UNIT * offset, dtype=th.float32)
+            last.bias.copy_(last.bias * factor + shift / network.label_std)
         return network.eval()
 
     def policy(self, theta: np.ndarray, training: dict[str, Any]) -> ResidualReachPolicy:
