@@ -71,14 +71,14 @@ class FineTuningConfig:
     """Settings of :func:`fine_tune`; ``timesteps`` counts training env steps only."""
 
     timesteps: int = 100_000
-    directions: int = 8
+    directions: int = 4
     top_directions: int = 4
-    tasks_per_iteration: int = 4
-    noise: float = 0.02
-    step_size: float = 0.01
+    tasks_per_iteration: int = 6
+    noise: float = 0.03
+    step_size: float = 0.04
     prior_pull: float = 1.0
     validation_tasks: int = 20
-    validation_every: int = 2
+    validation_every: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -141,7 +141,7 @@ def test_a_tiny_run_saves_a_loadable_policy_and_resumes(prior_dir, tmp_path):
     stored = json.loads((out / CHECKPOINT_FILE).read_text())
     assert stored["theta"] == state["theta"] and stored["env_steps"] == 800
     other = FineTuningConfig(**{**config.__dict__, "noise": 0.05})
-    with pytest.raises(ValueError, match="noise: 0.02 there, 0.05 now"):
+    with pytest.raises(ValueError, match="noise: 0.03 there, 0.05 now"):
         fine_tune(prior_dir, out, other, *args, progress=False)
 
 
