@@ -19,14 +19,22 @@ import argparse
 import shutil
 from pathlib import Path
 
-from mybot.agents.distillation import load_or_plan
-from mybot.agents.fine_tuning import FineTuningConfig, fine_tune
-from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
 from mybot.agents.parallel import default_workers
-from mybot.agents.residual_policy import is_residual_policy_dir
-from mybot.agents.task_splits import split_seeds
 
-_DEFAULTS = FineTuningConfig()
+_SETTINGS = {
+    "timesteps": (int, "training env steps"),
+    "validation_tasks": (int, "first validation reaches that select the kept policy"),
+    "validation_every": (int, "iterations between validation scores"),
+    "directions": (int, "ARS directions per iteration"),
+    "top_directions": (int, "best directions the step uses"),
+    "tasks_per_iteration": (int, "train reaches per direction and sign"),
+    "noise": (float, "ARS sigma (theta units)"),
+    "step_size": (float, "ARS step size"),
+    "prior_pull": (float, "lambda of the pull to the prior's actions"),
+    "seed": (int, "random seed"),
+}
+"""FineTuningConfig's settings as options; unset ones keep the config's defaults (the
+config is imported only when the command runs: no torch on ``mybot --help``)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,33 +46,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--prior", type=Path, required=True, help="a `mybot distill` policy dir")
     parser.add_argument("--out", type=Path, required=True, help="fine-tuned policy directory")
-    parser.add_argument("--timesteps", type=int, default=_DEFAULTS.timesteps, help="env steps")
     parser.add_argument("--plans", type=Path, default=None, help="plan cache (default PRIOR/plans)")
     parser.add_argument("--train-tasks", type=int, default=300, help="first train reaches used")
-    parser.add_argument("--validation-tasks", type=int, default=_DEFAULTS.validation_tasks)
     parser.add_argument("--validation-optimum", type=Path, default=None, metavar="JSON")
-    parser.add_argument("--validation-every", type=int, default=_DEFAULTS.validation_every)
-    parser.add_argument("--directions", type=int, default=_DEFAULTS.directions)
-    parser.add_argument("--top-directions", type=int, default=_DEFAULTS.top_directions)
-    parser.add_argument("--tasks-per-iteration", type=int, default=_DEFAULTS.tasks_per_iteration)
-    parser.add_argument("--noise", type=float, default=_DEFAULTS.noise, help="ARS sigma")
-    parser.add_argument("--step-size", type=float, default=_DEFAULTS.step_size)
-    parser.add_argument("--prior-pull", type=float, default=_DEFAULTS.prior_pull, help="lambda")
-    parser.add_argument("--seed", type=int, default=_DEFAULTS.seed)
+    for name, (kind, text) in _SETTINGS.items():
+        option = "--" + name.replace("_", "-")
+        parser.add_argument(option, type=kind, default=None, help=f"{text} (default: the config's)")
     parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
     parser.add_argument("--no-progress", action="store_true")
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from mybot.agents.distillation import load_or_plan
+    from mybot.agents.fine_tuning import FineTuningConfig, fine_tune
+    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+    from mybot.agents.residual_policy import is_residual_policy_dir
+    from mybot.agents.task_splits import split_seeds
+
+    settings = {name: getattr(args, name) for name in _SETTINGS}
     try:
-        config = FineTuningConfig(
-            timesteps=args.timesteps, directions=args.directions,
-            top_directions=args.top_directions, tasks_per_iteration=args.tasks_per_iteration,
-            noise=args.noise, step_size=args.step_size, prior_pull=args.prior_pull,
-            validation_tasks=args.validation_tasks, validation_every=args.validation_every,
-            seed=args.seed,
-        )  # fmt: skip
+        config = FineTuningConfig(**{k: v for k, v in settings.items() if v is not None})
         if not is_residual_policy_dir(args.prior):
             raise ValueError(f"--prior {args.prior} holds no policy.pt and policy.json")
         if args.workers < 1:
@@ -77,13 +79,13 @@ def run(args: argparse.Namespace) -> int:
             if args.validation_optimum is not None:
                 shutil.copyfile(args.validation_optimum, table_path)
             else:
-                table = compute_optimum("validation", args.validation_tasks, args.workers)
+                table = compute_optimum("validation", config.validation_tasks, args.workers)
                 write_optimum(table, table_path)
         table = load_optimum("validation", table_path)
-        if len(table.tasks) < args.validation_tasks:
+        if len(table.tasks) < config.validation_tasks:
             raise ValueError(
                 f"{table_path} holds {len(table.tasks)} validation tasks, fewer than "
-                f"--validation-tasks {args.validation_tasks}"
+                f"--validation-tasks {config.validation_tasks}"
             )
         state = fine_tune(
             args.prior, args.out, config,
