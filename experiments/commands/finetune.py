@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 from pathlib import Path
 
 from mybot.agents.parallel import default_workers
@@ -95,6 +96,13 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"mybot finetune: {error}") from error
+    except KeyboardInterrupt:
+        print(
+            f"interrupted; {args.out / 'checkpoint.json'} holds the last finished iteration: "
+            "rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
     for entry in state["history"]:
         print(
             f"env steps {entry['env_steps']:>8}: validation mean ratio {entry['mean_ratio']:.4f}"
