@@ -64,6 +64,8 @@ OFFSET_UNIT = 0.1
 """Action units (of residual_scale Nm/s) of a unit c entry."""
 CHECKPOINT_FILE = "checkpoint.json"
 LAST_DIR = "last"
+EPISODE_STEPS = 200
+"""Steps of a reach episode (N of the reach family)."""
 
 
 @dataclass(frozen=True)
@@ -102,10 +104,6 @@ class FineTuningConfig:
     def steps_per_iteration(self) -> int:
         """Env steps of one iteration (200-step reaches, both signs of every direction)."""
         return 2 * self.directions * self.tasks_per_iteration * EPISODE_STEPS
-
-
-EPISODE_STEPS = 200
-"""Steps of a reach episode (N of the reach family)."""
 
 
 class PriorCorrection:
