@@ -7,6 +7,7 @@ from mybot.experiments.commands import (
     demos,
     distill,
     evaluate,
+    finetune,
     optimum,
     reference,
     reproduce,
@@ -19,5 +20,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, scaling, viapoint, tune,
+    distill, finetune, scaling, viapoint, tune,
 ]  # fmt: skip
