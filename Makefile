@@ -8,6 +8,7 @@ DOCS_RESULTS ?= results/docs
 COMPARE ?=
 TUNE ?=
 TUNE_FAMILY ?=
+SCALING ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
@@ -35,7 +36,8 @@ docs: install
 	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
 	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
 	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
-		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY))
+		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY)) \
+		$(if $(SCALING),--scaling $(SCALING))
 
 test: install system-packages
 	$(BIN)/pytest

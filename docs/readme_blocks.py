@@ -5,14 +5,16 @@ A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of
 ``results/docs`` and then this script, which copies the figures into ``docs/figures``, the
 comparison report of a finished ``mybot compare`` (if ``--compare`` names one) into
 ``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
-``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, and rewrites
+``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, the curve of a
+finished ``mybot scaling`` (``--scaling``) into ``docs/results/scaling``, and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
 (training and tuning take minutes, so the tests do not retrain or retune).
 
 Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]
-[--tune results/tune] [--tune-family results/tune-family]``.
+[--tune results/tune] [--tune-family results/tune-family]
+[--scaling results/scaling]``.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ FIGURE_SOURCES = {
     "viapoint_fig4_position_error.png": "viapoint",
     "learning_curves.png": "compare",
     "tune.png": "tune",
+    "scaling.png": "scaling",
 }
 """Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
 
@@ -126,7 +129,11 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
 
 
 def update(
-    results: Path, compare: Path | None, tune: Path | None = None, family: Path | None = None
+    results: Path,
+    compare: Path | None,
+    tune: Path | None = None,
+    family: Path | None = None,
+    scaling: Path | None = None,
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the
     README's blocks."""
@@ -150,6 +157,12 @@ def update(
         TUNE_RESULTS[block].mkdir(parents=True, exist_ok=True)
         for name in TUNE_FILES:
             shutil.copyfile(run / name, TUNE_RESULTS[block] / name)
+    if scaling is not None:
+        if not (scaling / "scaling.json").exists():
+            raise SystemExit(f"{scaling} has no scaling.json: run mybot scaling --out {scaling}")
+        sources["scaling"] = scaling
+        SCALING_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(scaling / "scaling.json", SCALING_RESULTS)
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)
@@ -173,8 +186,9 @@ def main() -> None:
     parser.add_argument("--compare", type=Path, default=None)
     parser.add_argument("--tune", type=Path, default=None)
     parser.add_argument("--tune-family", type=Path, default=None)
+    parser.add_argument("--scaling", type=Path, default=None)
     args = parser.parse_args()
-    update(args.results, args.compare, args.tune, args.tune_family)
+    update(args.results, args.compare, args.tune, args.tune_family, args.scaling)
     print(f"updated {README} and {FIGURES}")
 
 

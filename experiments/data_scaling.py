@@ -4,8 +4,8 @@ For each number of training reaches N, :func:`run_scaling` distills a policy fro
 reaches of the train split (:func:`mybot.agents.distillation.distill`, all runs sharing one
 plan cache) and scores it on the test split against the stored optimum
 (:func:`mybot.agents.benchmark.benchmark_policy`). A policy whose record holds all its rounds is
-not distilled again and a scored one (its ``test/benchmark.json``) not scored again, so an
-interrupted curve resumes where it stopped.
+not distilled again and a scored one (its ``OUT/tasks-N/test/benchmark.json``) not scored
+again, so an interrupted curve resumes where it stopped.
 """
 
 from __future__ import annotations

@@ -28,3 +28,23 @@ def test_shipped_policy_acts_and_reproduces_its_committed_test_scores():
         assert task.seed == stored["seed"]
         assert task.ratio == pytest.approx(stored["ratio"], rel=1e-9)
         assert task.final_error == pytest.approx(stored["final_error"], rel=1e-9)
+
+
+def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
+    readme = (ROOT / "README.md").read_text()
+    scores = {}
+    for name in ("reach-distilled", "reach-best"):
+        result = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
+        scores[name] = result
+        row = next(line for line in readme.splitlines() if f"(`{name}`" in line)
+        cells = [cell.strip() for cell in row.strip("|").split("|")]
+        assert cells[2:] == [
+            f"{result['mean_ratio']:.4f}",
+            f"{result['median_ratio']:.4f}",
+            f"{100 * result['success_rate']:.0f} %",
+        ]
+    prior, tuned = (scores[n]["mean_ratio"] - 1 for n in ("reach-distilled", "reach-best"))
+    assert f"by {100 * (1 - tuned / prior):.0f} % (from {prior:.3f} to {tuned:.3f})" in readme
+    assert json.loads((SHIPPED / "policy.json").read_text())["training"]["prior"] == (
+        "experiments/policies/reach-distilled"
+    )

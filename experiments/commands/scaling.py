@@ -2,8 +2,8 @@
 
 Runs ``mybot distill`` on the first N train reaches for each N of ``--tasks`` (one shared plan
 cache in ``OUT/plans/``) and ``mybot benchmark`` of each policy on the test split; writes
-``OUT/tasks-N/`` (policy and ``test/benchmark.json``), ``OUT/scaling.json`` and
-``OUT/scaling.png``. Finished counts are skipped, so a rerun resumes.
+``OUT/tasks-N/`` (the policy and its ``OUT/tasks-N/test/benchmark.json``),
+``OUT/scaling.json`` and ``OUT/scaling.png``. Finished counts are skipped, so a rerun resumes.
 """
 
 from __future__ import annotations
