@@ -9,6 +9,7 @@ COMPARE ?=
 TUNE ?=
 TUNE_FAMILY ?=
 SCALING ?=
+FINETUNE ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
@@ -37,7 +38,7 @@ docs: install
 	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
 	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
 		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY)) \
-		$(if $(SCALING),--scaling $(SCALING))
+		$(if $(SCALING),--scaling $(SCALING)) $(if $(FINETUNE),--finetune $(FINETUNE))
 
 test: install system-packages
 	$(BIN)/pytest

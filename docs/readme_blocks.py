@@ -6,7 +6,8 @@ A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of
 comparison report of a finished ``mybot compare`` (if ``--compare`` names one) into
 ``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
 ``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, the curve of a
-finished ``mybot scaling`` (``--scaling``) into ``docs/results/scaling``, and rewrites
+finished ``mybot scaling`` (``--scaling``) into ``docs/results/scaling``, the learning curve of a
+``mybot finetune`` run (``--finetune``) into ``docs/figures``, and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
@@ -14,7 +15,7 @@ blocks equal a rerun (the paper task and the sweep are fast) or the committed re
 
 Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]
 [--tune results/tune] [--tune-family results/tune-family]
-[--scaling results/scaling]``.
+[--scaling results/scaling] [--finetune results/finetune]``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ FIGURE_SOURCES = {
     "learning_curves.png": "compare",
     "tune.png": "tune",
     "scaling.png": "scaling",
+    "finetune_curve.png": "finetune",
 }
 """Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
 
@@ -134,6 +136,7 @@ def update(
     tune: Path | None = None,
     family: Path | None = None,
     scaling: Path | None = None,
+    finetune: Path | None = None,
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the
     README's blocks."""
@@ -163,6 +166,8 @@ def update(
         sources["scaling"] = scaling
         SCALING_RESULTS.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(scaling / "scaling.json", SCALING_RESULTS)
+    if finetune is not None:
+        sources["finetune"] = finetune
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)
@@ -187,8 +192,9 @@ def main() -> None:
     parser.add_argument("--tune", type=Path, default=None)
     parser.add_argument("--tune-family", type=Path, default=None)
     parser.add_argument("--scaling", type=Path, default=None)
+    parser.add_argument("--finetune", type=Path, default=None)
     args = parser.parse_args()
-    update(args.results, args.compare, args.tune, args.tune_family, args.scaling)
+    update(args.results, args.compare, args.tune, args.tune_family, args.scaling, args.finetune)
     print(f"updated {README} and {FIGURES}")
 
 

@@ -5,7 +5,8 @@ Random Search, the loss being each training reach's J / J* (J* from its DDP plan
 the prior's actions (:mod:`mybot.agents.fine_tuning`). ``--timesteps`` counts training env
 steps. Writes OUT/policy.pt and OUT/policy.json (the best policy on the first
 ``--validation-tasks`` validation reaches so far; ``mybot benchmark --policy OUT`` scores it),
-OUT/last/ (the final one) and OUT/checkpoint.json after every iteration: the same command
+OUT/last/ (the final one), OUT/checkpoint.json after every iteration and, at the end,
+OUT/finetune_curve.png (validation ratio against env steps, with the DDP line): the same command
 again resumes (a larger ``--timesteps`` continues), other settings are refused with the reason.
 
 The training tasks' plans come from ``--plans`` (a ``mybot distill`` plan cache, e.g.
@@ -108,5 +109,8 @@ def run(args: argparse.Namespace) -> int:
             f"env steps {entry['env_steps']:>8}: validation mean ratio {entry['mean_ratio']:.4f}"
             f", median {entry['median_ratio']:.4f}, max {entry['max_ratio']:.3f}"
         )
-    print(f"best validation mean ratio {state['best_ratio']:.4f}; wrote {args.out}")
+    from mybot.experiments.fine_tuning_curve import CURVE_FILE, plot_fine_tuning_curve
+
+    curve = plot_fine_tuning_curve(state["history"], args.out / CURVE_FILE)
+    print(f"best validation mean ratio {state['best_ratio']:.4f}; wrote {args.out} and {curve}")
     return 0
