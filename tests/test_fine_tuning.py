@@ -164,3 +164,16 @@ def test_bad_arguments_raise_clear_errors(prior_dir, tmp_path):
     with pytest.raises(SystemExit, match="top_directions"):
         main(["finetune", "--prior", str(prior_dir), "--out", str(tmp_path / "b"),
               "--top-directions", "99"])  # fmt: skip
+
+
+def test_learning_curve_plot_needs_a_scored_iteration(tmp_path):
+    from mybot.experiments.fine_tuning_curve import plot_fine_tuning_curve
+
+    with pytest.raises(ValueError, match="no scored iteration"):
+        plot_fine_tuning_curve([], tmp_path / "curve.png")
+    history = [
+        {"env_steps": 0, "mean_ratio": 3.0, "median_ratio": 1.4, "max_ratio": 18.0},
+        {"env_steps": 9600, "mean_ratio": 2.5, "median_ratio": 1.3, "max_ratio": 9.0},
+    ]
+    path = plot_fine_tuning_curve(history, tmp_path / "curve.png")
+    assert path.stat().st_size > 5_000
