@@ -10,41 +10,59 @@ Two samplers, each a study of its own in one storage:
   the reduction subject to final error <= budget, as the penalty
   :func:`~mybot.experiments.weight_tuning.budget_objective`.
 
-Studies live in an Optuna storage (by default a SQLite file): :func:`run_study` continues a
-study to ``trials`` completed trials, so an interrupted run resumes with nothing lost: a trial
-interrupted by Ctrl-C, or left running by a killed process (found by its stopped heartbeat
-after :data:`HEARTBEAT_GRACE_S`), is failed and its parameters are queued again. Several
-processes or machines may run the same study on one storage.
+Studies live in an Optuna storage (by default a SQLite file): :func:`run_study` (the objective
+in this process) and :func:`run_study_batched` (trials as units on a local pool or a Ray
+cluster) continue a study to ``trials`` completed trials, so an interrupted run resumes with
+nothing lost: a trial interrupted by Ctrl-C, or left running by a killed process (found by its
+stopped heartbeat after :data:`HEARTBEAT_GRACE_S`), is failed and its parameters are queued
+again. Several processes or machines may run the same study on one storage.
+
+A batched run uses Optuna's ask-and-tell interface: it asks ``batch`` trials, evaluates their
+weights as units of :mod:`mybot.agents.parallel` and tells each result as it arrives, then
+asks the next batch. The sampler sees the same storage at every ask whatever the number of
+workers and the order the units finish in, so 1 worker, N workers and a cluster give the same
+trials; the batch size (not the workers) sets them.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager, nullcontext
+from functools import partial
 from typing import Any
 
 import optuna
 import sqlalchemy
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback, fail_stale_trials
+from optuna.storages._heartbeat import is_heartbeat_enabled
 from optuna.trial import TrialState
 from tqdm.auto import tqdm
 
+from mybot.agents.parallel import Backend, TrialUnit, as_backend, run_units
 from mybot.experiments.weight_sweep import DEFAULT_SCALES
 from mybot.experiments.weight_tuning import (
     LOG10_FACTOR_RANGE,
     WEIGHT_GROUPS,
+    WeightScore,
     budget_objective,
     factors_to_weights,
     score_weights,
     task_fingerprint,
+    trial_outcome,
     w3_scale_factors,
 )
-from mybot_env.task import Task
+from mybot_env.task import CostWeights, Task
 
 HEARTBEAT_INTERVAL_S = 10
 HEARTBEAT_GRACE_S = 60
 """A running trial whose process sent no heartbeat for this long is failed and retried."""
+TRIAL_BATCH = 4 + int(3 * math.log(len(WEIGHT_GROUPS)))
+"""Trials asked at once by a batched run (by default): CMA-ES's population for the groups'
+dimension (11), so that a batch after the first is one CMA-ES generation."""
 
 
 def suggest_factors(trial: optuna.Trial) -> dict[str, float]:
@@ -60,14 +78,25 @@ def trial_objective(
     :meth:`~mybot.experiments.weight_tuning.WeightScore.summary` as its user attr ``score``."""
 
     def objective(trial: optuna.Trial) -> float | tuple[float, float]:
-        weights = factors_to_weights(suggest_factors(trial), tasks[0].weights)
-        score = score_weights(weights, tasks, max_iterations)
-        trial.set_user_attr("score", score.summary())
-        if budget is None:
-            return score.torque_change_reduction_pct, score.final_position_error_m
-        return budget_objective(score, budget)
+        score = score_weights(suggested_weights(trial, tasks), tasks, max_iterations)
+        return recorded_values(trial, score, budget)
 
     return objective
+
+
+def suggested_weights(trial: optuna.Trial, tasks: Sequence[Task]) -> CostWeights:
+    """The weights of ``trial``'s factors (:func:`suggest_factors`) on the first task's."""
+    return factors_to_weights(suggest_factors(trial), tasks[0].weights)
+
+
+def recorded_values(
+    trial: optuna.Trial, score: WeightScore, budget: float | None
+) -> float | tuple[float, float]:
+    """Store ``score``'s summary as ``trial``'s user attr ``score``; the objective value(s)."""
+    trial.set_user_attr("score", score.summary())
+    if budget is None:
+        return score.torque_change_reduction_pct, score.final_position_error_m
+    return budget_objective(score, budget)
 
 
 def _sqlite_write_ahead_log(connection: Any, _: Any) -> None:
@@ -159,7 +188,8 @@ def run_study(
     progress: bool = True,
     poll_s: float = 5.0,
 ) -> None:
-    """Run trials until ``study`` holds ``trials`` completed ones (those already there count).
+    """Run trials in this process, one at a time, until ``study`` holds ``trials`` completed
+    ones (those already there count).
 
     Trials that another process is running count as pending: this process waits for them
     (or for their heartbeat to stop) instead of overshooting. On KeyboardInterrupt the trial
@@ -172,17 +202,96 @@ def run_study(
     ValueError
         For ``trials`` < 1.
     """
-    if trials < 1:
-        raise ValueError(f"trials must be at least 1, got {trials}")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        retry = RetryHeartbeatStaleTrialCallback(max_retry=None)
     numbers: list[int] = []  # this process's trials
 
     def tracked(trial: optuna.Trial) -> float | tuple[float, float]:
         numbers.append(trial.number)
         return objective(trial)
 
+    def one_trial(_room: int, _bar: tqdm) -> None:
+        try:
+            study.optimize(tracked, n_trials=1, gc_after_trial=False)
+        except KeyboardInterrupt:
+            _fail_and_retry(study, numbers[-1:])
+            raise
+
+    _continue(study, trials, one_trial, progress, poll_s)
+
+
+def run_study_batched(
+    study: optuna.Study,
+    tasks: Sequence[Task],
+    budget: float | None,
+    max_iterations: int,
+    trials: int,
+    backend: Backend | int | None = 1,
+    batch: int = TRIAL_BATCH,
+    progress: bool = True,
+    poll_s: float = 5.0,
+) -> None:
+    """:func:`run_study` with the objective of :func:`trial_objective`, in batches of up to
+    ``batch`` trials asked at once and evaluated as units on ``backend`` (a
+    :class:`~mybot.agents.parallel.Backend` or a number of local workers).
+
+    The trials do not depend on the backend. The driver records each trial's heartbeat while
+    its unit runs, so the trials of a killed driver are failed and retried as those of a
+    killed :func:`run_study`. On KeyboardInterrupt (or an error of the backend) the batch's
+    unfinished trials are failed and queued again, in order, then the error propagates; a
+    trial that raises is failed alone (not queued again) and its exception propagates, after
+    the batch's other unfinished trials are failed and queued again.
+
+    Raises
+    ------
+    ValueError
+        For ``trials`` < 1 or ``batch`` < 1.
+    """
+    if not (isinstance(batch, int) and batch >= 1):
+        raise ValueError(f"batch must be a positive integer, got {batch!r}")
+    backend = as_backend(backend)
+    trial = partial(score_weights, max_iterations=max_iterations)
+
+    def one_batch(room: int, bar: tqdm) -> None:
+        asked: list[optuna.Trial] = []
+        told: set[int] = set()
+
+        def tell(index: int, outcome: WeightScore | Exception) -> None:
+            if isinstance(outcome, Exception):
+                study.tell(asked[index], state=TrialState.FAIL)
+                told.add(index)
+                raise outcome
+            study.tell(asked[index], recorded_values(asked[index], outcome, budget))
+            told.add(index)
+            bar.update()
+
+        with _heartbeats(study) as beating:
+            try:
+                for _ in range(min(batch, room)):
+                    with warnings.catch_warnings():  # ask-and-tell beats its own heart
+                        warnings.filterwarnings("ignore", "Heartbeat of storage")
+                        asked.append(study.ask())
+                    beating(asked[-1])
+                units = [TrialUnit(trial, suggested_weights(t, tasks), tuple(tasks)) for t in asked]
+                run_units(trial_outcome, units, tell, backend, progress=False)
+            except (KeyboardInterrupt, Exception):
+                untold = [t.number for i, t in enumerate(asked) if i not in told]
+                _fail_and_retry(study, untold)
+                raise
+
+    with backend:
+        _continue(study, trials, one_batch, progress, poll_s)
+
+
+def _continue(
+    study: optuna.Study,
+    trials: int,
+    run: Callable[[int, tqdm], None],
+    progress: bool,
+    poll_s: float,
+) -> None:
+    """Call ``run(room, bar)`` to run at most ``room`` trials (room: those still missing
+    beyond the completed and running ones) until ``study`` holds ``trials`` completed ones."""
+    if trials < 1:
+        raise ValueError(f"trials must be at least 1, got {trials}")
     bar = tqdm(
         total=trials, initial=min(completed(study), trials), desc=study.study_name,
         unit="trial", disable=not progress,
@@ -198,16 +307,57 @@ def run_study(
             if done + running >= trials:
                 time.sleep(poll_s)
                 continue
-            try:
-                study.optimize(tracked, n_trials=1, gc_after_trial=False)
-            except KeyboardInterrupt:
-                for number in numbers[-1:]:
-                    trial = study.get_trials(deepcopy=False)[number]
-                    if trial.state == TrialState.FAIL:
-                        retry(study, trial)
-                raise
+            run(trials - done - running, bar)
         bar.n = completed(study)
         bar.refresh()
+
+
+def _fail_and_retry(study: optuna.Study, numbers: Sequence[int]) -> None:
+    """Fail the trials ``numbers`` that are still running and queue their parameters again,
+    in that order (a trial ``study.optimize`` failed on an interrupt is queued too)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry = RetryHeartbeatStaleTrialCallback(max_retry=None)
+    trials = study.get_trials(deepcopy=False)
+    for number in numbers:
+        if trials[number].state == TrialState.RUNNING:
+            study.tell(number, state=TrialState.FAIL)
+        elif trials[number].state != TrialState.FAIL:
+            continue
+        retry(study, study.get_trials(deepcopy=False)[number])
+
+
+@contextmanager
+def _heartbeats(study: optuna.Study) -> Iterator[Callable[[optuna.Trial], None]]:
+    """While open, a thread records a heartbeat of each trial passed to the yielded function
+    (at once, then every heartbeat interval of the storage) for as long as it runs."""
+    storage = study._storage  # Optuna has no public accessor
+    if not is_heartbeat_enabled(storage):
+        yield lambda trial: None
+        return
+    lock, stop = threading.Lock(), threading.Event()
+    trial_ids: list[int] = []
+
+    def beating(trial: optuna.Trial) -> None:
+        storage.record_heartbeat(trial._trial_id)
+        with lock:
+            trial_ids.append(trial._trial_id)
+
+    def beat() -> None:
+        while not stop.wait(storage.get_heartbeat_interval()):
+            with lock:
+                ids = list(trial_ids)
+            for trial_id in ids:
+                if storage.get_trial(trial_id).state == TrialState.RUNNING:
+                    storage.record_heartbeat(trial_id)
+
+    thread = threading.Thread(target=beat, name="trial heartbeats", daemon=True)
+    thread.start()
+    try:
+        yield beating
+    finally:
+        stop.set()
+        thread.join()
 
 
 def study_name(scope: str, budget: float | None) -> str:
@@ -225,9 +375,16 @@ def tune(
     seed: int = 0,
     progress: bool = True,
     sweep: Sequence[Mapping[str, Any]] = (),
+    backend: Backend | int | None = None,
+    batch: int = TRIAL_BATCH,
 ) -> list[optuna.Study]:
     """Run (or continue) the front study and one study per error budget to ``trials``
     completed trials each; returns them, the front first.
+
+    With a ``backend`` (a :class:`~mybot.agents.parallel.Backend` or a number of local
+    workers) the trials run as units in batches of ``batch`` (:func:`run_study_batched`:
+    the same trials on any backend); without one, one at a time in this process
+    (:func:`run_study`).
 
     The front study starts from the W3 scales of ``mybot sweep`` (enqueued); a budget's
     CMA-ES starts from (evaluates first and centres its search on) the point of ``sweep``
@@ -255,17 +412,24 @@ def tune(
     }
     seeds = [w3_scale_factors(scale) for scale in DEFAULT_SCALES]
     studies = []
-    for budget in (None, *budgets):
-        name = study_name(scope, budget)
-        within = [row for row in sweep if budget and row["final_position_error_m"] <= budget]
-        x0 = None
-        if within:
-            best = max(within, key=lambda row: row["torque_change_reduction_pct"])
-            x0 = w3_scale_factors(best["w3_scale"])
-        study = open_study(
-            storage, name, budget, config | {"budget": budget, "x0": x0},
-            seeds if budget is None else [x0 or w3_scale_factors(1.0)], seed, x0,
-        )  # fmt: skip
-        run_study(study, trial_objective(tasks, budget, max_iterations), trials, progress)
-        studies.append(study)
+    backend = None if backend is None else as_backend(backend)
+    with nullcontext() if backend is None else backend:  # one pool for all studies
+        for budget in (None, *budgets):
+            name = study_name(scope, budget)
+            within = [row for row in sweep if budget and row["final_position_error_m"] <= budget]
+            x0 = None
+            if within:
+                best = max(within, key=lambda row: row["torque_change_reduction_pct"])
+                x0 = w3_scale_factors(best["w3_scale"])
+            study = open_study(
+                storage, name, budget, config | {"budget": budget, "x0": x0},
+                seeds if budget is None else [x0 or w3_scale_factors(1.0)], seed, x0,
+            )  # fmt: skip
+            if backend is None:
+                run_study(study, trial_objective(tasks, budget, max_iterations), trials, progress)
+            else:
+                run_study_batched(
+                    study, tasks, budget, max_iterations, trials, backend, batch, progress
+                )
+            studies.append(study)
     return studies

@@ -8,8 +8,9 @@ in log space: a point is one log10 factor per :data:`WEIGHT_GROUPS` entry on eq.
 (:func:`factors_to_weights`). A trial, :func:`score_weights`, plans every task with the robust
 iLQR (as ``mybot sweep`` does) and scores the plans by the paper's two figures of merit, the
 total torque change (as a reduction against each task's reference) and the final position
-error; it is a plain function of (weights, tasks) -> :class:`WeightScore`, which a process pool
-can run. :mod:`mybot.experiments.tuning_studies` drives the evolutionary search over it.
+error; it is a plain function of (weights, tasks) -> :class:`WeightScore`, which runs as a unit
+of :mod:`mybot.agents.parallel` on a local pool or a Ray cluster (:func:`trial_outcome`).
+:mod:`mybot.experiments.tuning_studies` drives the evolutionary search over it.
 
 Groups: position and orientation of W1, linear and angular velocity of W2, and W3 *per joint*.
 Per joint because the torque change sums |tau_j(i+1) - tau_j(i)| over joints whose torques
@@ -21,13 +22,15 @@ from __future__ import annotations
 
 import math
 import pickle
+import traceback
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import mujoco
 import numpy as np
-from tqdm.auto import tqdm
 
+from mybot.agents.parallel import Backend, TrialUnit, map_units, run_trial
 from mybot.optimizers.ddp import solve
 from mybot.optimizers.mybot_presets import preset_options
 from mybot.optimizers.mybot_problem import MyBotProblem
@@ -204,6 +207,18 @@ def score_weights(
     return WeightScore(tuple(scores))
 
 
+def trial_outcome(
+    unit: TrialUnit[CostWeights, Sequence[Task], WeightScore],
+) -> WeightScore | Exception:
+    """The unit function of a tuning trial: the trial's score, or the exception it raised
+    (with its traceback as a note), so that the driver fails that trial alone."""
+    try:
+        return run_trial(unit)
+    except Exception as error:
+        error.add_note(f"in the trial's worker:\n{traceback.format_exc()}")
+        return error
+
+
 def budget_objective(score: WeightScore, budget: float) -> float:
     """To minimize: minus the reduction, plus :data:`BUDGET_PENALTY` per budget-width by which
     the final error exceeds ``budget`` (m). Equal to minus the reduction when within budget."""
@@ -226,15 +241,19 @@ def w3_sweep(
     scales: Sequence[float] = SWEEP_SCALES,
     max_iterations: int = 50,
     progress: bool = True,
+    backend: Backend | int | None = 1,
 ) -> list[dict[str, float | str]]:
     """The baseline: :meth:`WeightScore.summary` of W3 = scale x eq. (17) for each scale,
-    with the scale (``w3_scale``) and the weights' columns."""
-    rows = []
-    for scale in tqdm(scales, desc="W3-only sweep", unit="scale", disable=not progress):
-        weights = factors_to_weights(w3_scale_factors(scale), tasks[0].weights)
-        summary = score_weights(weights, tasks, max_iterations).summary()
-        rows.append({"w3_scale": scale, **summary, **weight_columns(weights)})
-    return rows
+    with the scale (``w3_scale``) and the weights' columns; one trial per scale on
+    ``backend`` (a :class:`~mybot.agents.parallel.Backend` or a number of local workers)."""
+    weights = [factors_to_weights(w3_scale_factors(s), tasks[0].weights) for s in scales]
+    trial = partial(score_weights, max_iterations=max_iterations)
+    units = [TrialUnit(trial, w, tuple(tasks)) for w in weights]
+    scores = map_units(run_trial, units, backend, progress, "W3-only sweep")
+    return [
+        {"w3_scale": scale, **score.summary(), **weight_columns(w)}
+        for scale, w, score in zip(scales, weights, scores, strict=True)
+    ]
 
 
 def reach_tasks(seeds: Sequence[int]) -> list[Task]:

@@ -252,6 +252,8 @@ def test_tune_command_writes_the_front_and_continues_its_studies(tmp_path, capsy
         (["--trials", "2", "--max-iterations", "0"], "--max-iterations must be at least 1"),
         (["--trials", "2", "--sweep-scales", "0"], "--sweep-scales must all be positive"),
         (["--trials", "2", "--storage", "nodb://x"], "no usable database URL"),
+        (["--trials", "2", "--batch", "0"], "--batch must be at least 1"),
+        (["--trials", "2", "--workers", "0"], "--workers must be at least 1"),
     ],
 )
 def test_tune_command_rejects_bad_arguments(tmp_path, extra, message):

@@ -11,19 +11,29 @@ trials. Writes DIR/front.csv, sweep.csv (the W3-only baseline), budgets.json, tu
 ``--family`` tunes on the first ``--tasks`` K training reaches of ``MyBotArmReach-v0`` (mean
 reduction and mean final error over them) and re-scores on the first ``--validation``
 validation reaches each budget's tuned weights and the W3-only sweep's best point within it.
+
+The trials run as units on ``--workers`` local processes or a Ray cluster (``--cluster``), in
+batches of ``--batch`` trials asked at once: the trials depend on the batch, not on where they
+run, so any number of workers or a cluster gives the same studies.
 """
 
 from __future__ import annotations
 
 import argparse
 import signal
+from functools import partial
 from pathlib import Path
 
 from sqlalchemy.exc import ArgumentError, OperationalError
 
+from mybot.agents.parallel import Backend, map_trials
 from mybot.agents.task_splits import SPLITS, split_seeds
+from mybot.experiments.commands.backend_arguments import (
+    add_backend_arguments,
+    backend_from_arguments,
+)
 from mybot.experiments.tuning_report import best_within, budget_entries, trial_rows, write_report
-from mybot.experiments.tuning_studies import open_storage, tune
+from mybot.experiments.tuning_studies import TRIAL_BATCH, open_storage, tune
 from mybot.experiments.weight_tuning import (
     SWEEP_SCALES,
     reach_tasks,
@@ -67,7 +77,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--sweep-scales", type=float, nargs="+", default=list(SWEEP_SCALES),
         help="W3 factors of the W3-only baseline (default: 0.1 to 100, four per decade)",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0, help="sampler seed (vary per worker)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="sampler seed (vary per process sharing a study)"
+    )
+    add_backend_arguments(parser)
+    parser.add_argument(
+        "--batch", type=int, default=TRIAL_BATCH,
+        help="trials asked at once; at most this many run in parallel (default: %(default)s, "
+        "one CMA-ES generation)",
+    )  # fmt: skip
     parser.set_defaults(run=run)
 
 
@@ -78,6 +96,8 @@ def _check(args: argparse.Namespace) -> None:
         raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if min(args.budgets) <= 0:
         raise SystemExit(f"--budgets must be positive errors in m, got {args.budgets}")
+    if args.batch < 1:
+        raise SystemExit(f"--batch must be at least 1, got {args.batch}")
     if min(args.sweep_scales) <= 0:
         raise SystemExit(f"--sweep-scales must all be positive, got {args.sweep_scales}")
     if not args.family and (args.tasks is not None or args.validation is not None):
@@ -116,27 +136,38 @@ def _tune(args: argparse.Namespace) -> int:
         tasks, scope = reach_tasks(split_seeds("train", count)), f"family-train{count}"
     else:
         tasks, scope = [Task.paper()], "paper"
-    sweep = w3_sweep(tasks, args.sweep_scales, args.max_iterations)
-    try:
-        studies = tune(tasks, storage, args.trials, args.budgets, scope, args.max_iterations,
-                       args.seed, sweep=sweep)  # fmt: skip
-    except ValueError as error:
-        raise SystemExit(str(error)) from error
-    rows = trial_rows(studies, CostWeights())
-    budgets = budget_entries(rows, args.budgets)
-    if args.family:
-        validation = reach_tasks(split_seeds("validation", args.validation or 20))
-        for entry in budgets:
-            baseline = best_within(sweep, entry["budget_m"])
-            if entry["found"] and baseline is not None:
-                for key, columns in (
-                    ("validation", entry["weights"]),
-                    ("sweep_validation", baseline),
-                ):
-                    weights = weights_from_columns(columns)
-                    entry[key] = score_weights(weights, validation, args.max_iterations).summary()
-                entry["sweep_validation"]["w3_scale"] = baseline["w3_scale"]
+    with backend_from_arguments(args) as backend:  # one pool (or connection) for every step
+        sweep = w3_sweep(tasks, args.sweep_scales, args.max_iterations, backend=backend)
+        try:
+            studies = tune(tasks, storage, args.trials, args.budgets, scope, args.max_iterations,
+                           args.seed, sweep=sweep, backend=backend, batch=args.batch)  # fmt: skip
+        except ValueError as error:
+            raise SystemExit(str(error)) from error
+        rows = trial_rows(studies, CostWeights())
+        budgets = budget_entries(rows, args.budgets)
+        if args.family:
+            _validate(budgets, sweep, args.validation or 20, args.max_iterations, backend)
     write_report(args.out, rows, sweep, budgets, scope, args.max_iterations)
     print((args.out / "tune.md").read_text())
     print(f"wrote {args.out} (studies in {url})")
     return 0
+
+
+def _validate(
+    budgets: list[dict], sweep: list[dict], count: int, max_iterations: int, backend: Backend
+) -> None:
+    """Add to each budget entry the scores on the first ``count`` validation reaches of its
+    tuned weights (``validation``) and of the sweep's best point within it
+    (``sweep_validation``), where both exist."""
+    validation = tuple(reach_tasks(split_seeds("validation", count)))
+    pairs = []
+    for entry in budgets:
+        baseline = best_within(sweep, entry["budget_m"])
+        if entry["found"] and baseline is not None:
+            pairs.append((entry, baseline))
+    weights = [weights_from_columns(c) for entry, base in pairs for c in (entry["weights"], base)]
+    trial = partial(score_weights, max_iterations=max_iterations)
+    scores = iter(map_trials(trial, weights, validation, backend))
+    for entry, baseline in pairs:
+        entry["validation"] = next(scores).summary()
+        entry["sweep_validation"] = next(scores).summary() | {"w3_scale": baseline["w3_scale"]}
