@@ -3,7 +3,8 @@
 The cluster's nodes have one CPU each. A worker process killed while it rolls out an episode
 is retried by Ray; a driver killed mid-run leaves whole episode files only, and the same
 command again rolls out just the missing ones. Either way the set equals the one a single
-local process writes, and so does the benchmark JSON. Skipped without the ``cluster`` extra.
+local process writes, and so do the benchmark JSON and the tuning studies. Skipped without the
+``cluster`` extra.
 """
 
 import json
@@ -14,6 +15,7 @@ import sys
 import time
 
 import numpy as np
+import optuna
 import pytest
 
 pytest.importorskip("ray")
@@ -99,3 +101,26 @@ def test_the_benchmark_json_is_the_local_one(cluster, tmp_path):
     local, on_cluster = (json.loads((tmp_path / d / "benchmark.json").read_text()) for d in
                          ("local", "ray"))  # fmt: skip
     assert on_cluster == local
+
+
+def test_the_tuning_studies_are_the_local_ones(cluster, tmp_path):
+    argv = ["tune", "--trials", "3", "--batch", "2", "--budgets", "0.05", "--max-iterations"]
+    argv += ["10", "--sweep-scales", "1", "10", "--out"]
+    assert main([*argv, str(tmp_path / "local"), "--workers", "1"]) == 0
+    command = [sys.executable, "-m", "mybot.experiments.cli", *argv, str(tmp_path / "ray")]
+    completed = subprocess.run(
+        [*command, "--cluster", cluster.address], capture_output=True, text=True
+    )
+    assert completed.returncode == 0, completed.stderr
+    for name in ("paper:front", "paper:budget-0.05m"):
+        local = _trials(tmp_path / "local", name)
+        assert [state for state, _, _ in local].count(optuna.trial.TrialState.COMPLETE) == 3
+        assert _trials(tmp_path / "ray", name) == local
+
+
+def _trials(directory, name: str) -> list:
+    storage = f"sqlite:///{directory / 'study.sqlite3'}"
+    return [
+        (t.state, t.params, t.values)
+        for t in optuna.load_study(study_name=name, storage=storage).trials
+    ]
