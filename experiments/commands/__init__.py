@@ -12,6 +12,7 @@ from mybot.experiments.commands import (
     reference,
     reproduce,
     scaling,
+    scratch,
     sweep,
     train,
     tune,
@@ -20,5 +21,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, finetune, scaling, viapoint, tune,
+    distill, finetune, scratch, scaling, viapoint, tune,
 ]  # fmt: skip

@@ -1,0 +1,84 @@
+"""``mybot scratch``: the from-scratch baseline of ``mybot finetune``, scored as it learns.
+
+Trains ``--algo`` without warm start on MyBotArmReach-v0 (``--config``: by default RL Zoo's PPO
+hyperparameters for Reacher-v2 on the reference-residual env) to ``--timesteps`` env steps in
+chunks of ``--every``, and after each chunk scores the policy on the first
+``--validation-tasks`` validation reaches against their DDP optimum, as ``mybot finetune``
+scores its iterations. Writes the run (OUT/run, a ``mybot train`` run that ``mybot benchmark
+--policy`` scores), OUT/curve.json and OUT/scratch_curve.png. The validation optimum is read
+from ``--validation-optimum`` or OUT/optimum-validation.json, else planned once into it; the
+same command again after an interruption resumes from the last finished chunk.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+from mybot.agents.algorithms import ALGORITHM_NAMES
+from mybot.agents.parallel import default_workers
+
+CURVE_FILE = "scratch_curve.png"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "scratch",
+        help="the from-scratch RL baseline on the reach family, scored on validation reaches",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--algo", choices=ALGORITHM_NAMES, default="ppo")
+    parser.add_argument("--config", type=Path, default=None, help="RL Zoo hyperparameter yaml")
+    parser.add_argument("--timesteps", type=int, default=300_000, help="total env steps")
+    parser.add_argument("--every", type=int, default=50_000, help="env steps between scores")
+    parser.add_argument("--validation-tasks", type=int, default=20)
+    parser.add_argument("--validation-optimum", type=Path, default=None, metavar="JSON")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=default_workers(), help="processes")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+    from mybot.experiments.cli import main
+    from mybot.experiments.fine_tuning_curve import plot_fine_tuning_curve
+    from mybot.experiments.scratch_baseline import SCRATCH_CONFIG, scratch_learning_curve
+
+    try:
+        if args.validation_tasks < 1 or args.workers < 1:
+            raise ValueError(
+                f"--validation-tasks and --workers must be at least 1, got "
+                f"{args.validation_tasks} and {args.workers}"
+            )
+        table_path = args.out / "optimum-validation.json"
+        if not table_path.is_file():
+            args.out.mkdir(parents=True, exist_ok=True)
+            if args.validation_optimum is not None:
+                shutil.copyfile(args.validation_optimum, table_path)
+            else:
+                table = compute_optimum("validation", args.validation_tasks, args.workers)
+                write_optimum(table, table_path)
+        table = load_optimum("validation", table_path)
+        if len(table.tasks) < args.validation_tasks:
+            raise ValueError(
+                f"{table_path} holds {len(table.tasks)} validation tasks, fewer than "
+                f"--validation-tasks {args.validation_tasks}"
+            )
+        table = replace(table, tasks=table.tasks[: args.validation_tasks])
+        history = scratch_learning_curve(
+            args.out, main, table, args.timesteps, args.every, args.algo,
+            args.config or SCRATCH_CONFIG, args.seed, args.workers,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError) as error:
+        raise SystemExit(f"mybot scratch: {error}") from error
+    curve = plot_fine_tuning_curve(history, args.out / CURVE_FILE)
+    best = min(history, key=lambda entry: entry["mean_ratio"])
+    print(
+        f"best validation mean ratio {best['mean_ratio']:.4f} at {best['env_steps']} env steps; "
+        f"wrote {args.out} and {curve}"
+    )
+    return 0
