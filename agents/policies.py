@@ -11,9 +11,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from mybot.agents.expert import DDPExpert, ExpertMode
 from mybot.agents.shipped_files import read_files, write_files
 from mybot.agents.task_splits import REACH_ENV_ID
+from mybot_env.arm_parameters import JOINT_NAMES
+
+ARM_JOINTS = len(JOINT_NAMES)
 
 
 class RunPolicy:
@@ -77,3 +82,34 @@ class ExpertPolicy:
 
     def __call__(self) -> tuple[DDPExpert, None]:
         return DDPExpert(REACH_ENV_ID, mode=self.mode, env_kwargs=self.kwargs), None
+
+
+class ZeroResidual:
+    """A policy of the reference-residual env that always acts 0, so every torque rate is the
+    reference's own u*_i (SB3's ``predict`` on one observation or a batch)."""
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        observation = np.asarray(observation)
+        shape = (*observation.shape[:-1], ARM_JOINTS)
+        return np.zeros(shape, dtype=np.float32), None
+
+
+class ReferenceReplay:
+    """The reference without any optimization (Sec. III): the computed-torque torque rates of
+    eq. (9) replayed, as the zero action of the ``reference_residual`` env. The baseline that
+    both the DDP and a learned policy have to beat."""
+
+    label = "reference replay (no optimization)"
+
+    def __call__(self) -> tuple[ZeroResidual, None]:
+        return ZeroResidual(), None
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """The env keywords it acts in: the reference-residual observation and action."""
+        return {"reference_residual": True}

@@ -107,3 +107,21 @@ def test_benchmark_command_writes_json_csv_and_plot_alike_on_one_and_two_workers
     for key in ("mean_ratio", "median_ratio", "p90_ratio", "success_rate", "tasks"):
         assert key in summary
     assert {"seed", "ratio", "final_error", "torque_change"} <= set(summary["tasks"][0])
+
+
+def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
+    """`mybot benchmark --reference`: J of each task is its reference's cost, the first entry of
+    the DDP's cost history (eq. 9's controls reproduce the reference), over the stored J."""
+    from mybot.optimizers.mybot_problem import plan
+
+    out = tmp_path / "reference"
+    assert main(["benchmark", "--reference", "--count", "2", "--out", str(out)]) == 0
+    written = json.loads((out / "benchmark.json").read_text())
+    assert written["policy"]["label"] == "reference replay (no optimization)"
+    env = gym.make(REACH_ENV_ID).unwrapped
+    for score, entry in zip(written["tasks"], stored.tasks[:2], strict=True):
+        env.reset(seed=entry.seed)
+        reference_cost = plan(task=env.task, max_iterations=1).cost_history[0]
+        assert score["cost"] == pytest.approx(reference_cost, rel=1e-9)
+        assert score["ratio"] == pytest.approx(reference_cost / entry.cost, rel=1e-12)
+        assert score["ratio"] > 1  # the DDP improves on the reference

@@ -1,11 +1,13 @@
 """``mybot benchmark``: a policy's cost on the held-out reaches over the stored DDP optimum.
 
 ``--policy RUN_DIR`` scores a ``mybot train`` run (its model, normalization statistics and the
-env keywords of its run.json); ``--expert MODE`` scores the DDP expert instead. Every task of
-``--split`` (default: test) is one reset seed of MyBotArmReach-v0; its cost J (eq. 7) is divided
-by the stored optimum of the same task (:mod:`mybot.agents.optimum`), so nothing is planned
-again. Writes ``benchmark.json`` (mean, median and p90 ratio, success rate, every task),
-``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios) into ``--out``.
+env keywords of its run.json); ``--expert MODE`` scores the DDP expert instead, and
+``--reference`` the reference replayed without optimization (the computed-torque torque rates
+of eq. 9). Every task of ``--split`` (default: test) is one reset seed of MyBotArmReach-v0; its
+cost J (eq. 7) is divided by the stored optimum of the same task (:mod:`mybot.agents.optimum`),
+so nothing is planned again. Writes ``benchmark.json`` (mean, median and p90 ratio, success
+rate, every task), ``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios)
+into ``--out``.
 
 The tasks run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster; the
 scores are the same either way. With ``--out`` each finished task is kept in ``OUT/units``,
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.expert import EXPERT_MODES
-from mybot.agents.policies import ExpertPolicy, RunPolicy
+from mybot.agents.policies import ExpertPolicy, ReferenceReplay, RunPolicy
 from mybot.experiments.commands.backend_arguments import backend_from_arguments
 from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
 
@@ -36,6 +38,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     policy = parser.add_mutually_exclusive_group(required=True)
     policy.add_argument("--policy", type=Path, metavar="RUN_DIR", help="a mybot train run")
     policy.add_argument("--expert", choices=EXPERT_MODES, help="score the DDP expert")
+    policy.add_argument(
+        "--reference", action="store_true", help="score the reference replayed, no optimization"
+    )
     add_task_arguments(parser, out_help="output directory (default: print only)")
     parser.set_defaults(run=run)
 
@@ -45,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
     if args.policy is not None:
         factory = RunPolicy(args.policy)
         env_kwargs, label = factory.env_kwargs(), str(args.policy)
+    elif args.reference:
+        factory = ReferenceReplay()
+        env_kwargs, label = factory.env_kwargs(), factory.label
     else:
         factory = ExpertPolicy(args.expert)
         env_kwargs, label = {}, f"DDP expert ({args.expert})"
