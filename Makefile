@@ -10,6 +10,7 @@ TUNE ?=
 TUNE_FAMILY ?=
 SCALING ?=
 FINETUNE ?=
+SCRATCH ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
@@ -31,14 +32,16 @@ reproduce: install
 
 # The README's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
 # `mybot compare --out dir` too, TUNE=dir and TUNE_FAMILY=dir finished `mybot tune --out dir`
-# runs (training and tuning take minutes, so they are not rerun here).
+# runs, SCALING, FINETUNE and SCRATCH finished `mybot scaling|finetune|scratch --out dir` runs
+# (training and tuning take minutes, so they are not rerun here).
 docs: install
 	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
 	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
 	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
 	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
 		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY)) \
-		$(if $(SCALING),--scaling $(SCALING)) $(if $(FINETUNE),--finetune $(FINETUNE))
+		$(if $(SCALING),--scaling $(SCALING)) $(if $(FINETUNE),--finetune $(FINETUNE)) \
+		$(if $(SCRATCH),--scratch $(SCRATCH))
 
 test: install system-packages
 	$(BIN)/pytest

@@ -88,6 +88,13 @@ class BenchmarkResult:
             "tasks": [asdict(task) for task in self.tasks],
         }
 
+    @classmethod
+    def read(cls, path: Path) -> BenchmarkResult:
+        """The result a :meth:`write` put in ``path`` (its ``benchmark.json``)."""
+        data = json.loads(Path(path).read_text())
+        tasks = [TaskScore(**task) for task in data["tasks"]]
+        return cls(split=data["split"], policy=data["policy"], tasks=tasks)
+
     def line(self) -> str:
         s = self.summary()
         return (
@@ -267,9 +274,8 @@ def plot_ratio_distribution(results: dict[str, BenchmarkResult], path: Path) -> 
     axes.set_xscale("log")
     axes.set_xlabel("J_policy / J_DDP per task")
     axes.set_ylabel("fraction of tasks")
-    axes.legend(fontsize=8)
+    axes.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.2), frameon=False)
     axes.grid(alpha=0.3)
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes
     plt.close(figure)
     return path

@@ -7,7 +7,9 @@ comparison report of a finished ``mybot compare`` (if ``--compare`` names one) i
 ``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
 ``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, the curve of a
 finished ``mybot scaling`` (``--scaling``) into ``docs/results/scaling``, the learning curve of a
-``mybot finetune`` run (``--finetune``) into ``docs/figures``, and rewrites
+``mybot finetune`` run (``--finetune``) into ``docs/figures``, the curve of a finished ``mybot
+scratch`` (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, draws the ratio
+distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and rewrites
 every block of ``README.md`` from them, the benchmark table from the committed ``mybot
 benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
 blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
@@ -15,7 +17,7 @@ blocks equal a rerun (the paper task and the sweep are fast) or the committed re
 
 Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]
 [--tune results/tune] [--tune-family results/tune-family]
-[--scaling results/scaling] [--finetune results/finetune]``.
+[--scaling results/scaling] [--finetune results/finetune] [--scratch results/scratch]``.
 """
 
 from __future__ import annotations
@@ -41,6 +43,10 @@ BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
 SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
 """The ``scaling.json`` of a finished ``mybot scaling`` run."""
+SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
+"""The ``curve.json`` of a finished ``mybot scratch`` run."""
+RATIO_FIGURE = FIGURES / "reach_ratios.png"
+"""The per-task ratio distributions of the committed benchmarks of policies (not the DDP's)."""
 
 FIGURE_SOURCES = {
     "fig3_paths.png": "reproduce",
@@ -54,6 +60,7 @@ FIGURE_SOURCES = {
     "tune.png": "tune",
     "scaling.png": "scaling",
     "finetune_curve.png": "finetune",
+    "scratch_curve.png": "scratch",
 }
 """Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
 
@@ -130,6 +137,19 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     return "\n".join(lines) + "\n"
 
 
+def ratio_figure(directory: Path = BENCHMARK_RESULTS, path: Path = RATIO_FIGURE) -> Path:
+    """The ratio distributions of every committed benchmark in ``directory`` but the DDP
+    expert's (whose ratios are 1 by construction) in one figure."""
+    from mybot.agents.benchmark import BenchmarkResult, plot_ratio_distribution
+
+    results = {}
+    for file in sorted(directory.glob("*/benchmark.json")):
+        result = BenchmarkResult.read(file)
+        if not result.policy["label"].startswith("DDP expert"):
+            results[result.policy["label"]] = result
+    return plot_ratio_distribution(results, path)
+
+
 def update(
     results: Path,
     compare: Path | None,
@@ -137,6 +157,7 @@ def update(
     family: Path | None = None,
     scaling: Path | None = None,
     finetune: Path | None = None,
+    scratch: Path | None = None,
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the
     README's blocks."""
@@ -168,9 +189,16 @@ def update(
         shutil.copyfile(scaling / "scaling.json", SCALING_RESULTS)
     if finetune is not None:
         sources["finetune"] = finetune
+    if scratch is not None:
+        if not (scratch / "curve.json").exists():
+            raise SystemExit(f"{scratch} has no curve.json: run mybot scratch --out {scratch}")
+        sources["scratch"] = scratch
+        SCRATCH_RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(scratch / "curve.json", SCRATCH_RESULTS)
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)
+    ratio_figure()
     text = README.read_text()
     blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
@@ -193,8 +221,12 @@ def main() -> None:
     parser.add_argument("--tune-family", type=Path, default=None)
     parser.add_argument("--scaling", type=Path, default=None)
     parser.add_argument("--finetune", type=Path, default=None)
+    parser.add_argument("--scratch", type=Path, default=None)
     args = parser.parse_args()
-    update(args.results, args.compare, args.tune, args.tune_family, args.scaling, args.finetune)
+    update(
+        args.results, args.compare, args.tune, args.tune_family, args.scaling, args.finetune,
+        args.scratch,
+    )  # fmt: skip
     print(f"updated {README} and {FIGURES}")
 
 

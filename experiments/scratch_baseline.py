@@ -6,8 +6,9 @@ the run's policy on the first validation reaches against their DDP optimum
 (:func:`~mybot.agents.benchmark.benchmark_policy`), the same score ``mybot finetune`` keeps per
 iteration. The curve is written to ``OUT/curve.json`` after every chunk, so an interrupted run
 resumes from the last scored chunk with nothing lost. The hyperparameters are a from-scratch
-setting (by default RL Zoo's PPO for Reacher-v2, ``configs/ppo-reach-scratch.yml``), never the
-small-step settings that keep a warm start.
+setting (by default RL Zoo's PPO for Reacher-v2,
+``experiments/configs/ppo-reach-scratch.yml``), never the small-step settings that keep a warm
+start.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.benchmark import BenchmarkResult, benchmark_policy
 from mybot.agents.expert import DDPExpert
 from mybot.agents.optimum import load_optimum, optimum_of_task
 from mybot.agents.task_splits import REACH_ENV_ID, SPLITS, split_of, split_seeds
@@ -103,6 +103,7 @@ def test_benchmark_command_writes_json_csv_and_plot_alike_on_one_and_two_workers
         assert (out / "benchmark.csv").read_text().count("\n") == 4
         assert (out / "ratios.png").stat().st_size > 1000
     assert outputs[0] == outputs[1]
+    assert BenchmarkResult.read(out / "benchmark.json").to_json() == outputs[1]
     summary = outputs[0]
     for key in ("mean_ratio", "median_ratio", "p90_ratio", "success_rate", "tasks"):
         assert key in summary

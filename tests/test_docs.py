@@ -95,9 +95,29 @@ def test_readme_prose_quotes_the_committed_comparison():
 
 def test_readme_figures_come_from_the_commands():
     shown = set(re.findall(r"!\[[^\]]*\]\(docs/figures/([^)]+)\)", README_TEXT))
-    assert shown == set(blocks.FIGURE_SOURCES)
+    assert shown == set(blocks.FIGURE_SOURCES) | {blocks.RATIO_FIGURE.name}
     for name in shown:
         assert (blocks.FIGURES / name).stat().st_size > 10_000
+
+
+def test_ratio_figure_draws_every_committed_policy_benchmark_but_the_ddps(tmp_path, monkeypatch):
+    import mybot.agents.benchmark as benchmark
+
+    drawn = {}
+
+    def record(results, path):
+        drawn.update(results)
+        return path
+
+    monkeypatch.setattr(benchmark, "plot_ratio_distribution", record)
+    blocks.ratio_figure(path=tmp_path / "ratios.png")
+    labels = [
+        json.loads(path.read_text())["policy"]["label"]
+        for path in sorted(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json"))
+    ]
+    assert sorted(drawn) == sorted(label for label in labels if not label.startswith("DDP"))
+    for label, result in drawn.items():
+        assert len(result.tasks) == 100 and result.policy["label"] == label
 
 
 def test_blocks_round_trip_and_reject_bad_markers():

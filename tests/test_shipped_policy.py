@@ -33,7 +33,7 @@ def test_shipped_policy_acts_and_reproduces_its_committed_test_scores():
 def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
     readme = (ROOT / "README.md").read_text()
     scores = {}
-    for name in ("reach-distilled", "reach-best"):
+    for name in ("reference", "reach-distilled", "reach-best", "reach-ppo-scratch"):
         result = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
         scores[name] = result
         row = next(line for line in readme.splitlines() if f"(`{name}`" in line)
@@ -48,3 +48,32 @@ def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
     assert json.loads((SHIPPED / "policy.json").read_text())["training"]["prior"] == (
         "experiments/policies/reach-distilled"
     )
+
+
+def test_readme_scratch_baseline_quotes_its_committed_curve_and_run():
+    """The from-scratch paragraph's numbers are the committed ``mybot scratch`` curve's, and the
+    shipped run is that curve's (its config, budget and no warm start)."""
+    readme = (ROOT / "README.md").read_text()
+    curve = json.loads((ROOT / "docs" / "results" / "scratch" / "curve.json").read_text())
+    history = curve["history"]
+    best = min(history, key=lambda entry: entry["mean_ratio"])
+    assert f"Its best validation mean ratio is {best['mean_ratio']:.1f}" in readme
+    assert f"from {history[0]['mean_ratio']:.1f} at" in readme
+    run = json.loads(
+        (ROOT / "experiments" / "policies" / "reach-ppo-scratch" / "run.json").read_text()
+    )
+    assert run["warm_start"] == "none" and run["total_timesteps"] == history[-1]["env_steps"]
+    assert run["config_file"] == "experiments/configs/ppo-reach-scratch.yml"
+    tuned = json.loads((SHIPPED / "policy.json").read_text())["training"]
+    assert f"mean ratio of {tuned['validation_mean_ratio']:.3f}" in readme
+    assert f"{tuned['env_steps']:,} RL steps" in readme
+
+
+@pytest.mark.parametrize("name", ["reach-ppo-scratch"])
+def test_shipped_baseline_reproduces_its_committed_test_scores(name):
+    factory = RunPolicy(ROOT / "experiments" / "policies" / name)
+    committed = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
+    result = benchmark_policy(factory, count=2, env_kwargs=factory.env_kwargs(), progress=False)
+    for task, stored in zip(result.tasks, committed["tasks"][:2], strict=True):
+        assert task.seed == stored["seed"]
+        assert task.ratio == pytest.approx(stored["ratio"], rel=1e-6)
