@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field
+import shutil
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
@@ -212,3 +213,35 @@ def load_optimum(split: str = "test", path: Path | None = None) -> OptimumTable:
             f"no stored optimum at {path}; compute it with `mybot optimum --split {split}`"
         )
     return OptimumTable.from_json(json.loads(path.read_text()))
+
+
+def kept_optimum(
+    out: Path,
+    split: str,
+    count: int,
+    workers: int,
+    source: Path | None = None,
+) -> OptimumTable:
+    """The optimum of the first ``count`` tasks of ``split``, kept in ``out`` as
+    ``optimum-SPLIT.json``: copied there from ``source`` or, without one, planned once
+    (:func:`compute_optimum` on ``workers`` processes), so that a rerun of a command with the
+    same ``out`` plans nothing.
+
+    Raises
+    ------
+    ValueError
+        If the kept table holds fewer than ``count`` tasks.
+    """
+    path = Path(out) / f"optimum-{split}.json"
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if source is not None:
+            shutil.copyfile(source, path)
+        else:
+            write_optimum(compute_optimum(split, count, workers), path)
+    table = load_optimum(split, path)
+    if len(table.tasks) < count:
+        raise ValueError(
+            f"{path} holds {len(table.tasks)} {split} tasks, fewer than --{split}-tasks {count}"
+        )
+    return replace(table, tasks=table.tasks[:count])

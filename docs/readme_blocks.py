@@ -166,12 +166,19 @@ def update(
         "sweep": results / "sweep",
         "viapoint": results / "viapoint",
     }
-    if compare is not None:
-        if not (compare / "comparison.md").exists():
-            raise SystemExit(f"{compare} has no comparison.md: run mybot compare --out {compare}")
-        sources["compare"] = compare
-        COMPARE_REPORT.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(compare / "comparison.md", COMPARE_REPORT)
+    reports = (
+        ("compare", compare, COMPARE_REPORT),
+        ("scaling", scaling, SCALING_RESULTS),
+        ("scratch", scratch, SCRATCH_RESULTS),
+    )
+    for command, run, report in reports:  # one file of each finished run into docs/results
+        if run is None:
+            continue
+        if not (run / report.name).exists():
+            raise SystemExit(f"{run} has no {report.name}: run mybot {command} --out {run}")
+        sources[command] = run
+        report.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(run / report.name, report)
     for block, run in (("tune", tune), ("tune:family", family)):
         if run is None:
             continue
@@ -181,20 +188,8 @@ def update(
         TUNE_RESULTS[block].mkdir(parents=True, exist_ok=True)
         for name in TUNE_FILES:
             shutil.copyfile(run / name, TUNE_RESULTS[block] / name)
-    if scaling is not None:
-        if not (scaling / "scaling.json").exists():
-            raise SystemExit(f"{scaling} has no scaling.json: run mybot scaling --out {scaling}")
-        sources["scaling"] = scaling
-        SCALING_RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(scaling / "scaling.json", SCALING_RESULTS)
     if finetune is not None:
         sources["finetune"] = finetune
-    if scratch is not None:
-        if not (scratch / "curve.json").exists():
-            raise SystemExit(f"{scratch} has no curve.json: run mybot scratch --out {scratch}")
-        sources["scratch"] = scratch
-        SCRATCH_RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(scratch / "curve.json", SCRATCH_RESULTS)
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)

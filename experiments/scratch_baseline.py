@@ -48,8 +48,13 @@ def chunk_targets(timesteps: int, every: int) -> list[int]:
 
 def read_curve(out: Path) -> list[dict[str, Any]]:
     """The scored chunks of the run in ``out`` so far (empty if none)."""
+    return _read(out)["history"]
+
+
+def _read(out: Path, settings: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``OUT/curve.json`` (settings and history), or an empty history with ``settings``."""
     path = out / CURVE_JSON
-    return json.loads(path.read_text())["history"] if path.is_file() else []
+    return json.loads(path.read_text()) if path.is_file() else {"settings": settings, "history": []}
 
 
 def _write_curve(out: Path, history: list[dict[str, Any]], settings: dict[str, Any]) -> None:
@@ -88,8 +93,9 @@ def scratch_learning_curve(
     settings = {"algo": algo, "config": Path(config).name, "seed": seed, "every": every}
     targets = chunk_targets(timesteps, every)
     out.mkdir(parents=True, exist_ok=True)
-    history = read_curve(out)
-    if history and json.loads((out / CURVE_JSON).read_text())["settings"] != settings:
+    stored = _read(out, settings)
+    history = stored["history"]
+    if stored["settings"] != settings:
         raise ValueError(f"{out / CURVE_JSON} was made with other settings: choose another --out")
     run = out / RUN_FOLDER
     seeds = [task.seed for task in validation.tasks]

@@ -126,3 +126,15 @@ def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
         assert score["cost"] == pytest.approx(reference_cost, rel=1e-9)
         assert score["ratio"] == pytest.approx(reference_cost / entry.cost, rel=1e-12)
         assert score["ratio"] > 1  # the DDP improves on the reference
+
+
+def test_a_kept_optimum_is_copied_once_and_refuses_too_few_tasks(stored, tmp_path):
+    from mybot.agents.optimum import kept_optimum, stored_optimum_path
+
+    table = kept_optimum(tmp_path, "test", 2, workers=1, source=stored_optimum_path("test"))
+    assert [task.seed for task in table.tasks] == [task.seed for task in stored.tasks[:2]]
+    assert (tmp_path / "optimum-test.json").is_file()
+    again = kept_optimum(tmp_path, "test", 3, workers=1)  # kept: nothing planned or copied
+    assert again.tasks == stored.tasks[:3]
+    with pytest.raises(ValueError, match="fewer than --test-tasks 101"):
+        kept_optimum(tmp_path, "test", 101, workers=1)

@@ -17,7 +17,6 @@ read from ``--validation-optimum`` or OUT/optimum-validation.json, else planned 
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
@@ -62,7 +61,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mybot.agents.distillation import load_or_plan
     from mybot.agents.fine_tuning import FineTuningConfig, fine_tune
-    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+    from mybot.agents.optimum import kept_optimum
     from mybot.agents.residual_policy import is_residual_policy_dir
     from mybot.agents.task_splits import split_seeds
 
@@ -75,20 +74,10 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--workers must be at least 1, got {args.workers}")
         train_seeds = split_seeds("train", args.train_tasks)
         plans = load_or_plan(train_seeds, args.plans or args.prior / "plans", args.workers)
-        table_path = args.out / "optimum-validation.json"
-        if not table_path.is_file():
-            args.out.mkdir(parents=True, exist_ok=True)
-            if args.validation_optimum is not None:
-                shutil.copyfile(args.validation_optimum, table_path)
-            else:
-                table = compute_optimum("validation", config.validation_tasks, args.workers)
-                write_optimum(table, table_path)
-        table = load_optimum("validation", table_path)
-        if len(table.tasks) < config.validation_tasks:
-            raise ValueError(
-                f"{table_path} holds {len(table.tasks)} validation tasks, fewer than "
-                f"--validation-tasks {config.validation_tasks}"
-            )
+        table = kept_optimum(
+            args.out, "validation", config.validation_tasks, args.workers,
+            args.validation_optimum,
+        )  # fmt: skip
         state = fine_tune(
             args.prior, args.out, config,
             [p.seed for p in plans], [p.cost for p in plans],

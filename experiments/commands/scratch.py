@@ -13,8 +13,6 @@ same command again after an interruption resumes from the last finished chunk.
 from __future__ import annotations
 
 import argparse
-import shutil
-from dataclasses import replace
 from pathlib import Path
 
 from mybot.agents.algorithms import ALGORITHM_NAMES
@@ -43,7 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+    from mybot.agents.optimum import kept_optimum
     from mybot.experiments.cli import main
     from mybot.experiments.fine_tuning_curve import plot_fine_tuning_curve
     from mybot.experiments.scratch_baseline import SCRATCH_CONFIG, scratch_learning_curve
@@ -54,21 +52,10 @@ def run(args: argparse.Namespace) -> int:
                 f"--validation-tasks and --workers must be at least 1, got "
                 f"{args.validation_tasks} and {args.workers}"
             )
-        table_path = args.out / "optimum-validation.json"
-        if not table_path.is_file():
-            args.out.mkdir(parents=True, exist_ok=True)
-            if args.validation_optimum is not None:
-                shutil.copyfile(args.validation_optimum, table_path)
-            else:
-                table = compute_optimum("validation", args.validation_tasks, args.workers)
-                write_optimum(table, table_path)
-        table = load_optimum("validation", table_path)
-        if len(table.tasks) < args.validation_tasks:
-            raise ValueError(
-                f"{table_path} holds {len(table.tasks)} validation tasks, fewer than "
-                f"--validation-tasks {args.validation_tasks}"
-            )
-        table = replace(table, tasks=table.tasks[: args.validation_tasks])
+        table = kept_optimum(
+            args.out, "validation", args.validation_tasks, args.workers,
+            args.validation_optimum,
+        )  # fmt: skip
         history = scratch_learning_curve(
             args.out, main, table, args.timesteps, args.every, args.algo,
             args.config or SCRATCH_CONFIG, args.seed, args.workers,
