@@ -74,13 +74,15 @@ def scratch_learning_curve(
     config: Path = SCRATCH_CONFIG,
     seed: int = 0,
     workers: int = 1,
+    progress: bool = True,
 ) -> list[dict[str, Any]]:
     """Train ``algo`` from scratch on the reach env to ``timesteps`` env steps, scoring it on
     the tasks of ``validation`` after every :func:`chunk_targets` total; returns the history,
     one entry (``env_steps``, ``mean_ratio``, ``median_ratio``, ``p90_ratio``, ``max_ratio``,
     ``success_rate``) per chunk.
 
-    ``train`` runs ``mybot train`` on an argument list (the CLI's ``main``). Chunks already in
+    ``train`` runs ``mybot train`` on an argument list (the CLI's ``main``), with its progress
+    bar over each chunk unless ``progress`` is false. Chunks already in
     ``OUT/curve.json`` are kept; a run interrupted inside a chunk resumes from its checkpoint.
 
     Raises
@@ -104,7 +106,9 @@ def scratch_learning_curve(
             continue
         arguments = ["train", "--algo", algo, "--env", REACH_ENV, "--config", str(config),
                      "--warm-start", "none", "--timesteps", str(target), "--seed", str(seed),
-                     "--out", str(run), "--eval-freq", "0", "--no-progress"]  # fmt: skip
+                     "--out", str(run), "--eval-freq", "0"]  # fmt: skip
+        if not progress:
+            arguments.append("--no-progress")
         if (run / "run.json").is_file():
             arguments.append("--resume")
         code = train(arguments)

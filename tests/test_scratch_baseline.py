@@ -37,9 +37,10 @@ def test_a_chunked_run_scores_its_policy_on_held_out_tasks_and_resumes(tmp_path)
         calls.append(arguments)
         return main(arguments)
 
-    history = scratch_learning_curve(tmp_path, train, table, timesteps=1024, every=512)
+    history = scratch_learning_curve(tmp_path, train, table, 1024, 512, progress=False)
     assert [entry["env_steps"] for entry in history] == [512, 1024]
     assert "--resume" not in calls[0] and "--resume" in calls[1]
+    assert all("--no-progress" in arguments for arguments in calls)
     run = tmp_path / RUN_FOLDER
     assert json.loads((run / "run.json").read_text())["warm_start"] == "none"
     policy = RunPolicy(run)  # the last entry is the final policy's score on those tasks
@@ -48,10 +49,10 @@ def test_a_chunked_run_scores_its_policy_on_held_out_tasks_and_resumes(tmp_path)
     assert history[-1]["mean_ratio"] == pytest.approx(again.summary()["mean_ratio"], rel=1e-12)
     assert history[-1]["mean_ratio"] > 1  # a barely trained policy is worse than the optimum
 
-    resumed = scratch_learning_curve(tmp_path, train, table, timesteps=1024, every=512)
+    resumed = scratch_learning_curve(tmp_path, train, table, 1024, 512, progress=False)
     assert resumed == read_curve(tmp_path) == history and len(calls) == 2  # nothing retrained
     with pytest.raises(ValueError, match="other settings"):
-        scratch_learning_curve(tmp_path, train, table, timesteps=1024, every=256)
+        scratch_learning_curve(tmp_path, train, table, 1024, 256, progress=False)
     assert json.loads((tmp_path / CURVE_JSON).read_text())["history"] == history
 
 

@@ -37,6 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--validation-optimum", type=Path, default=None, metavar="JSON")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=default_workers(), help="processes")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(run=run)
 
 
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
         history = scratch_learning_curve(
             args.out, main, table, args.timesteps, args.every, args.algo,
-            args.config or SCRATCH_CONFIG, args.seed, args.workers,
+            args.config or SCRATCH_CONFIG, args.seed, args.workers, not args.no_progress,
         )  # fmt: skip
     except (ValueError, FileNotFoundError) as error:
         raise SystemExit(f"mybot scratch: {error}") from error
