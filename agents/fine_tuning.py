@@ -110,6 +110,11 @@ class PriorCorrection:
     """The frozen prior plus the correction of theta (module docstring), batched over rows."""
 
     def __init__(self, prior: ResidualReachPolicy) -> None:
+        if prior.record.members != 1:
+            raise ValueError(
+                f"the prior is an ensemble of {prior.record.members} policies; fine-tune a single "
+                "distilled policy (one of its members) instead"
+            )
         self.prior = prior
         self.scale = prior.residual_scale
 

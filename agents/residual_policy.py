@@ -17,12 +17,18 @@ the DDP optimum's behaviour, as a function of the task (p0, pN), the phase and t
 package (and :func:`mybot.agents.benchmark.benchmark_policy`) scores it like an SB3 model.
 A policy directory holds ``policy.pt`` (weights and statistics) and ``policy.json`` (its
 architecture, env and training record); :func:`load_residual_policy` reads it back.
+
+An ensemble (:func:`ensemble_policy`, ``mybot ensemble``) acts with the mean residual of several
+such networks, distilled with different seeds: on reaches none of them was trained on, their
+errors are partly independent, and the mean's is smaller. It is saved and loaded the same way.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -83,21 +89,44 @@ class ResidualNetwork(nn.Module):
         return linear + (self.normalized_mlp(observations.float()) * self.label_std).double()
 
 
+class ResidualEnsemble(nn.Module):
+    """The mean residual of ``members`` :class:`ResidualNetwork` networks of one architecture, each
+    with its own gain, statistics and MLP (module docstring)."""
+
+    def __init__(self, hidden: tuple[int, ...], members: int) -> None:
+        super().__init__()
+        if members < 2:
+            raise ValueError(f"an ensemble needs at least 2 members, got {members}")
+        self.members = nn.ModuleList(ResidualNetwork(hidden) for _ in range(members))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        """The members' mean residual torque rates (n, 7) in Nm/s, float64."""
+        return th.stack([member(observations) for member in self.members]).mean(0)
+
+
 @dataclass
 class PolicyRecord:
-    """``policy.json``: what the policy acts in and how it was trained."""
+    """``policy.json``: what the policy acts in and how it was trained; ``members`` > 1 for a
+    :class:`ResidualEnsemble`."""
 
     env_id: str
     env_kwargs: dict[str, Any]
     hidden: list[int]
     training: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
+    members: int = 1
+
+    def network(self) -> ResidualNetwork | ResidualEnsemble:
+        """An untrained network of this record's architecture."""
+        if self.members == 1:
+            return ResidualNetwork(tuple(self.hidden))
+        return ResidualEnsemble(tuple(self.hidden), self.members)
 
 
 class ResidualReachPolicy:
     """A :class:`ResidualNetwork` with SB3's ``predict`` on the reference-residual env."""
 
-    def __init__(self, network: ResidualNetwork, record: PolicyRecord) -> None:
+    def __init__(self, network: ResidualNetwork | ResidualEnsemble, record: PolicyRecord) -> None:
         self.network = network.eval()
         self.record = record
         self.residual_scale = float(record.env_kwargs["residual_scale"])
@@ -164,9 +193,9 @@ def load_residual_policy(directory: Path | str) -> ResidualReachPolicy:
         )
     try:
         record = PolicyRecord(**json.loads((directory / POLICY_RECORD).read_text()))
-        network = ResidualNetwork(tuple(record.hidden))
+        network = record.network()
         network.load_state_dict(th.load(directory / POLICY_WEIGHTS, weights_only=True))
-    except (TypeError, json.JSONDecodeError, RuntimeError) as error:
+    except (TypeError, ValueError, json.JSONDecodeError, RuntimeError) as error:
         raise ValueError(f"{directory}: not a loadable residual reach policy: {error}") from error
     return ResidualReachPolicy(network, record)
 
@@ -175,3 +204,57 @@ def mean_feedback_gain(gains: list[np.ndarray], window: slice = slice(20, 150)) 
     """K: the DDP feedback gains K_i (each (N, 7, 21)) averaged over tasks and the steps of
     ``window``, away from the start and from the terminal cost's end-game gains."""
     return np.mean([np.asarray(k)[window].mean(0) for k in gains], axis=0)
+
+
+def ensemble_policy(directories: Sequence[Path | str]) -> ResidualReachPolicy:
+    """The :class:`ResidualEnsemble` of the single policies saved in ``directories``.
+
+    Its record keeps each member's source directory, the SHA-256 of its weights and its
+    training record.
+
+    Raises
+    ------
+    ValueError
+        For fewer than two directories, one that holds no loadable policy or an ensemble, or
+        members that differ in env, env keywords or architecture.
+    """
+    from mybot.agents.collection import package_versions
+
+    if len(directories) < 2:
+        raise ValueError(f"an ensemble needs at least 2 member policies, got {len(directories)}")
+    members = [load_residual_policy(directory) for directory in directories]
+    first = members[0].record
+    for directory, member in zip(directories, members, strict=True):
+        record = member.record
+        if record.members != 1:
+            raise ValueError(f"{directory} is itself an ensemble; list its members instead")
+        if (record.env_id, record.env_kwargs, record.hidden) != (
+            first.env_id,
+            first.env_kwargs,
+            first.hidden,
+        ):
+            raise ValueError(
+                f"{directory} acts in {record.env_id} {record.env_kwargs} with hidden "
+                f"{record.hidden}, {directories[0]} in {first.env_id} {first.env_kwargs} with "
+                f"hidden {first.hidden}: members must agree"
+            )
+    network = ResidualEnsemble(tuple(first.hidden), len(members))
+    for slot, member in zip(network.members, members, strict=True):
+        slot.load_state_dict(member.network.state_dict())
+    sources = [
+        {
+            "source": str(directory),
+            "sha256": hashlib.sha256((Path(directory) / POLICY_WEIGHTS).read_bytes()).hexdigest(),
+            "training": member.record.training,
+        }
+        for directory, member in zip(directories, members, strict=True)
+    ]
+    record = PolicyRecord(
+        env_id=first.env_id,
+        env_kwargs=dict(first.env_kwargs),
+        hidden=list(first.hidden),
+        training={"method": "mean residual of the members", "members": sources},
+        versions=package_versions(),
+        members=len(members),
+    )
+    return ResidualReachPolicy(network, record)

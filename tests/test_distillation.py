@@ -24,6 +24,7 @@ from mybot.agents.residual_policy import (
     load_residual_policy,
     mean_feedback_gain,
 )
+from mybot.experiments.cli import main
 from mybot.optimizers.mybot_presets import preset_provider
 from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.envs.reference_residual import STATE_ERROR
@@ -153,3 +154,11 @@ def test_command_defaults_are_the_configs():
         config.dagger_rounds,
     ) == (command.TASKS, command.NOISE_LEVELS, command.DAGGER_ROUNDS)
     assert (config.hidden, config.epochs) == (command.HIDDEN, command.EPOCHS)
+
+
+def test_the_command_keeps_plans_in_the_given_cache(tmp_path):
+    out, cache = tmp_path / "policy", tmp_path / "shared-plans"
+    main(["distill", "--out", str(out), "--tasks", "1", "--rounds", "0", "--noise", "0",
+          "--hidden", "8", "--epochs", "1", "--plans", str(cache), "--workers", "1"])  # fmt: skip
+    assert [p.name for p in cache.iterdir()] == ["plans-000000-1.npz"]
+    assert not (out / "plans").exists() and load_residual_policy(out).record.hidden == [8]

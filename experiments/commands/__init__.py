@@ -6,6 +6,7 @@ from mybot.experiments.commands import (
     ddp,
     demos,
     distill,
+    ensemble,
     evaluate,
     finetune,
     optimum,
@@ -21,5 +22,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, finetune, scratch, scaling, viapoint, tune,
+    distill, ensemble, finetune, scratch, scaling, viapoint, tune,
 ]  # fmt: skip

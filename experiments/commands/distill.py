@@ -58,6 +58,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--hidden", type=_ints, default=HIDDEN, help="MLP widths")
     parser.add_argument("--epochs", type=int, default=EPOCHS, help="first-fit epochs")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--plans",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="plan cache of the training tasks, shared between runs (default: OUT/plans)",
+    )
     parser.add_argument("--validation-tasks", type=int, default=0, metavar="K")
     parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
     parser.set_defaults(run=run)
@@ -77,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"mybot distill: {error}") from error
     if args.workers < 1 or args.validation_tasks < 0:
         raise SystemExit("--workers must be at least 1 and --validation-tasks at least 0")
-    policy = distill(config, args.out, args.workers)
+    policy = distill(config, args.out, args.workers, plan_cache=args.plans)
     for entry in policy.record.training["rounds"]:
         print(f"round {entry['round']}: {entry['samples']} samples, loss {entry['loss']:.4g}")
     print(f"wrote {args.out}")

@@ -1,0 +1,91 @@
+"""Ensembles of distilled reach policies: the mean residual, saving, loading and clear errors."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+import torch as th
+
+from mybot.agents.benchmark import benchmark_policy
+from mybot.agents.fine_tuning import PriorCorrection
+from mybot.agents.policies import RunPolicy
+from mybot.agents.residual_policy import (
+    POLICY_WEIGHTS,
+    PolicyRecord,
+    ResidualNetwork,
+    ResidualReachPolicy,
+    ensemble_policy,
+    load_residual_policy,
+)
+from mybot.agents.task_splits import REACH_ENV_ID
+from mybot.experiments.cli import main
+
+KWARGS = {"reference_residual": True, "residual_scale": 8.0}
+
+
+def save_member(directory, seed, hidden=(16,), kwargs=KWARGS):
+    """A small random policy saved like `mybot distill`'s."""
+    th.manual_seed(seed)
+    network = ResidualNetwork(hidden)
+    with th.no_grad():
+        network.label_std.uniform_(0.1, 0.3)
+        network.observation_std.uniform_(0.5, 2.0)
+        network.feedback.normal_(0.0, 0.05)
+    record = PolicyRecord(
+        env_id=REACH_ENV_ID,
+        env_kwargs=dict(kwargs),
+        hidden=list(hidden),
+        training={"seed": seed},
+    )
+    return ResidualReachPolicy(network, record).save(directory)
+
+
+@pytest.fixture()
+def members(tmp_path):
+    return [save_member(tmp_path / f"member-{k}", seed=k) for k in range(3)]
+
+
+def test_the_ensemble_acts_with_the_members_mean_residual_and_reloads(members, tmp_path):
+    observations = np.random.default_rng(0).standard_normal((12, 74))
+    ensemble = ensemble_policy(members)
+    mean = np.mean([load_residual_policy(m).residual(observations) for m in members], axis=0)
+    assert np.allclose(ensemble.residual(observations), mean, rtol=0, atol=1e-12)
+    assert np.allclose(ensemble.predict(observations)[0], np.clip(mean / 8.0, -1, 1))
+    loaded = load_residual_policy(ensemble.save(tmp_path / "ensemble"))
+    assert loaded.record.members == 3
+    assert np.array_equal(loaded.residual(observations), ensemble.residual(observations))
+    sources = loaded.record.training["members"]
+    assert [s["source"] for s in sources] == [str(m) for m in members]
+    assert [s["training"] for s in sources] == [{"seed": 0}, {"seed": 1}, {"seed": 2}]
+    digest = hashlib.sha256((members[1] / POLICY_WEIGHTS).read_bytes()).hexdigest()
+    assert sources[1]["sha256"] == digest
+
+
+def test_the_command_writes_a_policy_that_the_benchmark_scores(members, tmp_path):
+    main(["ensemble", "--out", str(tmp_path / "ensemble"), *map(str, members[:2])])
+    factory = RunPolicy(tmp_path / "ensemble")
+    assert factory.env_kwargs() == KWARGS
+    result = benchmark_policy(factory, count=1, env_kwargs=factory.env_kwargs(), progress=False)
+    assert len(result.tasks) == 1 and np.isfinite(result.tasks[0].ratio)
+
+
+def test_bad_members_raise_clear_errors(members, tmp_path):
+    with pytest.raises(ValueError, match="at least 2 member policies"):
+        ensemble_policy(members[:1])
+    other = save_member(tmp_path / "wide", seed=5, hidden=(8, 8))
+    with pytest.raises(ValueError, match="members must agree"):
+        ensemble_policy([members[0], other])
+    scaled = save_member(tmp_path / "scaled", seed=6, kwargs={**KWARGS, "residual_scale": 4.0})
+    with pytest.raises(ValueError, match="members must agree"):
+        ensemble_policy([members[0], scaled])
+    nested = ensemble_policy(members[:2]).save(tmp_path / "nested")
+    with pytest.raises(ValueError, match="is itself an ensemble"):
+        ensemble_policy([nested, members[2]])
+    with pytest.raises(ValueError, match="holds no residual reach policy"):
+        ensemble_policy([members[0], tmp_path])
+    with pytest.raises(ValueError, match="fine-tune a single distilled policy"):
+        PriorCorrection(load_residual_policy(nested))
+    with pytest.raises(SystemExit, match="mybot ensemble: an ensemble needs at least 2"):
+        main(["ensemble", "--out", str(tmp_path / "one"), str(members[0])])
