@@ -33,7 +33,7 @@ def test_shipped_policy_acts_and_reproduces_its_committed_test_scores():
 def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
     readme = (ROOT / "README.md").read_text()
     scores = {}
-    names = ("reference", "reach-distilled", "reach-distilled-2000", "reach-best")
+    names = ("reference", "reach-distilled", "reach-distilled-2000", "reach-ensemble", "reach-best")
     for name in (*names, "reach-ppo-scratch"):
         result = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
         scores[name] = result
@@ -70,7 +70,7 @@ def test_readme_scratch_baseline_quotes_its_committed_curve_and_run():
     assert f"{tuned['env_steps']:,} RL steps" in readme
 
 
-@pytest.mark.parametrize("name", ["reach-ppo-scratch", "reach-distilled-2000"])
+@pytest.mark.parametrize("name", ["reach-ppo-scratch", "reach-distilled-2000", "reach-ensemble"])
 def test_shipped_baseline_reproduces_its_committed_test_scores(name):
     factory = RunPolicy(ROOT / "experiments" / "policies" / name)
     committed = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
