@@ -143,10 +143,15 @@ def test_a_live_batch_keeps_its_heartbeat_and_a_killed_ones_trials_are_redone(
 
     with pytest.raises(_Killed):
         _run(study, _InProcess(at=1, event=another_process_looks_then_the_driver_dies))
-    time.sleep(2.5)  # the heartbeats of its unfinished trials stopped with it
     resumed = _open(url)  # the same command again
-    fail_stale_trials(resumed)  # (the first thing a run does)
-    assert [t.state for t in resumed.trials[1:BATCH]] == [FAIL, FAIL]
+    deadline = time.monotonic() + 20.0  # its heartbeats stopped with it: stale after the grace
+    while True:  # (under load the last beat may land late, so look again until the deadline)
+        time.sleep(0.5)
+        fail_stale_trials(resumed)  # (the first thing a run does)
+        states = [t.state for t in resumed.trials[1:BATCH]]
+        if states == [FAIL, FAIL] or time.monotonic() > deadline:
+            break
+    assert states == [FAIL, FAIL]
     _run(resumed, 1)
     done = _complete(resumed)
     assert len(done) == TRIALS
