@@ -33,7 +33,6 @@ validation tasks periodically and keeps the best so far in ``policy.pt``/``polic
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Sequence
@@ -47,11 +46,11 @@ import torch as th
 from tqdm.auto import tqdm
 
 from mybot.agents.residual_policy import (
-    POLICY_WEIGHTS,
     PolicyRecord,
     ResidualNetwork,
     ResidualReachPolicy,
     load_residual_policy,
+    weights_digest,
 )
 from mybot.agents.task_splits import REACH_ENV_ID
 from mybot_env.envs.reference_residual import STATE_ERROR
@@ -232,11 +231,6 @@ def ars_update(
     return theta - step_size / (top_directions * spread) * np.sum(difference * deltas[best], 0)
 
 
-def prior_digest(prior_dir: Path) -> str:
-    """SHA-256 of the prior's weights (a resumed run must start from the same prior)."""
-    return hashlib.sha256((prior_dir / POLICY_WEIGHTS).read_bytes()).hexdigest()
-
-
 def _write_json(path: Path, content: dict[str, Any]) -> None:
     partial = path.with_suffix(".partial")
     partial.write_text(json.dumps(content, indent=1) + "\n")
@@ -308,7 +302,7 @@ def fine_tune(
     if np.any(train_optimum <= 0) or np.any(validation_optimum <= 0):
         raise ValueError("every optimum J* must be positive")
     out.mkdir(parents=True, exist_ok=True)
-    digest = prior_digest(prior_dir)
+    digest = weights_digest(prior_dir)  # a resumed run must start from the same prior
     state = _resume_state(out, config, digest, [int(s) for s in train_seeds])
     correction = PriorCorrection(prior)
     rollouts = LockstepRollouts(correction)

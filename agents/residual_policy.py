@@ -172,6 +172,11 @@ class ResidualReachPolicy:
         return directory
 
 
+def weights_digest(directory: Path | str) -> str:
+    """SHA-256 of the ``policy.pt`` saved in ``directory``: which weights a record was built on."""
+    return hashlib.sha256((Path(directory) / POLICY_WEIGHTS).read_bytes()).hexdigest()
+
+
 def is_residual_policy_dir(directory: Path | str) -> bool:
     """Whether ``directory`` holds a saved :class:`ResidualReachPolicy`."""
     directory = Path(directory)
@@ -244,7 +249,7 @@ def ensemble_policy(directories: Sequence[Path | str]) -> ResidualReachPolicy:
     sources = [
         {
             "source": str(directory),
-            "sha256": hashlib.sha256((Path(directory) / POLICY_WEIGHTS).read_bytes()).hexdigest(),
+            "sha256": weights_digest(directory),
             "training": member.record.training,
         }
         for directory, member in zip(directories, members, strict=True)
