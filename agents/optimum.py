@@ -242,6 +242,7 @@ def kept_optimum(
     table = load_optimum(split, path)
     if len(table.tasks) < count:
         raise ValueError(
-            f"{path} holds {len(table.tasks)} {split} tasks, fewer than --{split}-tasks {count}"
+            f"{path} holds {len(table.tasks)} {split} tasks, fewer than --{split}-tasks {count}: "
+            "ask for fewer, or remove the file to plan it again"
         )
     return replace(table, tasks=table.tasks[:count])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch as th
@@ -162,3 +164,24 @@ def test_the_command_keeps_plans_in_the_given_cache(tmp_path):
           "--hidden", "8", "--epochs", "1", "--plans", str(cache), "--workers", "1"])  # fmt: skip
     assert [p.name for p in cache.iterdir()] == ["plans-000000-1.npz"]
     assert not (out / "plans").exists() and load_residual_policy(out).record.hidden == [8]
+
+
+def test_the_command_scores_against_a_given_validation_optimum_and_refuses_a_short_one(
+    tmp_path,
+):
+    from mybot.agents.optimum import compute_optimum, write_optimum
+
+    table = tmp_path / "optimum-validation.json"
+    write_optimum(compute_optimum("validation", 1, 1, progress=False), table)
+    out = tmp_path / "policy"
+    command = ["distill", "--out", str(out), "--tasks", "1", "--rounds", "0", "--noise", "0",
+               "--hidden", "8", "--epochs", "1", "--workers", "1",
+               "--validation-optimum", str(table)]  # fmt: skip
+    with pytest.raises(SystemExit, match="fewer than --validation-tasks 2"):
+        main([*command, "--validation-tasks", "2"])
+    assert not (out / "policy.pt").exists()  # refused before the fit
+    main([*command, "--validation-tasks", "1"])
+    scored = json.loads((out / "validation" / "benchmark.json").read_text())
+    assert [task["seed"] for task in scored["tasks"]] == [
+        entry["seed"] for entry in json.loads(table.read_text())["tasks"]
+    ]

@@ -5,8 +5,9 @@ same ``--out`` plans nothing twice), collects the expert's closed-loop labels on
 plans (DART noise) and on the learner's own states (DAgger), and fits a linear-feedback-plus-MLP
 policy (:mod:`mybot.agents.distillation`). Writes ``OUT/policy.pt`` and ``OUT/policy.json``;
 ``mybot benchmark --policy OUT`` scores it. With ``--validation-tasks K`` it also scores the
-policy on the first K validation reaches (their optimum planned once, into
-``OUT/optimum-validation.json``) and writes ``OUT/validation/benchmark.json``.
+policy on the first K validation reaches against their optimum, kept in
+``OUT/optimum-validation.json`` (copied from ``--validation-optimum`` or planned once, before
+the fit), and writes ``OUT/validation/benchmark.json``.
 """
 
 from __future__ import annotations
@@ -66,6 +67,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help="plan cache of the training tasks, shared between runs (default: OUT/plans)",
     )
     parser.add_argument("--validation-tasks", type=int, default=0, metavar="K")
+    parser.add_argument(
+        "--validation-optimum",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="a validation optimum table to copy instead of planning one",
+    )
     parser.add_argument("--workers", type=int, default=default_workers(), help="planning processes")
     parser.set_defaults(run=run)
 
@@ -73,7 +81,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mybot.agents.benchmark import benchmark_policy
     from mybot.agents.distillation import DistillationConfig, distill
-    from mybot.agents.optimum import compute_optimum, load_optimum, write_optimum
+    from mybot.agents.optimum import kept_optimum
 
     try:
         config = DistillationConfig(
@@ -84,20 +92,23 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"mybot distill: {error}") from error
     if args.workers < 1 or args.validation_tasks < 0:
         raise SystemExit("--workers must be at least 1 and --validation-tasks at least 0")
+    table = None
+    if args.validation_tasks:  # before the long fit: a bad table fails at once
+        try:
+            table = kept_optimum(
+                args.out, "validation", args.validation_tasks, args.workers,
+                args.validation_optimum,
+            )  # fmt: skip
+        except (ValueError, FileNotFoundError) as error:
+            raise SystemExit(f"mybot distill: {error}") from error
     policy = distill(config, args.out, args.workers, plan_cache=args.plans)
     for entry in policy.record.training["rounds"]:
         print(f"round {entry['round']}: {entry['samples']} samples, loss {entry['loss']:.4g}")
     print(f"wrote {args.out}")
-    if args.validation_tasks:
-        path = args.out / "optimum-validation.json"
-        if path.is_file():
-            table = load_optimum("validation", path)
-        else:
-            table = compute_optimum("validation", args.validation_tasks, args.workers)
-            write_optimum(table, path)
+    if table is not None:
         result = benchmark_policy(
-            policy, "validation", min(args.validation_tasks, len(table.tasks)),
-            policy.record.env_kwargs, optimum=table, label=str(args.out),
+            policy, "validation", args.validation_tasks, policy.record.env_kwargs,
+            optimum=table, label=str(args.out),
         )  # fmt: skip
         print(f"validation: {result.line()}")
         result.write(args.out / "validation")
