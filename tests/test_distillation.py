@@ -177,6 +177,8 @@ def test_the_command_scores_against_a_given_validation_optimum_and_refuses_a_sho
     command = ["distill", "--out", str(out), "--tasks", "1", "--rounds", "0", "--noise", "0",
                "--hidden", "8", "--epochs", "1", "--workers", "1",
                "--validation-optimum", str(table)]  # fmt: skip
+    with pytest.raises(SystemExit, match="only read with --validation-tasks"):
+        main(command)  # a table given but no validation asked for
     with pytest.raises(SystemExit, match="fewer than --validation-tasks 2"):
         main([*command, "--validation-tasks", "2"])
     assert not (out / "policy.pt").exists()  # refused before the fit

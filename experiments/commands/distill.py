@@ -92,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
         raise SystemExit(f"mybot distill: {error}") from error
     if args.workers < 1 or args.validation_tasks < 0:
         raise SystemExit("--workers must be at least 1 and --validation-tasks at least 0")
+    if args.validation_optimum is not None and not args.validation_tasks:
+        raise SystemExit("--validation-optimum is only read with --validation-tasks K (K >= 1)")
     table = None
     if args.validation_tasks:  # before the long fit: a bad table fails at once
         try:
