@@ -15,7 +15,8 @@ and prints
   over the J saved in FILE by an earlier run's ``--save-costs FILE`` (a change to the solver
   must not degrade the optimum). ``--solver-option KEY=VALUE`` (repeatable) passes a
   :class:`DDPOptions` field to ``plan``, e.g. ``overshoot_ratio=0`` for the line search
-  without the interpolated step or ``reg_min_relative=0`` for the absolute ``reg_min``.
+  without the interpolated step, ``step_to_bounds=False`` for the one that only halves toward
+  the joint-range thresholds, or ``reg_min_relative=0`` for the absolute ``reg_min``.
 
 Each worker process is pinned to one core (so the derivative provider runs one thread) and
 solves the paper task after every ``--paper-every`` reaches. Run:
@@ -51,6 +52,9 @@ from mybot_env.task import Task
 
 PAPER = -1
 """Work item of the paper task (seeds are >= 0)."""
+WARM_UP_REACH = 1123
+"""A reach planned before anything is timed: its line search takes the step to the joint-range
+thresholds, whose kernel the paper task never compiles."""
 
 _worker_envs: dict[str, gym.Env] = {}
 
@@ -68,30 +72,46 @@ def _pin(cores: list[int], started: Synchronized) -> None:
         started.value += 1
     os.sched_setaffinity(0, {cores[identity % len(cores)]})
     plan(task=Task.paper())  # compile and warm the caches before anything is timed
+    env = gym.make("mybot_env:MyBotArmReach-v0")
+    env.reset(seed=WARM_UP_REACH)
+    plan(task=env.unwrapped.task)
 
 
-def _run(item: int, repeats: int, options: dict[str, object]) -> dict:
+def _timed_plans(task: Task, repeats: int, variants: list[dict[str, object]]) -> list[tuple]:
+    """``(result, seconds)`` of each variant's ``plan``, the variants solved in turn
+    ``repeats`` times (interleaved, so that a change of load hits them alike); the fastest
+    solve of each counts."""
+    seconds = [np.inf] * len(variants)
+    results = [None] * len(variants)
+    for _ in range(repeats):
+        for v, options in enumerate(variants):
+            begin = time.perf_counter()
+            results[v] = plan(task=task, preset="default", **options)
+            seconds[v] = min(seconds[v], time.perf_counter() - begin)
+    return list(zip(results, seconds, strict=True))
+
+
+def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | None) -> dict:
     """Plan one task (a reach seed, or the paper task for :data:`PAPER`) ``repeats`` times,
     each solve timed alone (the fastest counts: the least disturbed by other load), and replay
-    its controls through the env."""
+    its controls through the env; with ``baseline`` options also plan it with those,
+    interleaved (:func:`_timed_plans`)."""
     env_id = "mybot_env:MyBotArm-v0" if item == PAPER else "mybot_env:MyBotArmReach-v0"
     env = _worker_envs.get(env_id)
     if env is None:
         env = _worker_envs[env_id] = gym.make(env_id)
     env.reset(seed=max(item, 0))
     task = env.unwrapped.task
-    seconds = np.inf
-    for _ in range(repeats):
-        begin = time.perf_counter()
-        result = plan(task=task, preset="default", **options)
-        seconds = min(seconds, time.perf_counter() - begin)
+    variants = [options] + ([options | baseline] if baseline is not None else [])
+    (result, seconds), *others = _timed_plans(task, repeats, variants)
     episode_return = 0.0
     for u in result.U:
         episode_return += env.step(env.unwrapped.action_from_torque_rate(u))[1]
-    return {
+    record = {
         "item": item,
         "status": str(result.status),
         "iterations": result.iterations,
+        "rollouts": sum(entry.rollouts for entry in result.log),
         "seconds": seconds,
         "margin": joint_margin(result.X[1:]),
         "reference_margin": joint_margin(env.unwrapped.reference.states),
@@ -99,6 +119,15 @@ def _run(item: int, repeats: int, options: dict[str, object]) -> dict:
         "replay": abs(-episode_return - result.cost) / result.cost,
         "cost": result.cost,
     }
+    for other, other_seconds in others:
+        record["baseline"] = {
+            "status": str(other.status),
+            "iterations": other.iterations,
+            "rollouts": sum(entry.rollouts for entry in other.log),
+            "seconds": other_seconds,
+            "cost": other.cost,
+        }
+    return record
 
 
 def _solver_option(text: str) -> tuple[str, object]:
@@ -130,6 +159,38 @@ def _compare_costs(reaches: list[dict], path: str) -> None:
     )
 
 
+def _counts(values: list[int]) -> str:
+    v = np.asarray(values)
+    return (
+        f"median {np.median(v):.0f}  p90 {np.quantile(v, 0.9):.0f}  p99 {np.quantile(v, 0.99):.0f}"
+        f"  max {v.max()}  total {v.sum()}"
+    )
+
+
+def _print_baseline(reaches: list[dict], paper: list[dict], baseline: dict) -> None:
+    """The same tasks planned with the ``--baseline-option`` options, side by side."""
+    others = [r["baseline"] for r in reaches]
+    paper_time = statistics.median(r["baseline"]["seconds"] for r in paper)
+    p99 = float(np.quantile([o["seconds"] for o in others], 0.99))
+    statuses = Counter(o["status"] for o in others)
+    ratios = [r["seconds"] / r["baseline"]["seconds"] for r in reaches]
+    change = [(r["cost"] - r["baseline"]["cost"]) / r["baseline"]["cost"] for r in reaches]
+    print(f"baseline, options {baseline}, solved interleaved with each task's solves above:")
+    print("  status counts: " + ", ".join(f"{s} {n}" for s, n in statuses.most_common()))
+    print(f"  reach solve: {_quantiles([o['seconds'] for o in others])}")
+    print(f"  iterations: {_counts([o['iterations'] for o in others])}")
+    print(f"  line-search rollouts per solve: {_counts([o['rollouts'] for o in others])}")
+    print(
+        f"  paper task solve: median {1e3 * paper_time:.1f} ms; p99 reach / paper task solve: "
+        f"{p99 / paper_time:.2f}x"
+    )
+    print(
+        f"  solve time / baseline's, per reach: median {np.median(ratios):.3f}, "
+        f"p90 {np.quantile(ratios, 0.9):.3f}; J / baseline's - 1: "
+        f"{min(change):.1e} to {max(change):.1e}"
+    )
+
+
 def _quantiles(values: list[float]) -> str:
     v = np.asarray(values)
     return (
@@ -155,12 +216,21 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="a DDPOptions field passed to plan (repeatable)",
     )
+    parser.add_argument(
+        "--baseline-option",
+        type=_solver_option,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="also plan every task with these options (repeatable), interleaved, and compare",
+    )
     parser.add_argument("--save-costs", metavar="FILE", help="write each reach's J (JSON)")
     parser.add_argument(
         "--compare-costs", metavar="FILE", help="compare each reach's J with a --save-costs FILE"
     )
     args = parser.parse_args()
     options = dict(args.solver_option)
+    baseline = dict(args.baseline_option) if args.baseline_option else None
     seeds = list(range(args.first_seed, args.first_seed + args.count))
     items: list[int] = []
     for start in range(0, len(seeds), args.paper_every):
@@ -170,7 +240,8 @@ def main() -> None:
     workers = min(args.workers, len(cores))
     records = []
     with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0))) as pool:
-        runs = pool.imap_unordered(partial(_run, repeats=args.repeats, options=options), items)
+        run = partial(_run, repeats=args.repeats, options=options, baseline=baseline)
+        runs = pool.imap_unordered(run, items)
         for record in tqdm(runs, total=len(items), desc="plans"):
             records.append(record)
     paper = [r for r in records if r["item"] == PAPER]
@@ -203,12 +274,11 @@ def main() -> None:
         f"{1e3 * min(r['reference_margin'] for r in reaches):.4f} mrad"
     )
     print(f"reach solve: {_quantiles([r['seconds'] for r in reaches])}")
-    iterations = np.array([r["iterations"] for r in reaches])
     print(
-        f"iterations: median {np.median(iterations):.0f}  p90 {np.quantile(iterations, 0.9):.0f}  "
-        f"p99 {np.quantile(iterations, 0.99):.0f}  max {iterations.max()} (slowest solve: seed "
+        f"iterations: {_counts([r['iterations'] for r in reaches])} (slowest solve: seed "
         f"{slowest['item']}, {slowest['iterations']} iterations)"
     )
+    print(f"line-search rollouts per solve: {_counts([r['rollouts'] for r in reaches])}")
     print(
         f"paper task solve ({len(paper)} solves interleaved): median {1e3 * paper_time:.1f} ms "
         f"(min {1e3 * min(r['seconds'] for r in paper):.1f}), status {paper[0]['status']}, "
@@ -227,6 +297,8 @@ def main() -> None:
         f" over {len(records)} plans (paper task included)"
     )
     print(f"paper task J: {paper[0]['cost']!r}")
+    if baseline is not None:
+        _print_baseline(reaches, paper, baseline)
     if args.save_costs:
         with open(args.save_costs, "w") as file:
             json.dump({r["item"]: r["cost"] for r in reaches}, file, indent=0)

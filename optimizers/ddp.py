@@ -12,7 +12,8 @@ Jacobson and Mayne 1970; Tassa, Erez and Todorov, IROS 2012). Each iteration
    ``Q_uu + mu I`` is positive definite (:func:`regularized_backward_pass`),
 3. checks the stopping rules (:func:`stopping_criteria`),
 4. runs the line search of the forward pass ``u_i = clip(U_i + alpha k_i + K_i (x_i - X_i))``
-   (eq. 14) through the dynamics (:func:`~optimizers.line_search.line_search`), and
+   (eq. 14) through the dynamics (:func:`~optimizers.line_search.line_search`; shortened to
+   the problem's soft state bounds where it has them), and
 5. on an accepted step makes its trajectory the nominal one and lowers ``mu``, else raises
    ``mu`` (:mod:`optimizers.regularization`) and retries the backward pass on the same
    derivatives.
@@ -37,7 +38,12 @@ from mybot.optimizers.line_search import (
     closed_loop_rollout_of,
     line_search,
 )
-from mybot.optimizers.problem import TrajectoryProblem, check_problem, validate_trajectory
+from mybot.optimizers.problem import (
+    SoftStateBounds,
+    TrajectoryProblem,
+    check_problem,
+    validate_trajectory,
+)
 from mybot.optimizers.regularization import (
     MAX_REGULARIZATION_AT_CONVERGENCE,
     decrease_regularization,
@@ -166,6 +172,7 @@ def solve(
     x0, U = validate_trajectory(problem, x0, U0)
     u_min, u_max = control_bounds(o, problem.control_dim)
     X, U, cost = initial_trajectory(problem, x0, U, u_min, u_max)
+    bounds = problem.soft_state_bounds() if isinstance(problem, SoftStateBounds) else None
 
     n, nu, nx = problem.horizon, problem.control_dim, problem.state_dim
     second_order = o.method == "ddp"
@@ -199,12 +206,14 @@ def solve(
 
         converged = stopping_criteria(backward, gradient, reg, cost, o)
         if converged is None:
-            context = SearchContext(problem, rollout, X, U, cost, backward, u_min, u_max)
+            context = SearchContext(
+                problem, rollout, X, U, cost, backward, u_min, u_max, expansion, bounds
+            )
             search = line_search(context, o)
-            trial, accepted = search.trial, search.accepted
+            trial, accepted, rollouts = search.trial, search.accepted, search.rollouts
         else:
             trial = Trial(0.0, backward.expected_reduction(1.0), 0.0, None, None, cost)
-            accepted = False
+            accepted, rollouts = False, 0
         t3 = time.perf_counter()
         timings["forward"] += t3 - t2
 
@@ -220,6 +229,7 @@ def solve(
             time_derivatives=t1 - t0,
             time_backward=t2 - t1,
             time_forward=t3 - t2,
+            rollouts=rollouts,
         )
         log.append(entry)
         if o.verbose:

@@ -43,6 +43,13 @@ class DDPOptions:
         trials is taken: a model that misses curvature overshoots (``a < alpha``), one that
         overstates it stops short (``a > alpha``), and either converges only linearly with the
         model's step. ``overshoot_ratio = 0`` never tries it (Tassa 2012's line search).
+    step_to_bounds : bool
+        For a problem with :class:`~optimizers.problem.SoftStateBounds`: after a rejected
+        first step, try the step whose linearized trajectory runs just the bounds' ``depth``
+        past a threshold (:func:`~optimizers.line_search.step_to_bounds`) before halving on.
+        Without it a step that the model (blind to a barrier it has not reached) sends deep
+        into the barrier is halved until it stops short of it, iteration after iteration
+        (a random reach spent 8 iterations and 44 trials on it, against 2 and 9 with it).
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
@@ -77,6 +84,7 @@ class DDPOptions:
     accept_ratio: float = 0.1
     overshoot_ratio: float = 0.75
     max_extrapolation: float = 2.0
+    step_to_bounds: bool = True
     reg_init: float = 0.0
     reg_min: float = 1e-8
     reg_max: float = 1e10

@@ -44,6 +44,8 @@ class IterationLog:
         Whether the nominal trajectory was replaced.
     time_derivatives, time_backward, time_forward : float
         Seconds spent in each phase of this iteration.
+    rollouts : int
+        Forward trials the line search rolled out (0 if none ran).
     """
 
     iteration: int
@@ -57,6 +59,7 @@ class IterationLog:
     time_derivatives: float
     time_backward: float
     time_forward: float
+    rollouts: int
 
 
 @dataclass

@@ -12,6 +12,15 @@ takes the first step of :attr:`DDPOptions.trial_steps` whose ratio of the two ex
 step says that the model's curvature is off, also the minimizer of the quadratic interpolant
 (:func:`interpolated_step`), keeping the cheaper; with ``fixed_step`` it takes that step
 whenever its trajectory is finite.
+
+A barrier term on the states (a problem with :class:`~optimizers.problem.SoftStateBounds`) is
+invisible to the quadratic model of a nominal trajectory that keeps inside its thresholds: the
+model's step may then run deep into the barrier, be rejected, and the halving schedule
+approaches the thresholds only geometrically, one iteration per halving of the distance. After
+a rejected full step the search therefore tries the step that the linearized dynamics carry
+just ``depth`` past the nearest threshold (:func:`step_to_bounds`, Nocedal and Wright's
+fraction to the boundary, Sec. 19.2, for a soft bound), so that the next model sees the
+barrier's curvature.
 """
 
 from __future__ import annotations
@@ -20,11 +29,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 
+import numba
 import numpy as np
 
-from mybot.optimizers.backward_pass import BackwardPass
+from mybot.optimizers.backward_pass import BackwardPass, Expansion
 from mybot.optimizers.ddp_options import DDPOptions
-from mybot.optimizers.problem import ClosedLoopRollout, TrajectoryProblem
+from mybot.optimizers.problem import ClosedLoopRollout, StateBounds, TrajectoryProblem
 
 Rollout = Callable[
     [np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None],
@@ -117,7 +127,8 @@ class Trial:
 class SearchContext:
     """What every trial of one iteration's line search shares: the problem and its rollout,
     the nominal trajectory ``X, U`` and its ``cost``, the backward pass's gains and expected
-    reduction, and the control bounds."""
+    reduction, and the control bounds; for :func:`step_to_bounds`, the expansion whose
+    linearized dynamics the gains were computed on and the problem's soft state bounds."""
 
     problem: TrajectoryProblem
     rollout: Rollout
@@ -127,6 +138,8 @@ class SearchContext:
     backward: BackwardPass
     u_min: np.ndarray | None
     u_max: np.ndarray | None
+    expansion: Expansion | None = None
+    bounds: StateBounds | None = None
 
 
 def try_step(context: SearchContext, alpha: float) -> Trial:
@@ -156,30 +169,102 @@ def accepts(trial: Trial, options: DDPOptions) -> bool:
 
 @dataclass(frozen=True)
 class LineSearch:
-    """Outcome of :func:`line_search`: the last trial and whether it was accepted."""
+    """Outcome of :func:`line_search`: the last trial, whether it was accepted, and how many
+    distinct trials it rolled out."""
 
     trial: Trial
     accepted: bool
+    rollouts: int
 
 
 def line_search(context: SearchContext, options: DDPOptions) -> LineSearch:
     """Try the steps of ``options.trial_steps`` in order (:func:`try_step`) until one
-    :func:`accepts`; the last trial if none does. After an accepted step ``alpha`` whose
-    :func:`interpolated_step` ``a`` (capped at ``max_extrapolation * alpha``) lies outside
-    ``[overshoot_ratio * alpha, alpha / overshoot_ratio]``, step ``a`` is tried too and the
-    cheaper of the two trials is taken (not with ``fixed_step``)."""
-    for alpha in options.trial_steps:
-        trial = try_step(context, alpha)
+    :func:`accepts`; the last trial if none does. After a rejected first (full) step, the
+    :func:`step_to_bounds` is tried next where it is shorter than the schedule's next step, and
+    the schedule goes on below it (``options.step_to_bounds``, not with ``fixed_step``). After
+    an accepted step ``alpha`` whose :func:`interpolated_step` ``a`` (capped at
+    ``max_extrapolation * alpha``) lies outside ``[overshoot_ratio * alpha, alpha /
+    overshoot_ratio]``, step ``a`` is tried too (unless it was, e.g. the rejected step twice
+    as long) and the cheaper of the two trials is taken (not with ``fixed_step``)."""
+    schedule = list(options.trial_steps)
+    trials: dict[float, Trial] = {}
+
+    def trial_of(alpha: float) -> Trial:
+        if alpha not in trials:
+            trials[alpha] = try_step(context, alpha)
+        return trials[alpha]
+
+    bounded_next = options.fixed_step is None and options.step_to_bounds
+    while schedule:
+        trial = trial_of(schedule.pop(0))
         if accepts(trial, options):
-            slope = context.backward.dV1
-            other = min(interpolated_step(slope, trial), options.max_extrapolation * alpha)
-            ratio = options.overshoot_ratio
-            if options.fixed_step is None and ratio > 0 and not ratio <= other / alpha <= 1 / ratio:
-                second = try_step(context, other)
-                if second.finite and second.cost < trial.cost:
-                    trial = second
-            return LineSearch(trial, accepted=True)
-    return LineSearch(trial, accepted=False)
+            if options.fixed_step is None and options.overshoot_ratio > 0:
+                trial = _with_interpolated_step(context, trial, trial_of, options)
+            return LineSearch(trial, accepted=True, rollouts=len(trials))
+        if bounded_next:
+            bounded_next = False
+            bounded = step_to_bounds(context)
+            if bounded is not None and schedule and bounded < schedule[0]:
+                schedule = [bounded] + [a for a in schedule if a < bounded]
+    return LineSearch(trial, accepted=False, rollouts=len(trials))
+
+
+def _with_interpolated_step(
+    context: SearchContext,
+    trial: Trial,
+    trial_of: Callable[[float], Trial],
+    options: DDPOptions,
+) -> Trial:
+    """The accepted ``trial`` or, where the :func:`interpolated_step` lies outside the
+    overshoot band and its trial is cheaper, that one (:func:`line_search`)."""
+    alpha, ratio = trial.alpha, options.overshoot_ratio
+    other = min(interpolated_step(context.backward.dV1, trial), options.max_extrapolation * alpha)
+    if ratio <= other / alpha <= 1 / ratio:
+        return trial
+    second = trial_of(other)
+    return second if second.finite and second.cost < trial.cost else trial
+
+
+def step_to_bounds(context: SearchContext) -> float | None:
+    """The step ``alpha`` in (0, 1) whose linearized trajectory reaches ``depth`` past a soft
+    state bound first, where the full step's would run deeper (module docstring); ``None``
+    without bounds or expansion, or where no state crosses deeper than ``depth``.
+
+    The linearized trajectory of step ``alpha`` is ``X + alpha dX`` with ``dX`` the states of
+    ``dx_{i+1} = f_x dx_i + f_u (k_i + K_i dx_i)``, ``dx_0 = 0`` (the backward pass's model, to
+    first order in ``alpha``; control bounds are ignored). Each state ``j`` at step ``i`` whose
+    penetration ``p`` (:meth:`~optimizers.problem.StateBounds.penetration`) rises from
+    ``p0 <= 0`` (inside the thresholds, where the model sees no barrier) to ``p1 > depth``
+    over the full step reaches ``depth`` at ``(depth - p0) / (p1 - p0)``; the step is the
+    smallest of these. A state already past a threshold is left out: the model carries the
+    barrier's curvature there."""
+    bounds, expansion = context.bounds, context.expansion
+    if bounds is None or expansion is None:
+        return None
+    backward = context.backward
+    dX = _linearized_step(
+        expansion.fx,
+        expansion.fu,
+        np.ascontiguousarray(backward.k),
+        np.ascontiguousarray(backward.K),
+    )
+    before = bounds.penetration(context.X)
+    after = bounds.penetration(context.X + dX)
+    crossing = (before <= 0.0) & (after > bounds.depth)
+    if not crossing.any():
+        return None
+    return float(np.min((bounds.depth - before[crossing]) / (after[crossing] - before[crossing])))
+
+
+@numba.njit(cache=True)
+def _linearized_step(fx, fu, k, K):
+    """dX (N+1, nx) of :func:`step_to_bounds`: the full step through the linearized dynamics."""
+    n, nx = fx.shape[0], fx.shape[1]
+    dX = np.zeros((n + 1, nx))
+    for i in range(n):
+        du = k[i] + K[i] @ dX[i]
+        dX[i + 1] = fx[i] @ dX[i] + fu[i] @ du
+    return dX
 
 
 def interpolated_step(slope: float, trial: Trial) -> float:

@@ -19,6 +19,11 @@ with the Gauss-Newton cost curvature is neither Newton nor Gauss-Newton; on the 
 made DDP converge linearly (8 iterations, actual / expected reduction about 0.5) where the full
 Hessian gives quadratic convergence (3 iterations, the same optimum).
 
+The joint-range term of the cost (:mod:`mybot_env.joint_range_cost`, on unless the task's
+``joint_range_weight`` is 0) is offered to the solver as soft state bounds
+(:meth:`MyBotProblem.soft_state_bounds`), so that its line search stops a step that the model,
+blind to a barrier the nominal trajectory has not reached, sends deep into it.
+
 An optional quadratic ``terminal_cost`` (:class:`~optimizers.problem.QuadraticTerminalCost`)
 adds to the last state's cost: a planning device for receding-horizon windows (a model of the
 cost-to-go beyond the window's end, as an MPC controller uses). It enters the problem's cost and
@@ -42,9 +47,10 @@ from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_presets import Preset, preset_options, preset_provider
-from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost
+from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
+from mybot_env.joint_range_cost import ONSET
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
 from mybot_env.reference import ReferenceTrajectory, compute_reference
@@ -213,6 +219,18 @@ class MyBotProblem:
         if self.terminal_cost is not None:
             total += self.terminal_cost.value(X[-1])
         return total
+
+    def soft_state_bounds(self) -> StateBounds | None:
+        """The joint-range term's thresholds on q (none on qdot and tau) at the depth
+        ``ONSET / 2``, halfway into the term's onset, where its curvature has reached half its
+        full value: deep enough for the next model to see it, and about where the optima of
+        random reaches settle (1-5 mrad past a threshold). ``None`` without the term."""
+        barrier = self.cost_model.joint_range
+        if barrier is None:
+            return None
+        lower, upper = np.full(STATE_DIM, -np.inf), np.full(STATE_DIM, np.inf)
+        lower[: len(barrier.lower)], upper[: len(barrier.upper)] = barrier.lower, barrier.upper
+        return StateBounds(lower=lower, upper=upper, depth=0.5 * ONSET)
 
     def derivatives(self, X: np.ndarray, U: np.ndarray, second_order: bool) -> Derivatives:
         """Derivatives of eqs. (7) and (15)-(16) along ``X`` (N+1, 21), ``U`` (N, 7).

@@ -11,7 +11,10 @@ may also implement an optional capability, declared as its own protocol, which t
 checks for explicitly (``isinstance``) and otherwise replaces by its generic path:
 
 - :class:`ClosedLoopRollout` (a fifth method, ``closed_loop_rollout``): the forward pass's
-  closed-loop rollout in one call, e.g. compiled; without it the solver calls ``step`` N times.
+  closed-loop rollout in one call, e.g. compiled; without it the solver calls ``step`` N times;
+- :class:`SoftStateBounds` (``soft_state_bounds``): the thresholds of a cost term that is zero
+  between them and rises beyond (a barrier on the states), which the line search uses to
+  shorten a step that would run deep past them (:func:`optimizers.line_search.step_to_bounds`).
 
 :func:`check_problem` names what a would-be problem lacks.
 """
@@ -194,6 +197,33 @@ class ClosedLoopRollout(Protocol):
         """States (N+1, nx) and controls (N, nu) of u_i = feedforward_i + K_i (x_i - X_i),
         clipped into [u_min, u_max] unless those are None, from x_0 = X_0: the states of
         ``step`` applied for i = 0..N-1, to round-off (a problem can run the loop compiled)."""
+        ...
+
+
+@dataclass(frozen=True)
+class StateBounds:
+    """Thresholds ``lower``, ``upper`` (nx,) of a cost term on the states that is zero between
+    them and rises beyond them (``-inf``/``inf`` where a state has none), and the ``depth`` (> 0)
+    beyond a threshold at which that term's curvature has set in: a state that deep makes the
+    next quadratic model see the term, whereas one inside the thresholds leaves it invisible."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    depth: float
+
+    def penetration(self, X: np.ndarray) -> np.ndarray:
+        """How far each state of ``X`` (..., nx) lies beyond its nearer threshold, shape of
+        ``X``: positive beyond, negative (the distance to it) between them."""
+        return np.maximum(self.lower - X, X - self.upper)
+
+
+@runtime_checkable
+class SoftStateBounds(Protocol):
+    """Optional capability of a :class:`TrajectoryProblem`: the thresholds of a barrier term of
+    its cost (a soft bound on the states, such as a quadratic barrier)."""
+
+    def soft_state_bounds(self) -> StateBounds | None:
+        """The :class:`StateBounds` of the problem's barrier term, ``None`` if it has none."""
         ...
 
 

@@ -10,11 +10,19 @@ from scipy.optimize import lsq_linear
 from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.boxqp import boxqp
 from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
-from mybot.optimizers.line_search import Trial, interpolated_step
+from mybot.optimizers.line_search import (
+    SearchContext,
+    Trial,
+    closed_loop_rollout_of,
+    interpolated_step,
+    step_to_bounds,
+    try_step,
+)
 from mybot.optimizers.problem import (
     ClosedLoopRollout,
     Derivatives,
     LinearQuadraticProblem,
+    StateBounds,
     TrajectoryProblem,
     validate_trajectory,
 )
@@ -841,3 +849,52 @@ def test_regularization_floor_is_the_control_cost_curvature():
     assert first_regularization(plain) == pytest.approx(DDPOptions().reg_min, rel=1e-12)
     assert all(e.regularization == 0 or e.regularization >= 1e-3 for e in scaled.log)
     assert scaled.cost <= scaled.cost_history[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# The step to a problem's soft state bounds
+# ---------------------------------------------------------------------------------------------
+
+
+def lq_search_context(bounds):
+    """The first line search's context of a random LQ problem (linear dynamics: the trial of
+    step alpha is exactly the nominal plus alpha times the linearized full step), tracking a
+    reference of +-10 that takes the optimum outside the nominal's range."""
+    problem, x0, U0 = random_lq(3, x_ref=np.array([10.0, -10.0, 10.0, -10.0]))
+    X = problem.rollout(x0, U0)
+    expansion = expand(problem.derivatives(X, U0, False), problem.state_dim, 2, 20, False)
+    backward = backward_pass(expansion, 0.0, None, None)
+    rollout = closed_loop_rollout_of(problem)
+    cost = problem.cost(X, U0)
+    context = SearchContext(problem, rollout, X, U0, cost, backward, None, None, expansion, bounds)
+    return context, try_step(context, 1.0).X
+
+
+def test_the_step_to_bounds_takes_the_deepest_state_exactly_to_the_depth():
+    context, full = lq_search_context(None)
+    X = context.X
+    # Thresholds halfway between the nominal's and the full step's extreme, on each state and
+    # side where the full step goes beyond the nominal's range: crossed by it, not by X.
+    above = full.max(axis=0) - X.max(axis=0)
+    below = X.min(axis=0) - full.min(axis=0)
+    assert (above > 0).any() and (below > 0).any()
+    upper = np.where(above > 0, X.max(axis=0) + 0.5 * above, np.inf)
+    lower = np.where(below > 0, X.min(axis=0) - 0.5 * below, -np.inf)
+    bounds = StateBounds(lower=lower, upper=upper, depth=1e-3)
+    context, _ = lq_search_context(bounds)
+    alpha = step_to_bounds(context)
+    assert 0.0 < alpha < 1.0
+    deepest = lambda a: bounds.penetration(try_step(context, a).X).max()  # noqa: E731
+    assert deepest(alpha) == pytest.approx(bounds.depth, rel=1e-9)
+    assert deepest(0.99 * alpha) < bounds.depth < deepest(1.01 * alpha)
+
+
+def test_the_step_to_bounds_is_none_where_the_full_step_stays_inside():
+    context, full = lq_search_context(None)
+    wide = StateBounds(
+        lower=np.minimum(context.X, full).min(axis=0) - 1.0,
+        upper=np.maximum(context.X, full).max(axis=0) + 1.0,
+        depth=1e-3,
+    )
+    assert step_to_bounds(lq_search_context(wide)[0]) is None
+    assert step_to_bounds(lq_search_context(None)[0]) is None

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from mybot.agents.expert import DDPExpert
+from mybot.optimizers import line_search as line_search_module
+from mybot.optimizers.line_search import try_step
 from mybot.optimizers.mybot_problem import MyBotProblem, plan
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import TrackingCost, trajectory_cost
@@ -225,3 +227,66 @@ def test_a_reach_whose_model_misses_curvature_converges_in_few_iterations():
     assert all(0.0 < e.actual_reduction < 0.3 * e.expected_reduction for e in plain.log[6:20])
     assert result.iterations <= 12 and plain.iterations >= 3 * result.iterations
     assert result.cost == pytest.approx(plain.cost, rel=1e-6)
+
+
+CRAWLED_TO_A_THRESHOLD = 1123
+"""A reach whose optimum slides along the arm's self-motion until SHZ's threshold stops it: the
+model, blind to the barrier until a state is past it, sends every full step some 70 mrad past
+it (into MuJoCo's limit), and halving alone reached it only after 8 iterations."""
+
+
+def counted_trials(monkeypatch):
+    """Record the (line search's context, alpha) of every trial rollout of the solver's line
+    search (the contexts kept alive, so that their ids stay distinct)."""
+    trials = []
+
+    def spy(context, alpha):
+        trials.append((context, alpha))
+        return try_step(context, alpha)
+
+    monkeypatch.setattr(line_search_module, "try_step", spy)
+    return trials
+
+
+def test_the_step_to_the_threshold_ends_the_crawl_toward_it(monkeypatch):
+    env = gym.make(REACH_ID)
+    env.reset(seed=CRAWLED_TO_A_THRESHOLD)
+    task = env.unwrapped.task
+    trials = counted_trials(monkeypatch)
+    plain = plan(task=task, preset="default", step_to_bounds=False)
+    plain_trials = len(trials)
+    trials.clear()
+    result = plan(task=task, preset="default")
+    assert result.converged and plain.converged
+    assert result.cost == pytest.approx(plain.cost, rel=1e-7)
+    # Halving alone takes steps that shrink toward the threshold (0.25 down to 2e-3).
+    assert [round(e.step, 3) for e in plain.log[:8]][-4:] == [0.031, 0.016, 0.008, 0.002]
+    assert result.iterations <= plain.iterations - 3
+    assert len(trials) <= plain_trials / 2
+
+
+def test_no_step_is_rolled_out_twice_in_one_line_search(monkeypatch):
+    """The interpolated step capped at twice an accepted step is the step rejected just before
+    it (the crawl of :data:`CRAWLED_TO_A_THRESHOLD` without the step to the threshold): its
+    trial is reused, not rolled out again."""
+    env = gym.make(REACH_ID)
+    env.reset(seed=CRAWLED_TO_A_THRESHOLD)
+    trials = counted_trials(monkeypatch)
+    result = plan(task=env.unwrapped.task, preset="default", step_to_bounds=False)
+    assert result.converged
+    assert len(trials) == len({(id(context), alpha) for context, alpha in trials})
+    assert sum(entry.rollouts for entry in result.log) == len(trials)  # the log counts them
+    capped = [e for e in result.log if e.accepted and e.step < 0.05]
+    assert len(capped) >= 3  # steps whose interpolated step was the rejected twice as long
+
+
+def test_the_problem_offers_the_thresholds_as_soft_state_bounds(model, paper_reference):
+    problem = MyBotProblem(model, paper_reference)
+    bounds = problem.soft_state_bounds()
+    barrier = problem.cost_model.joint_range
+    np.testing.assert_array_equal(bounds.lower[:7], barrier.lower)
+    np.testing.assert_array_equal(bounds.upper[:7], barrier.upper)
+    assert np.all(bounds.lower[7:] == -np.inf) and np.all(bounds.upper[7:] == np.inf)
+    assert bounds.depth == 0.5 * ONSET
+    no_term = replace(paper_reference, task=replace(paper_reference.task, joint_range_weight=0.0))
+    assert MyBotProblem(model, no_term).soft_state_bounds() is None
