@@ -25,6 +25,7 @@ types in :mod:`optimizers.ddp_result`, re-exported here.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -39,6 +40,7 @@ from mybot.optimizers.line_search import (
     line_search,
 )
 from mybot.optimizers.problem import (
+    ResidualCurvature,
     SoftStateBounds,
     TrajectoryProblem,
     check_problem,
@@ -104,6 +106,51 @@ def regularized_backward_pass(
         if reg > o.reg_max:
             break
     return backward, reg, delta
+
+
+CURVATURE_FRACTIONS = (1.0, 0.5, 0.25)
+"""The fractions of the problem's residual curvature :func:`curved_backward_pass` tries."""
+CURVATURE_MIN_STEP = 0.5
+"""An accepted step shorter than this on a model with residual curvature makes the next
+iteration a Gauss-Newton one: that model was poor along its own step (nearly singular where
+the residual curvature cancels the Gauss-Newton one), and it would keep predicting a long
+step that the line search cuts, so that its expected reduction never meets the stopping test
+(a random reach crawled through 80 iterations at steps of 1e-3)."""
+
+
+def curved_backward_pass(
+    expansion: Expansion,
+    curvature: np.ndarray | None,
+    U: np.ndarray,
+    reg: float,
+    delta: float,
+    floor: float,
+    u_min: np.ndarray | None,
+    u_max: np.ndarray | None,
+    o: DDPOptions,
+) -> tuple[BackwardPass | None, float, float, Expansion]:
+    """The backward pass on ``l_xx`` plus the largest of :data:`CURVATURE_FRACTIONS` times
+    ``curvature`` for which ``Q_uu + mu I`` is positive definite at the current ``mu``; where
+    none is (or without ``curvature``), :func:`regularized_backward_pass` on the Gauss-Newton
+    expansion. Returns the pass, ``(mu, delta)`` and the expansion it ran on.
+
+    The residuals' curvature turns the Gauss-Newton model's linear convergence near an optimum
+    with nonzero residuals into Newton's, but it is indefinite: used whole, it made Q_uu
+    indefinite, kept mu above the convergence test's limit and stopped random reaches at
+    ``max_iterations``. Scaled down until the pass needs no more regularization than the
+    Gauss-Newton one, it keeps the model's curvature where it is safe and drops it where not.
+    """
+    if curvature is not None:
+        lower, upper = (None, None) if u_min is None else (u_min - U, u_max - U)
+        for fraction in CURVATURE_FRACTIONS:
+            curved = dataclasses.replace(expansion, lxx=expansion.lxx + fraction * curvature)
+            backward = backward_pass(curved, reg, lower, upper)
+            if backward is not None:
+                return backward, reg, delta, curved
+    backward, reg, delta = regularized_backward_pass(
+        expansion, U, reg, delta, floor, u_min, u_max, o
+    )
+    return backward, reg, delta, expansion
 
 
 def gradient_norm(k: np.ndarray, U: np.ndarray) -> float:
@@ -173,13 +220,15 @@ def solve(
     u_min, u_max = control_bounds(o, problem.control_dim)
     X, U, cost = initial_trajectory(problem, x0, U, u_min, u_max)
     bounds = problem.soft_state_bounds() if isinstance(problem, SoftStateBounds) else None
+    curved = o.residual_curvature and o.method == "ilqr" and isinstance(problem, ResidualCurvature)
 
     n, nu, nx = problem.horizon, problem.control_dim, problem.state_dim
     second_order = o.method == "ddp"
     k, K = np.zeros((n, nu)), np.zeros((n, nu, nx))
     Vx, Vxx, X_expansion = np.zeros((n + 1, nx)), np.zeros((n + 1, nx, nx)), X
     reg, delta = o.reg_init, 1.0
-    expansion = None
+    expansion = curvature = None
+    paused = False  # the next expansion leaves out the residual curvature
     cost_history, log = [cost], []
     timings = {"derivatives": 0.0, "backward": 0.0, "forward": 0.0}
     status = DDPStatus.FIXED_STEP if o.fixed_step is not None else DDPStatus.MAX_ITERATIONS
@@ -190,10 +239,11 @@ def solve(
         t0 = time.perf_counter()
         if expansion is None:
             expansion = expand(problem.derivatives(X, U, second_order), nx, nu, n, second_order)
+            curvature = problem.residual_curvature(X, U) if curved and not paused else None
             floor = regularization_floor(expansion.luu, o)
         t1 = time.perf_counter()
-        backward, reg, delta = regularized_backward_pass(
-            expansion, U, reg, delta, floor, u_min, u_max, o
+        backward, reg, delta, model = curved_backward_pass(
+            expansion, curvature, U, reg, delta, floor, u_min, u_max, o
         )
         t2 = time.perf_counter()
         timings["derivatives"] += t1 - t0
@@ -207,7 +257,7 @@ def solve(
         converged = stopping_criteria(backward, gradient, reg, cost, o)
         if converged is None:
             context = SearchContext(
-                problem, rollout, X, U, cost, backward, u_min, u_max, expansion, bounds
+                problem, rollout, X, U, cost, backward, u_min, u_max, model, bounds
             )
             search = line_search(context, o)
             trial, accepted, rollouts = search.trial, search.accepted, search.rollouts
@@ -244,6 +294,7 @@ def solve(
             status = converged
             break
         if accepted:
+            paused = model is not expansion and trial.alpha < CURVATURE_MIN_STEP
             X, U, cost = trial.X, trial.U, trial.cost
             cost_history.append(cost)
             expansion = None

@@ -50,6 +50,14 @@ class DDPOptions:
         Without it a step that the model (blind to a barrier it has not reached) sends deep
         into the barrier is halved until it stops short of it, iteration after iteration
         (a random reach spent 8 iterations and 44 trials on it, against 2 and 9 with it).
+    residual_curvature : bool
+        iLQR on a problem with :class:`~optimizers.problem.ResidualCurvature`: add the
+        residuals' curvature to the Gauss-Newton ``l_xx``, as far as the backward pass stays
+        positive definite without more regularization
+        (:func:`~optimizers.ddp.curved_backward_pass`). Off by default: on 240 random reaches
+        of the MyBot arm it shortened the slow tail (at most 27 iterations instead of 37, p99
+        solve 6.7x instead of 8.4x the paper task's) but slowed the typical reach (median
+        solve time +7.6 %: 8 iterations instead of 7, and the curvature's own cost).
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
@@ -85,6 +93,7 @@ class DDPOptions:
     overshoot_ratio: float = 0.75
     max_extrapolation: float = 2.0
     step_to_bounds: bool = True
+    residual_curvature: bool = False
     reg_init: float = 0.0
     reg_min: float = 1e-8
     reg_max: float = 1e10

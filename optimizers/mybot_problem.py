@@ -278,6 +278,31 @@ class MyBotProblem:
             cost["lx"][-1] += self.terminal_cost.derivative(X[-1])
         return cost
 
+    def residual_curvature(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """The curvature of eq. (7)'s hand-position residuals that the Gauss-Newton l_xx
+        leaves out, shape (N+1, 21, 21): ``sum_k Ts W1_k r_k d^2 p_k / dq^2`` in the q block,
+        with r = p - p* the position errors (:meth:`ArmKinematics.position_hessians`).
+
+        Of the residuals' curvature it is the part that shortens the solver's slow tails: on
+        random reaches the position part alone cut about as many iterations as the whole
+        (Euler angles and pose velocities included, by central differences), and the Euler
+        angles' part none. Zero elsewhere, so ``l_xx + residual_curvature`` is l_xx with the
+        position residuals' exact Hessian.
+        """
+        X, U = self._check_trajectory(X, U)
+        nv = self.model.nv
+        poses, _ = self.kinematics.trajectory(X[:, :nv], X[:, nv : 2 * nv])
+        weighted_errors = (
+            self.cost_model.timestep
+            * self.cost_model.weights.pose[:3]
+            * self.cost_model.pose_errors(poses)[:, :3]
+        )
+        curvature = np.zeros((self.horizon + 1, STATE_DIM, STATE_DIM))
+        curvature[:, :nv, :nv] = np.einsum(
+            "tabk,tk->tab", self.kinematics.position_hessians(X[:, :nv]), weighted_errors
+        )
+        return curvature
+
     def cost_hessian(self, X: np.ndarray, U: np.ndarray, step_size: float = 1e-6) -> np.ndarray:
         """Full Hessians d^2 l_i / dx_i^2 (N+1, 21, 21) of eq. (7), residual curvature included.
 

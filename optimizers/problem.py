@@ -14,7 +14,10 @@ checks for explicitly (``isinstance``) and otherwise replaces by its generic pat
   closed-loop rollout in one call, e.g. compiled; without it the solver calls ``step`` N times;
 - :class:`SoftStateBounds` (``soft_state_bounds``): the thresholds of a cost term that is zero
   between them and rises beyond (a barrier on the states), which the line search uses to
-  shorten a step that would run deep past them (:func:`optimizers.line_search.step_to_bounds`).
+  shorten a step that would run deep past them (:func:`optimizers.line_search.step_to_bounds`);
+- :class:`ResidualCurvature` (``residual_curvature``): curvature of the cost that a
+  Gauss-Newton ``l_xx`` leaves out, which the iLQR adds as far as it keeps the backward pass
+  positive definite (:func:`optimizers.ddp.curved_backward_pass`).
 
 :func:`check_problem` names what a would-be problem lacks.
 """
@@ -224,6 +227,17 @@ class SoftStateBounds(Protocol):
 
     def soft_state_bounds(self) -> StateBounds | None:
         """The :class:`StateBounds` of the problem's barrier term, ``None`` if it has none."""
+        ...
+
+
+@runtime_checkable
+class ResidualCurvature(Protocol):
+    """Optional capability of a :class:`TrajectoryProblem` whose ``derivatives`` give a
+    Gauss-Newton ``l_xx``: the residuals' own curvature that it leaves out (or part of it)."""
+
+    def residual_curvature(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Curvature (N+1, nx, nx) to add to ``l_xx`` along ``X``, ``U`` for the exact
+        Hessian (of the parts it covers); symmetric, not necessarily positive semidefinite."""
         ...
 
 

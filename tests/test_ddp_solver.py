@@ -9,7 +9,13 @@ from scipy.optimize import lsq_linear
 
 from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.boxqp import boxqp
-from mybot.optimizers.ddp import DDPOptions, DDPStatus, IterationLog, solve
+from mybot.optimizers.ddp import (
+    DDPOptions,
+    DDPStatus,
+    IterationLog,
+    curved_backward_pass,
+    solve,
+)
 from mybot.optimizers.line_search import (
     SearchContext,
     Trial,
@@ -898,3 +904,71 @@ def test_the_step_to_bounds_is_none_where_the_full_step_stays_inside():
     )
     assert step_to_bounds(lq_search_context(wide)[0]) is None
     assert step_to_bounds(lq_search_context(None)[0]) is None
+
+
+# ---------------------------------------------------------------------------------------------
+# The problem's residual curvature
+# ---------------------------------------------------------------------------------------------
+
+
+class CurvatureLQ(MisCurvedLQ):
+    """:class:`MisCurvedLQ` with an under-stated ``l_xx`` only (``l_uu`` exact), which offers
+    the missing state curvature, times ``offered``, as its residual curvature."""
+
+    def __init__(self, factor: float, offered: float, *args, **kwargs) -> None:
+        super().__init__(factor, *args, **kwargs)
+        self.offered = offered
+
+    def derivatives(self, X, U, second_order):
+        d = LinearQuadraticProblem.derivatives(self, X, U, second_order)
+        return Derivatives(
+            fx=d.fx, fu=d.fu, lx=d.lx, lu=d.lu, lxx=d.lxx / self.factor, luu=d.luu, lux=d.lux
+        )
+
+    def residual_curvature(self, X, U):
+        exact = LinearQuadraticProblem.derivatives(self, X, U, False).lxx
+        return self.offered * (1.0 - 1.0 / self.factor) * exact
+
+
+def curvature_lq(factor: float, offered: float):
+    problem, x0, U0 = random_lq(0)
+    p = CurvatureLQ(factor, offered, problem.A, problem.B, problem.Q, problem.R, problem.QN, 20)
+    return p, x0, U0
+
+
+def test_the_residual_curvature_makes_the_model_exact():
+    problem, x0, U0 = curvature_lq(4.0, offered=1.0)
+    _, _, optimum = riccati(problem.A, problem.B, problem.Q, problem.R, problem.QN, 20, x0)
+    result = solve(problem, x0, U0, DDPOptions(residual_curvature=True))
+    assert result.converged and result.iterations == 2  # one exact Newton step, then the test
+    assert result.log[0].step == 1.0
+    assert result.cost == pytest.approx(optimum, rel=1e-12)
+    plain = solve(problem, x0, U0)  # off by default
+    assert plain.converged and plain.iterations > 2
+    assert plain.cost == pytest.approx(optimum, rel=1e-6)
+
+
+def test_an_indefinite_residual_curvature_is_scaled_down_or_left_out():
+    # Offered -40 times the missing curvature, l_xx + f S is indefinite for every fraction f
+    # the solver tries: it falls back to Gauss-Newton, which converges as without it.
+    problem, x0, U0 = curvature_lq(4.0, offered=-40.0)
+    expansion = expand(problem.derivatives(problem.rollout(x0, U0), U0, False), 4, 2, 20, False)
+    X = problem.rollout(x0, U0)
+    curvature = problem.residual_curvature(X, U0)
+    options = DDPOptions()
+    _, _, _, model = curved_backward_pass(
+        expansion, curvature, U0, 0.0, 1.0, 0.0, None, None, options
+    )
+    assert model is expansion  # the Gauss-Newton expansion itself
+    # Offered 1.5 times (over-stated), fraction 1 keeps it positive definite and is taken.
+    problem, x0, U0 = curvature_lq(4.0, offered=1.5)
+    curvature = problem.residual_curvature(X, U0)
+    _, _, _, model = curved_backward_pass(
+        expansion, curvature, U0, 0.0, 1.0, 0.0, None, None, options
+    )
+    np.testing.assert_array_equal(model.lxx, expansion.lxx + curvature)
+    indefinite, x0, U0 = curvature_lq(4.0, offered=-40.0)
+    plain = solve(indefinite, x0, U0)
+    result = solve(indefinite, x0, U0, DDPOptions(residual_curvature=True))
+    assert result.converged and result.iterations == plain.iterations
+    assert result.cost == pytest.approx(plain.cost, rel=1e-12)

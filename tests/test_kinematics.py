@@ -116,6 +116,20 @@ def test_trajectory_derivatives_match_finite_differences(kinematics):
             np.testing.assert_allclose(result["d_velocity_dq"][t][:, j], d_velocity, atol=1e-7)
 
 
+def test_position_hessians_match_finite_differences_of_the_jacobian(kinematics):
+    positions = random_configurations(5, seed=3)
+    hessians = kinematics.position_hessians(positions)
+    np.testing.assert_array_equal(hessians, np.swapaxes(hessians, 1, 2))  # symmetric in (a, b)
+    h = 1e-6
+    for b in range(7):
+        dq = np.zeros(7)
+        dq[b] = h
+        plus = kinematics.trajectory_derivatives(positions + dq, np.zeros((5, 7)))["jacobian"]
+        minus = kinematics.trajectory_derivatives(positions - dq, np.zeros((5, 7)))["jacobian"]
+        d_jv = (plus[:, :3, :] - minus[:, :3, :]) / (2 * h)  # d Jv_a / dq_b, (T, 3, a)
+        np.testing.assert_allclose(hessians[:, :, b, :], np.swapaxes(d_jv, 1, 2), atol=1e-8)
+
+
 def test_batched_kinematics_are_mujocos_bit_for_bit(model, kinematics):
     """The vectorized chain repeats mj_kinematics' operations: site frame, joint axes and
     anchors equal MuJoCo's exactly (so the reference's poses equal the environment's)."""

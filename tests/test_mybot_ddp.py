@@ -5,6 +5,7 @@ every joint range. Much shorter horizons (N <= 80) make the optimizer drive join
 MuJoCo's soft joint limits, where the dynamics are not smooth and the line search stalls.
 """
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -17,7 +18,7 @@ from mybot.optimizers.problem import ClosedLoopRollout, QuadraticTerminalCost, T
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
-from mybot_env.task import Task
+from mybot_env.task import CostWeights, Task
 
 
 @pytest.fixture(scope="module")
@@ -195,3 +196,46 @@ def test_presets_differentiate_as_documented(model):
     assert isinstance(preset_provider(model, "default"), AnalyticRK4Provider)
     problem = MyBotProblem(model, compute_reference(model, Task(horizon=5)))
     assert isinstance(problem.provider, AnalyticRK4Provider)
+
+
+def test_residual_curvature_is_the_position_residuals_missing_hessian(model):
+    """l_xx (Gauss-Newton) plus the residual curvature is the central-difference Hessian of
+    the cost with W1's position weights alone (no Euler-angle or velocity term)."""
+    env = gym.make("mybot_env:MyBotArmReach-v0")
+    env.reset(seed=1099)
+    arm = env.unwrapped
+    weights = CostWeights(pose=np.r_[10.0, 10.0, 10.0, 0.0, 0.0, 0.0], velocity=np.zeros(6))
+    problem = MyBotProblem(arm.model, arm.reference, weights=weights)
+    U = 1.3 * problem.initial_controls()  # off the reference: position errors of centimetres
+    X = problem.rollout(problem.initial_state, U)
+    curvature = problem.residual_curvature(X, U)
+    assert np.abs(curvature).max() > 1e-3
+    exact = problem.cost_hessian(X, U)
+    gauss_newton = problem.cost_derivatives(X, U)["lxx"]
+    np.testing.assert_allclose(gauss_newton + curvature, exact, rtol=0, atol=1e-8)
+
+
+def test_a_reach_that_converged_linearly_converges_in_half_the_iterations_with_it():
+    """Seed 1058's Gauss-Newton model converges linearly near its optimum, in a two-cycle of
+    steps around 0.6 and 1.5; with the position residuals' curvature it takes about half the
+    iterations, to the same J."""
+    env = gym.make("mybot_env:MyBotArmReach-v0")
+    env.reset(seed=1058)
+    task = env.unwrapped.task
+    result = plan(task=task, preset="default", residual_curvature=True)
+    plain = plan(task=task, preset="default")
+    assert result.converged and plain.converged
+    assert result.iterations <= 0.6 * plain.iterations
+    assert result.cost == pytest.approx(plain.cost, rel=1e-6)
+
+
+def test_a_poor_curved_step_makes_the_next_iteration_gauss_newton():
+    """On seed 1183 the curved model turned nearly singular near the optimum: without the
+    pause it kept predicting a full step that the line search cut to 1e-3, and its expected
+    reduction never met the stopping test (81 iterations, 714 rollouts)."""
+    env = gym.make("mybot_env:MyBotArmReach-v0")
+    env.reset(seed=1183)
+    result = plan(task=env.unwrapped.task, preset="default", residual_curvature=True)
+    plain = plan(task=env.unwrapped.task, preset="default")
+    assert result.converged and result.iterations <= 20
+    assert result.cost == pytest.approx(plain.cost, rel=1e-6)
