@@ -54,10 +54,10 @@ class DDPOptions:
         iLQR on a problem with :class:`~optimizers.problem.ResidualCurvature`: add the
         residuals' curvature to the Gauss-Newton ``l_xx``, as far as the backward pass stays
         positive definite without more regularization
-        (:func:`~optimizers.ddp.curved_backward_pass`). Off by default: on 240 random reaches
-        of the MyBot arm it shortened the slow tail (at most 27 iterations instead of 37, p99
-        solve 6.7x instead of 8.4x the paper task's) but slowed the typical reach (median
-        solve time +7.6 %: 8 iterations instead of 7, and the curvature's own cost).
+        (:func:`~optimizers.ddp.curved_backward_pass`). Off by default: on random reaches of
+        the MyBot arm it cut the slowest one's iterations (37 -> 27 and 34 -> 28 on two sets
+        of 240) but slowed the typical reach (median solve time +7.6 % and +8.2 %), and on
+        the second set the p99 iterations rose (24 -> 26).
     reg_init, reg_min, reg_max, reg_factor : float
         Regularization ``mu`` of ``Q_uu + mu I``: initial value, smallest non-zero value
         (below it ``mu`` drops to 0), value beyond which the solver gives up, and ``delta_0``
