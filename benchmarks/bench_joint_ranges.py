@@ -119,7 +119,8 @@ def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | N
         "replay": abs(-episode_return - result.cost) / result.cost,
         "cost": result.cost,
     }
-    for other, other_seconds in others:
+    if others:
+        ((other, other_seconds),) = others
         record["baseline"] = {
             "status": str(other.status),
             "iterations": other.iterations,

@@ -206,23 +206,6 @@ class ArmKinematics:
         _jacobians_into(velocities, frames, np.ascontiguousarray(pose[:, 3:]), jacobians)
         return {"pose": pose, "pose_velocity": pose_velocity} | jacobians._asdict()
 
-    def position_hessians(self, positions: np.ndarray) -> np.ndarray:
-        """Second derivatives d^2 p_e / dq_a dq_b of the site position along T configurations
-        ``positions`` (T, nv), shape (T, nv, nv, 3). For a serial chain of hinges, joint a
-        rotates the lever arm of every joint b >= a rigidly about z_a, so with
-        Jv_b = z_b x (p_e - p_b),
-
-            d^2 p_e / dq_a dq_b = z_a x Jv_b   for a <= b   (and symmetric).
-        """
-        frames = self.frames(positions)
-        axes = frames.axes
-        lever = frames.site_position[:, None, :] - frames.anchors
-        jv = np.cross(axes, lever)  # (T, nv, 3): column b of Jv
-        hessians = np.cross(axes[:, :, None, :], jv[:, None, :, :])  # [a, b] = z_a x Jv_b
-        lower = np.tril_indices(axes.shape[1], -1)
-        hessians[:, lower[0], lower[1]] = hessians[:, lower[1], lower[0]]  # a > b: the [b, a]
-        return hessians
-
     def frames(self, positions: np.ndarray) -> TrajectoryFrames:
         """Site frames, joint axes and anchors (world) of joint positions ``positions`` (T, nv),
         MuJoCo's ``site_xpos``, ``site_xmat``, ``xaxis`` and ``xanchor`` bit for bit, from the
@@ -247,6 +230,23 @@ class PoseJacobians(NamedTuple):
     jacobian: np.ndarray
     d_pose_dq: np.ndarray
     d_velocity_dq: np.ndarray
+
+
+def position_hessians(frames: TrajectoryFrames) -> np.ndarray:
+    """Second derivatives d^2 p_e / dq_a dq_b of the site position at the T configurations of
+    ``frames`` (:meth:`ArmKinematics.frames`), shape (T, nv, nv, 3). For a serial chain of
+    hinges, joint a rotates the lever arm of every joint b >= a rigidly about z_a, so with
+    Jv_b = z_b x (p_e - p_b) (:func:`linear_columns_into`, here for all T at once),
+
+        d^2 p_e / dq_a dq_b = z_a x Jv_b   for a <= b   (and symmetric).
+    """
+    axes = frames.axes
+    lever = frames.site_position[:, None, :] - frames.anchors
+    jv = np.cross(axes, lever)  # (T, nv, 3): column b of Jv
+    hessians = np.cross(axes[:, :, None, :], jv[:, None, :, :])  # [a, b] = z_a x Jv_b
+    lower = np.tril_indices(axes.shape[1], -1)
+    hessians[:, lower[0], lower[1]] = hessians[:, lower[1], lower[0]]  # a > b: the [b, a]
+    return hessians
 
 
 def _pose(frames: TrajectoryFrames) -> np.ndarray:

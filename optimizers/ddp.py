@@ -85,6 +85,14 @@ def initial_trajectory(
     return X, U, cost
 
 
+def step_bounds(
+    U: np.ndarray, u_min: np.ndarray | None, u_max: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """The bounds ``u_min - U <= du <= u_max - U`` of the backward pass's control step, or
+    ``(None, None)`` without control limits."""
+    return (None, None) if u_min is None else (u_min - U, u_max - U)
+
+
 def regularized_backward_pass(
     expansion: Expansion,
     U: np.ndarray,
@@ -99,8 +107,9 @@ def regularized_backward_pass(
     ``Q_uu + mu I`` is positive definite at every step; ``None`` (with the ``mu`` beyond
     ``o.reg_max`` that ended the search) if there is none; ``mu`` rises to at least ``floor``
     (:func:`~optimizers.regularization.regularization_floor`). Controls are bounded by
-    ``u_min - U <= du <= u_max - U``. Returns the pass and the new ``(mu, delta)``."""
-    lower, upper = (None, None) if u_min is None else (u_min - U, u_max - U)
+    ``u_min - U <= du <= u_max - U`` (:func:`step_bounds`). Returns the pass and the new
+    ``(mu, delta)``."""
+    lower, upper = step_bounds(U, u_min, u_max)
     while (backward := backward_pass(expansion, reg, lower, upper)) is None:
         reg, delta = increase_regularization(reg, delta, o, floor)
         if reg > o.reg_max:
@@ -141,7 +150,7 @@ def curved_backward_pass(
     Gauss-Newton one, it keeps the model's curvature where it is safe and drops it where not.
     """
     if curvature is not None:
-        lower, upper = (None, None) if u_min is None else (u_min - U, u_max - U)
+        lower, upper = step_bounds(U, u_min, u_max)
         for fraction in CURVATURE_FRACTIONS:
             curved = dataclasses.replace(expansion, lxx=expansion.lxx + fraction * curvature)
             backward = backward_pass(curved, reg, lower, upper)

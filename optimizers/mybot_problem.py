@@ -51,7 +51,7 @@ from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBo
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.joint_range_cost import ONSET
-from mybot_env.kinematics import ArmKinematics
+from mybot_env.kinematics import ArmKinematics, position_hessians
 from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import CostWeights, Task
@@ -281,7 +281,7 @@ class MyBotProblem:
     def residual_curvature(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
         """The curvature of eq. (7)'s hand-position residuals that the Gauss-Newton l_xx
         leaves out, shape (N+1, 21, 21): ``sum_k Ts W1_k r_k d^2 p_k / dq^2`` in the q block,
-        with r = p - p* the position errors (:meth:`ArmKinematics.position_hessians`).
+        with r = p - p* the position errors (:func:`mybot_env.kinematics.position_hessians`).
 
         Of the residuals' curvature it is the part that shortens the solver's slow tails: on
         random reaches the position part alone cut about as many iterations as the whole
@@ -291,15 +291,13 @@ class MyBotProblem:
         """
         X, U = self._check_trajectory(X, U)
         nv = self.model.nv
-        poses, _ = self.kinematics.trajectory(X[:, :nv], X[:, nv : 2 * nv])
-        weighted_errors = (
-            self.cost_model.timestep
-            * self.cost_model.weights.pose[:3]
-            * self.cost_model.pose_errors(poses)[:, :3]
-        )
+        frames = self.kinematics.frames(X[:, :nv])
+        cost = self.cost_model
+        errors = frames.site_position - cost.reference_poses[:, :3]  # p - p*, as pose_errors
+        weighted_errors = cost.timestep * cost.weights.pose[:3] * errors
         curvature = np.zeros((self.horizon + 1, STATE_DIM, STATE_DIM))
         curvature[:, :nv, :nv] = np.einsum(
-            "tabk,tk->tab", self.kinematics.position_hessians(X[:, :nv]), weighted_errors
+            "tabk,tk->tab", position_hessians(frames), weighted_errors
         )
         return curvature
 

@@ -952,8 +952,8 @@ def test_an_indefinite_residual_curvature_is_scaled_down_or_left_out():
     # Offered -40 times the missing curvature, l_xx + f S is indefinite for every fraction f
     # the solver tries: it falls back to Gauss-Newton, which converges as without it.
     problem, x0, U0 = curvature_lq(4.0, offered=-40.0)
-    expansion = expand(problem.derivatives(problem.rollout(x0, U0), U0, False), 4, 2, 20, False)
     X = problem.rollout(x0, U0)
+    expansion = expand(problem.derivatives(X, U0, False), 4, 2, 20, False)
     curvature = problem.residual_curvature(X, U0)
     options = DDPOptions()
     _, _, _, model = curved_backward_pass(

@@ -14,6 +14,7 @@ from mybot_env.kinematics import (
     ArmKinematics,
     euler_rate_matrix,
     euler_to_rotation,
+    position_hessians,
     rotation_to_euler,
 )
 
@@ -118,7 +119,7 @@ def test_trajectory_derivatives_match_finite_differences(kinematics):
 
 def test_position_hessians_match_finite_differences_of_the_jacobian(kinematics):
     positions = random_configurations(5, seed=3)
-    hessians = kinematics.position_hessians(positions)
+    hessians = position_hessians(kinematics.frames(positions))
     np.testing.assert_array_equal(hessians, np.swapaxes(hessians, 1, 2))  # symmetric in (a, b)
     h = 1e-6
     for b in range(7):
