@@ -95,9 +95,10 @@ from mybot.agents.expert_plans import (
     reference_tail,
 )
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.optimizers.coarse_start import COARSE_FACTOR
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.mybot_problem import MyBotProblem, coarse_warm_start
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM
@@ -155,6 +156,11 @@ class DDPExpert:
         differences of eq. 13 at joint-limit steps), fast enough for MPC at the control rate.
     env_kwargs : dict, optional
         Keywords of ``gym.make`` when ``env`` is an id.
+    coarse_factor : int or None
+        A nominal plan starts from its task's optimum on a grid this many times coarser, as
+        :func:`optimizers.mybot_problem.plan` does (:func:`~optimizers.mybot_problem.
+        coarse_warm_start`); ``None``, or ``options`` with a ``fixed_step`` (the paper's DDP),
+        start from eq. (9)'s controls.
 
     Attributes
     ----------
@@ -183,6 +189,7 @@ class DDPExpert:
         options: DDPOptions | None = None,
         provider: DynamicsDerivativeProvider | None = None,
         env_kwargs: dict[str, Any] | None = None,
+        coarse_factor: int | None = COARSE_FACTOR,
     ) -> None:
         if mode not in EXPERT_MODES:
             raise ValueError(f"mode must be one of {EXPERT_MODES}, got {mode!r}")
@@ -195,6 +202,12 @@ class DDPExpert:
             raise ValueError(
                 f"mpc_horizon must be None or an integer >= replan_every = {replan_every}, got "
                 f"{mpc_horizon!r}"
+            )
+        if coarse_factor is not None and not (
+            isinstance(coarse_factor, int | np.integer) and coarse_factor >= 2
+        ):
+            raise ValueError(
+                f"coarse_factor must be None or an integer >= 2, got {coarse_factor!r}"
             )
         if window_terminal not in WINDOW_TERMINALS:
             raise ValueError(
@@ -209,6 +222,7 @@ class DDPExpert:
         self.mpc_horizon = None if mpc_horizon is None else int(mpc_horizon)
         self.window_terminal: WindowTerminal = window_terminal
         self.options = options if options is not None else DDPOptions()
+        self.coarse_factor = coarse_factor
         self.model = copy.deepcopy(unwrapped.model)
         self.task = unwrapped.task
         self.horizon = self.task.horizon
@@ -292,8 +306,9 @@ class DDPExpert:
     def nominal_plan(self, observation: ArrayLike) -> Plan:
         """The open- and closed-loop plan of the reference an observation (46,) names.
 
-        Solved from the reference's x*_0 with the reference's controls (eq. 9) as the initial
-        guess, exactly as :func:`optimizers.mybot_problem.plan`, and cached.
+        Solved from the reference's x*_0, with the coarse-grid optimum (``coarse_factor``) or
+        the reference's controls (eq. 9) as the initial guess, exactly as
+        :func:`optimizers.mybot_problem.plan`, and cached.
         """
         batch, single = observation_batch(observation, self._observation_dim)
         if not single:
@@ -313,7 +328,11 @@ class DDPExpert:
             for name, value in vars(self.options).items()
             if name != "callback"
         }
-        settings: dict[str, Any] = {"name": type(self).__name__, "mode": self.mode}
+        settings: dict[str, Any] = {
+            "name": type(self).__name__,
+            "mode": self.mode,
+            "coarse_factor": self.coarse_factor,
+        }
         if self.mode == "mpc":
             settings |= {
                 "replan_every": self.replan_every,
@@ -361,7 +380,11 @@ class DDPExpert:
         if reference is None:
             reference = self._reference_for(obs)
         problem = MyBotProblem(self.model, reference, provider=self.provider)
-        result = self._solve(problem, 0, reference.initial_state, reference.actions, nominal=True)
+        warm = None
+        if self.coarse_factor is not None:
+            warm = coarse_warm_start(problem, self.options, self.coarse_factor)
+        controls = reference.actions if warm is None or warm.controls is None else warm.controls
+        result = self._solve(problem, 0, reference.initial_state, controls, nominal=True)
         plan = Plan.from_result(0, result)
         if plan.status in NOT_CONVERGED:
             task = reference.task

@@ -116,15 +116,32 @@ class OptimumTable:
         )  # fmt: skip
 
 
+OTHER_OPTIMUM = 1e-5
+"""Relative J by which the solve from eq. (9) must beat the default plan to replace it in the
+table: above the two solves' stopping tolerances (both stop once the model expects less than
+1e-6 J; on 480 reaches their J differed by at most 1.8e-6 where they found one optimum)."""
+
+
 def optimum_of_task(
     seed: int, env_id: str = REACH_ENV_ID, env_kwargs: dict[str, Any] | None = None
 ) -> TaskOptimum:
-    """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env."""
+    """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env.
+
+    The plan is :func:`~optimizers.mybot_problem.plan`'s default, from the coarse-grid optimum,
+    unless the same solve from eq. (9)'s controls (``coarse_factor=None``) ends more than
+    :data:`OTHER_OPTIMUM` cheaper. A local method's optimum depends on where it starts: the two
+    agree to the stopping tolerance on nearly every reach (then the table holds the plan the DDP
+    expert acts on), but on one of 480 random reaches (seed 3098) the coarse start settled in
+    another local optimum 4.1 % higher, with the wrist turned 2.4 rad the other way, and the
+    table is what learned policies are measured against."""
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
         env.reset(seed=seed)
         unwrapped = env.unwrapped
         result = plan(task=unwrapped.task, model=unwrapped.model)
+        from_reference = plan(task=unwrapped.task, model=unwrapped.model, coarse_factor=None)
+        if from_reference.cost < (1.0 - OTHER_OPTIMUM) * result.cost:
+            result = from_reference
         total_reward = torque_rate_l1 = 0.0
         for torque_rate in result.U:
             _, reward, _, _, info = env.step(unwrapped.action_from_torque_rate(torque_rate))

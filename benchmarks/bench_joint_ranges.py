@@ -46,8 +46,11 @@ import numpy as np
 from tqdm import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
+from mybot.optimizers.ddp import DDPResult
 from mybot.optimizers.mybot_problem import plan
 from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.cost import trajectory_cost
+from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.task import Task
 
 PAPER = -1
@@ -112,6 +115,7 @@ def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | N
         "status": str(result.status),
         "iterations": result.iterations,
         "rollouts": sum(entry.rollouts for entry in result.log),
+        **_warm_start_record(result, env.unwrapped),
         "seconds": seconds,
         "margin": joint_margin(result.X[1:]),
         "reference_margin": joint_margin(env.unwrapped.reference.states),
@@ -125,10 +129,42 @@ def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | N
             "status": str(other.status),
             "iterations": other.iterations,
             "rollouts": sum(entry.rollouts for entry in other.log),
+            **_warm_start_record(other, env.unwrapped),
             "seconds": other_seconds,
             "cost": other.cost,
         }
     return record
+
+
+def _warm_start_record(result: DDPResult, env: MyBotArmEnv) -> dict:
+    """The coarse-grid solve behind ``result`` (:attr:`DDPResult.warm_start`): its iterations
+    and rollouts, and whether its plan was refused (the solve then started from eq. 9, so its
+    first cost is the reference's)."""
+    coarse = result.warm_start
+    if coarse is None:
+        return {}
+    reference = env.reference
+    reference_cost = trajectory_cost(env.cost, env.kinematics, reference.states, reference.actions)
+    return {
+        "coarse_iterations": coarse.iterations,
+        "coarse_rollouts": sum(entry.rollouts for entry in coarse.log),
+        "coarse_refused": bool(
+            abs(result.cost_history[0] - reference_cost.total) <= 1e-12 * reference_cost.total
+        ),
+    }
+
+
+def _print_warm_starts(reaches: list[dict], indent: str = "") -> None:
+    """The coarse-grid warm starts' work, where the solves had them."""
+    coarse = [r for r in reaches if "coarse_iterations" in r]
+    if not coarse:
+        return
+    iterations = _counts([r["coarse_iterations"] for r in coarse])
+    print(
+        f"{indent}coarse-grid warm start: iterations {iterations}"
+        f"; rollouts total {sum(r['coarse_rollouts'] for r in coarse)}; its plan refused "
+        f"(start from eq. 9) on {sum(r['coarse_refused'] for r in coarse)} of {len(coarse)}"
+    )
 
 
 def _solver_option(text: str) -> tuple[str, object]:
@@ -181,9 +217,11 @@ def _print_baseline(reaches: list[dict], paper: list[dict], baseline: dict) -> N
     print(f"  reach solve: {_quantiles([o['seconds'] for o in others])}")
     print(f"  iterations: {_counts([o['iterations'] for o in others])}")
     print(f"  line-search rollouts per solve: {_counts([o['rollouts'] for o in others])}")
+    _print_warm_starts(others, indent="  ")
     print(
         f"  paper task solve: median {1e3 * paper_time:.1f} ms; p99 reach / paper task solve: "
-        f"{p99 / paper_time:.2f}x"
+        f"{p99 / paper_time:.2f}x; the first options' p99 reach / this paper task solve: "
+        f"{np.quantile([r['seconds'] for r in reaches], 0.99) / paper_time:.2f}x"
     )
     print(
         f"  solve time / baseline's, per reach: median {np.median(ratios):.3f}, "
@@ -280,6 +318,7 @@ def main() -> None:
         f"{slowest['item']}, {slowest['iterations']} iterations)"
     )
     print(f"line-search rollouts per solve: {_counts([r['rollouts'] for r in reaches])}")
+    _print_warm_starts(reaches)
     print(
         f"paper task solve ({len(paper)} solves interleaved): median {1e3 * paper_time:.1f} ms "
         f"(min {1e3 * min(r['seconds'] for r in paper):.1f}), status {paper[0]['status']}, "

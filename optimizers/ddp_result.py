@@ -99,6 +99,10 @@ class DDPResult:
         Number of iterations run (``len(log)``).
     timings : dict
         Seconds spent in ``"derivatives"``, ``"backward"``, ``"forward"`` and ``"total"``.
+    warm_start : DDPResult or None
+        The solve a planner ran to make this one's initial controls (the coarse-grid solve of
+        :func:`optimizers.mybot_problem.plan`), whether or not they were taken; ``None`` where
+        there was none. :func:`~optimizers.ddp.solve` itself never sets it.
     """
 
     X: np.ndarray
@@ -114,6 +118,7 @@ class DDPResult:
     status: DDPStatus
     iterations: int
     timings: dict[str, float] = field(default_factory=dict)
+    warm_start: DDPResult | None = None
 
     @property
     def converged(self) -> bool:

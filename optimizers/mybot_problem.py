@@ -31,20 +31,31 @@ derivatives alike, so the solver's J includes it; the environment's reward is eq
 never sees it.
 
 :func:`plan` builds the problem of a task and solves it with a preset of
-:mod:`optimizers.mybot_presets` (solver settings and derivative provider).
+:mod:`optimizers.mybot_presets` (solver settings and derivative provider); with the default
+preset it starts from the task's optimum on a coarser time grid (:func:`coarse_warm_start`,
+:mod:`optimizers.coarse_start`), the paper preset from eq. (9)'s controls.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import mujoco
 import numpy as np
 
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.ddp import DDPResult, solve
+from mybot.optimizers.coarse_start import (
+    COARSE_FACTOR,
+    COARSE_TOLERANCE,
+    coarse_model,
+    coarsened_reference,
+    refined_plan,
+)
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
+from mybot.optimizers.ddp_options import control_bounds
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_presets import Preset, preset_options, preset_provider
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
@@ -361,14 +372,66 @@ class MyBotProblem:
         return X, U
 
 
+class WarmStart(NamedTuple):
+    """What :func:`coarse_warm_start` made: the initial controls, ``None`` where they cost more
+    than eq. (9)'s, and the coarse solve that made them."""
+
+    controls: np.ndarray | None
+    coarse: DDPResult
+
+
+def coarse_warm_start(
+    problem: MyBotProblem, options: DDPOptions, factor: int = COARSE_FACTOR
+) -> WarmStart | None:
+    """Initial controls (N, 7) for solving ``problem`` (a whole task) from the optimum of
+    its task on the grid ``factor`` times coarser (:mod:`optimizers.coarse_start`): the
+    controls of the fine closed-loop rollout that tracks the coarse plan with its own gains
+    (:func:`~optimizers.coarse_start.refined_plan`), with the coarse solve. ``None`` where that
+    grid does not exist or for ``options`` with a ``fixed_step`` (the paper's DDP starts from
+    eq. 9); the controls are ``None`` where they cost more on ``problem`` than eq. (9)'s own
+    (start from those then).
+
+    Raises ``ValueError`` for a ``factor`` that is not an integer >= 2 and for a problem with
+    a terminal cost.
+
+    The coarse solve runs from the coarse eq.-(9) controls on the analytic derivatives with
+    ``options``, but stops once its expected reduction is below :data:`COARSE_TOLERANCE` of J
+    (where ``options`` asks for less): the fine solve replaces the last digits anyway."""
+    if problem.terminal_cost is not None:
+        raise ValueError(
+            "coarse_warm_start plans a whole task; a problem with a terminal cost (a receding-"
+            "horizon window) has none on the coarse grid: warm-start it from its own plan"
+        )
+    reference = problem.reference
+    coarse_reference = coarsened_reference(reference, factor)
+    if coarse_reference is None or options.fixed_step is not None:
+        return None
+    model = coarse_model(problem.model, factor)
+    coarse = MyBotProblem(model, coarse_reference, provider=AnalyticRK4Provider(model))
+    coarse_options = dataclasses.replace(
+        options,
+        tol_expected_reduction=max(options.tol_expected_reduction, COARSE_TOLERANCE),
+        verbose=False,
+        callback=None,
+    )
+    result = solve(coarse, coarse.initial_state, coarse.initial_controls(), coarse_options)
+    states, controls = problem.closed_loop_rollout(
+        *refined_plan(result.X, result.U, result.K, factor),
+        *control_bounds(options, CONTROL_DIM),
+    )
+    cheaper = problem.cost(states, controls) < problem.cost(reference.states, reference.actions)
+    return WarmStart(controls if cheaper else None, result)
+
+
 def plan(
     task: Task | None = None,
     preset: Preset = "default",
     method: Literal["ilqr", "ddp"] | None = None,
     model: mujoco.MjModel | None = None,
+    coarse_factor: int | None = COARSE_FACTOR,
     **options: object,
 ) -> DDPResult:
-    """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV), from eq. (9).
+    """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV).
 
     Parameters
     ----------
@@ -382,13 +445,19 @@ def plan(
         Overrides the preset's method.
     model : mujoco.MjModel, optional
         The arm; ``load_model(timestep=task.timestep)`` by default.
+    coarse_factor : int or None
+        With the ``"default"`` preset, the solver starts from the task's optimum on a grid
+        this many times coarser (:func:`coarse_warm_start`, :mod:`optimizers.coarse_start`)
+        where that grid exists; ``None`` starts from eq. (9)'s controls, as the ``"paper"``
+        preset always does.
     **options
         Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
 
     Returns
     -------
     DDPResult
-        ``cost_history[0]`` is the reference's cost, since eq. (9)'s controls reproduce it.
+        ``cost_history[0]`` is the cost of the first iterate: the reference's own where the
+        solve starts from eq. (9)'s controls, which reproduce it.
 
     Raises
     ------
@@ -401,4 +470,12 @@ def plan(
     problem = MyBotProblem(
         model, compute_reference(model, task), provider=preset_provider(model, preset)
     )
-    return solve(problem, problem.initial_state, problem.initial_controls(), settings)
+    warm = None
+    if preset == "default" and coarse_factor is not None:
+        warm = coarse_warm_start(problem, settings, coarse_factor)
+    controls = (
+        problem.initial_controls() if warm is None or warm.controls is None else warm.controls
+    )
+    result = solve(problem, problem.initial_state, controls, settings)
+    result.warm_start = None if warm is None else warm.coarse
+    return result

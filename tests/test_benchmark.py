@@ -60,6 +60,20 @@ def test_stored_entries_reproduce(stored, position):
     assert again.status == entry.status
 
 
+def test_the_optimum_is_the_cheaper_of_both_starts():
+    """On seed 3098 the coarse-grid warm start settles in another local optimum, 4.1 % above the
+    one the solve from eq. (9) finds: the table keeps the cheaper."""
+    from mybot.optimizers.mybot_problem import plan
+
+    env = gym.make(REACH_ENV_ID)
+    env.reset(seed=3098)
+    task = env.unwrapped.task
+    env.close()
+    warm, cold = plan(task=task), plan(task=task, coarse_factor=None)
+    assert warm.cost > 1.03 * cold.cost
+    assert optimum_of_task(3098).cost == pytest.approx(cold.cost, rel=1e-9)
+
+
 def test_ratios_are_costs_over_the_stored_optimum(stored):
     """A zero policy's cost, recomputed by an independent rollout, over the stored J."""
     result = benchmark_policy(ZeroPolicy(), count=2, progress=False)
@@ -122,7 +136,7 @@ def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
     env = gym.make(REACH_ENV_ID).unwrapped
     for score, entry in zip(written["tasks"], stored.tasks[:2], strict=True):
         env.reset(seed=entry.seed)
-        reference_cost = plan(task=env.task, max_iterations=1).cost_history[0]
+        reference_cost = plan(task=env.task, max_iterations=1, coarse_factor=None).cost_history[0]
         assert score["cost"] == pytest.approx(reference_cost, rel=1e-9)
         assert score["ratio"] == pytest.approx(reference_cost / entry.cost, rel=1e-12)
         assert score["ratio"] > 1  # the DDP improves on the reference

@@ -133,10 +133,15 @@ def test_windowed_mpc_replans_at_most_its_window_and_keeps_the_ddp_cost(optimum)
     mpc.close()
 
 
-def test_value_terminal_windows_replay_the_ddp_plan_without_noise(optimum):
+def test_value_terminal_windows_replay_the_ddp_plan_without_noise():
     """From the nominal start, a window that ends with the nominal plan's cost-to-go beyond
     l_M is stationary at the nominal trajectory (its terminal gradient is V_x,M), so MPC replays
-    the DDP actions; the myopic window drifts far from them."""
+    the DDP actions; the myopic window drifts far from them.
+
+    Stationary to 1e-9 needs a nominal converged far below the stopping tolerance, as the paper
+    task's is from eq. (9) (quadratic convergence in 3 iterations); from the coarse-grid warm
+    start it stops just inside the tolerance, and one window iteration still moves it."""
+    optimum = plan(coarse_factor=None)
     env = gym.make(PAPER)
     nominal = np.array([env.unwrapped.action_from_torque_rate(u) for u in optimum.U])
     costs, actions = {}, {}
@@ -148,6 +153,7 @@ def test_value_terminal_windows_replay_the_ddp_plan_without_noise(optimum):
             mpc_iterations=1,
             mpc_horizon=SHORT_WINDOW,
             window_terminal=terminal,
+            coarse_factor=None,
         )
         actions[terminal] = []
         costs[terminal], _ = _episode(env, mpc, actions=actions[terminal])
@@ -221,7 +227,9 @@ def test_the_tail_problem_costs_the_tail_of_eq_7(optimum):
 @pytest.mark.parametrize("mode", ["closed_loop", "mpc"])
 def test_reach_expert_plans_the_new_target_after_each_reset(mode):
     env = gym.make(REACH)
-    expert = DDPExpert(REACH, mode=mode, replan_every=100, mpc_iterations=1)
+    # From eq. (9), whose nominal plans converge far below the stopping tolerance, so that an
+    # MPC iteration from the nominal start leaves it as it is (see the window test above).
+    expert = DDPExpert(REACH, mode=mode, replan_every=100, mpc_iterations=1, coarse_factor=None)
     targets = []
     for seed in (0, 1):
         cost, observations = _episode(env, expert, seed=seed)

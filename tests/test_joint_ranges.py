@@ -253,10 +253,11 @@ def test_the_step_to_the_threshold_ends_the_crawl_toward_it(monkeypatch):
     env.reset(seed=CRAWLED_TO_A_THRESHOLD)
     task = env.unwrapped.task
     trials = counted_trials(monkeypatch)
-    plain = plan(task=task, preset="default", step_to_bounds=False)
+    # From eq. (9): the coarse-grid warm start would do most of the crawl on its own grid.
+    plain = plan(task=task, preset="default", step_to_bounds=False, coarse_factor=None)
     plain_trials = len(trials)
     trials.clear()
-    result = plan(task=task, preset="default")
+    result = plan(task=task, preset="default", coarse_factor=None)
     assert result.converged and plain.converged
     assert result.cost == pytest.approx(plain.cost, rel=1e-7)
     # Halving alone takes steps that shrink toward the threshold (0.25 down to 2e-3).
@@ -272,7 +273,9 @@ def test_no_step_is_rolled_out_twice_in_one_line_search(monkeypatch):
     env = gym.make(REACH_ID)
     env.reset(seed=CRAWLED_TO_A_THRESHOLD)
     trials = counted_trials(monkeypatch)
-    result = plan(task=env.unwrapped.task, preset="default", step_to_bounds=False)
+    result = plan(
+        task=env.unwrapped.task, preset="default", step_to_bounds=False, coarse_factor=None
+    )
     assert result.converged
     assert len(trials) == len({(id(context), alpha) for context, alpha in trials})
     assert sum(entry.rollouts for entry in result.log) == len(trials)  # the log counts them

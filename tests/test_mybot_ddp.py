@@ -222,8 +222,9 @@ def test_a_reach_that_converged_linearly_converges_in_half_the_iterations_with_i
     env = gym.make("mybot_env:MyBotArmReach-v0")
     env.reset(seed=1058)
     task = env.unwrapped.task
-    result = plan(task=task, preset="default", residual_curvature=True)
-    plain = plan(task=task, preset="default")
+    # From eq. (9): the coarse-grid warm start leaves the fine solve no long tail to shorten.
+    result = plan(task=task, preset="default", residual_curvature=True, coarse_factor=None)
+    plain = plan(task=task, preset="default", coarse_factor=None)
     assert result.converged and plain.converged
     assert result.iterations <= 0.6 * plain.iterations
     assert result.cost == pytest.approx(plain.cost, rel=1e-6)
@@ -235,7 +236,8 @@ def test_a_poor_curved_step_makes_the_next_iteration_gauss_newton():
     reduction never met the stopping test (81 iterations, 714 rollouts)."""
     env = gym.make("mybot_env:MyBotArmReach-v0")
     env.reset(seed=1183)
-    result = plan(task=env.unwrapped.task, preset="default", residual_curvature=True)
-    plain = plan(task=env.unwrapped.task, preset="default")
+    task = env.unwrapped.task  # from eq. (9), where the Gauss-Newton tail is long
+    result = plan(task=task, preset="default", residual_curvature=True, coarse_factor=None)
+    plain = plan(task=task, preset="default", coarse_factor=None)
     assert result.converged and result.iterations <= 20
     assert result.cost == pytest.approx(plain.cost, rel=1e-6)
