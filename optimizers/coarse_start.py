@@ -39,7 +39,7 @@ where RK4 is still accurate for the arm (computed torque's kp = 100 s^-2 gives h
 COARSE_TOLERANCE = 1e-4
 """The coarse solve's stopping tolerance on the expected reduction, relative to J: its optimum
 is only the fine solve's first iterate, and its tail of small Gauss-Newton steps buys the fine
-solve nothing (on 22 random reaches, with the coarse torque rates held open loop: 286 coarse
+solve nothing (on 21 random reaches, with the coarse torque rates held open loop: 286 coarse
 iterations at 1e-5 against 247 at 1e-4, for 114 fine iterations against 116); at 1e-3 the fine
 solve needed 174."""
 
