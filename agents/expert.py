@@ -95,7 +95,7 @@ from mybot.agents.expert_plans import (
     reference_tail,
 )
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.coarse_start import COARSE_FACTOR
+from mybot.optimizers.coarse_start import COARSE_FACTOR, check_coarse_factor
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.mybot_problem import MyBotProblem, coarse_warm_start
@@ -203,12 +203,8 @@ class DDPExpert:
                 f"mpc_horizon must be None or an integer >= replan_every = {replan_every}, got "
                 f"{mpc_horizon!r}"
             )
-        if coarse_factor is not None and not (
-            isinstance(coarse_factor, int | np.integer) and coarse_factor >= 2
-        ):
-            raise ValueError(
-                f"coarse_factor must be None or an integer >= 2, got {coarse_factor!r}"
-            )
+        if coarse_factor is not None:
+            check_coarse_factor(coarse_factor)
         if window_terminal not in WINDOW_TERMINALS:
             raise ValueError(
                 f"window_terminal must be one of {WINDOW_TERMINALS}, got {window_terminal!r}"
@@ -380,10 +376,7 @@ class DDPExpert:
         if reference is None:
             reference = self._reference_for(obs)
         problem = MyBotProblem(self.model, reference, provider=self.provider)
-        warm = None
-        if self.coarse_factor is not None:
-            warm = coarse_warm_start(problem, self.options, self.coarse_factor)
-        controls = reference.actions if warm is None or warm.controls is None else warm.controls
+        controls = coarse_warm_start(problem, self.options, self.coarse_factor).controls
         result = self._solve(problem, 0, reference.initial_state, controls, nominal=True)
         plan = Plan.from_result(0, result)
         if plan.status in NOT_CONVERGED:

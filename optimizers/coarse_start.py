@@ -44,6 +44,15 @@ iterations at 1e-5 against 247 at 1e-4, for 114 fine iterations against 116); at
 solve needed 174."""
 
 
+def check_coarse_factor(factor: int) -> None:
+    """Raise ``ValueError`` unless ``factor`` is an integer >= 2 (a coarsening factor)."""
+    if not (isinstance(factor, int | np.integer) and factor >= 2):
+        raise ValueError(
+            f"coarse_factor must be None or an integer >= 2, got {factor!r} "
+            "(coarse_factor=None starts from eq. (9)'s controls)"
+        )
+
+
 def coarsened_reference(reference: ReferenceTrajectory, factor: int) -> ReferenceTrajectory | None:
     """``reference`` sampled at every ``factor``-th step, as the reference of the same task on
     the grid of N / ``factor`` steps of ``factor`` Ts; ``None`` where that grid does not exist
@@ -58,11 +67,7 @@ def coarsened_reference(reference: ReferenceTrajectory, factor: int) -> Referenc
     ValueError
         If ``factor`` is not an integer >= 2.
     """
-    if not (isinstance(factor, int | np.integer) and factor >= 2):
-        raise ValueError(
-            f"the coarsening factor must be an integer >= 2, got {factor!r} (plan and DDPExpert "
-            "take coarse_factor=None to start from eq. (9)'s controls instead)"
-        )
+    check_coarse_factor(factor)
     task = reference.task
     if task.horizon % factor:
         return None

@@ -373,39 +373,39 @@ class MyBotProblem:
 
 
 class WarmStart(NamedTuple):
-    """What :func:`coarse_warm_start` made: the initial controls, ``None`` where they cost more
-    than eq. (9)'s, and the coarse solve that made them."""
+    """What :func:`coarse_warm_start` chose: the initial controls, and the coarse solve behind
+    them (``None`` where there was none)."""
 
-    controls: np.ndarray | None
-    coarse: DDPResult
+    controls: np.ndarray
+    coarse: DDPResult | None
 
 
 def coarse_warm_start(
-    problem: MyBotProblem, options: DDPOptions, factor: int = COARSE_FACTOR
-) -> WarmStart | None:
+    problem: MyBotProblem, options: DDPOptions, factor: int | None = COARSE_FACTOR
+) -> WarmStart:
     """Initial controls (N, 7) for solving ``problem`` (a whole task) from the optimum of
     its task on the grid ``factor`` times coarser (:mod:`optimizers.coarse_start`): the
     controls of the fine closed-loop rollout that tracks the coarse plan with its own gains
-    (:func:`~optimizers.coarse_start.refined_plan`), with the coarse solve. ``None`` where that
-    grid does not exist or for ``options`` with a ``fixed_step`` (the paper's DDP starts from
-    eq. 9); the controls are ``None`` where they cost more on ``problem`` than eq. (9)'s own
-    (start from those then).
+    (:func:`~optimizers.coarse_start.refined_plan`), with the coarse solve. Eq. (9)'s controls
+    (without a coarse solve) for ``factor=None``, where that grid does not exist and for
+    ``options`` with a ``fixed_step`` (the paper's DDP starts from eq. 9); eq. (9)'s controls
+    (with the coarse solve) where the coarse plan's cost more on ``problem``.
 
-    Raises ``ValueError`` for a ``factor`` that is not an integer >= 2 and for a problem with
-    a terminal cost.
+    Raises ``ValueError`` for a ``factor`` that is neither ``None`` nor an integer >= 2, and
+    for a problem with a terminal cost that would be solved on a coarse grid.
 
     The coarse solve runs from the coarse eq.-(9) controls on the analytic derivatives with
     ``options``, but stops once its expected reduction is below :data:`COARSE_TOLERANCE` of J
     (where ``options`` asks for less): the fine solve replaces the last digits anyway."""
+    reference = problem.reference
+    coarse_reference = None if factor is None else coarsened_reference(reference, factor)
+    if coarse_reference is None or options.fixed_step is not None:
+        return WarmStart(problem.initial_controls(), None)
     if problem.terminal_cost is not None:
         raise ValueError(
             "coarse_warm_start plans a whole task; a problem with a terminal cost (a receding-"
             "horizon window) has none on the coarse grid: warm-start it from its own plan"
         )
-    reference = problem.reference
-    coarse_reference = coarsened_reference(reference, factor)
-    if coarse_reference is None or options.fixed_step is not None:
-        return None
     model = coarse_model(problem.model, factor)
     coarse = MyBotProblem(model, coarse_reference, provider=AnalyticRK4Provider(model))
     coarse_options = dataclasses.replace(
@@ -419,8 +419,9 @@ def coarse_warm_start(
         *refined_plan(result.X, result.U, result.K, factor),
         *control_bounds(options, CONTROL_DIM),
     )
-    cheaper = problem.cost(states, controls) < problem.cost(reference.states, reference.actions)
-    return WarmStart(controls if cheaper else None, result)
+    if problem.cost(states, controls) >= problem.cost(reference.states, reference.actions):
+        controls = problem.initial_controls()
+    return WarmStart(controls, result)
 
 
 def plan(
@@ -470,12 +471,7 @@ def plan(
     problem = MyBotProblem(
         model, compute_reference(model, task), provider=preset_provider(model, preset)
     )
-    warm = None
-    if preset == "default" and coarse_factor is not None:
-        warm = coarse_warm_start(problem, settings, coarse_factor)
-    controls = (
-        problem.initial_controls() if warm is None or warm.controls is None else warm.controls
-    )
-    result = solve(problem, problem.initial_state, controls, settings)
-    result.warm_start = None if warm is None else warm.coarse
+    warm = coarse_warm_start(problem, settings, coarse_factor if preset == "default" else None)
+    result = solve(problem, problem.initial_state, warm.controls, settings)
+    result.warm_start = warm.coarse
     return result

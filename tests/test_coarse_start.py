@@ -114,12 +114,16 @@ def test_a_warm_start_dearer_than_the_reference_is_refused(slow_reach, monkeypat
 
     monkeypatch.setattr(mybot_problem, "refined_plan", dearer)
     warm = coarse_warm_start(slow_reach, DDPOptions())
-    assert warm.controls is None and warm.coarse.iterations > 0
+    np.testing.assert_array_equal(warm.controls, slow_reach.initial_controls())  # eq. (9)'s
+    assert warm.coarse.iterations > 0
 
 
 def test_the_paper_ddp_and_a_grid_without_nodes_start_from_eq_9(slow_reach):
-    assert coarse_warm_start(slow_reach, DDPOptions(fixed_step=0.7)) is None
-    assert coarse_warm_start(slow_reach, DDPOptions(), factor=3) is None  # 200 steps
+    paper_ddp, default = DDPOptions(fixed_step=0.7), DDPOptions()
+    for options, factor in ((paper_ddp, 4), (default, 3), (default, None)):
+        warm = coarse_warm_start(slow_reach, options, factor)  # 200 steps are not 3 k
+        assert warm.coarse is None
+        np.testing.assert_array_equal(warm.controls, slow_reach.initial_controls())
 
 
 def test_plan_starts_from_the_coarse_optimum_by_default():
