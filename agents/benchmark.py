@@ -6,9 +6,16 @@ optimum of that task (:mod:`mybot.agents.optimum`), so no planning happens while
 
 - ``ratio`` = J_policy / J_DDP (1 is optimal; the DDP expert itself scores about 1),
 - ``success``: the final end-effector position error is at most :data:`SUCCESS_RADIUS`,
-- ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's.
+- ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's,
+- ``cost_terms``: each term of J (:data:`~mybot.agents.evaluation.COST_TERMS`), beside the
+  optimum's.
 
-The summary is the mean, median and 90th percentile of the ratios and the success rate.
+The summary is the mean, median and 90th percentile of the ratios and the success rate, and
+``excess_by_term``: the mean ratio's excess over the optimum split by the term it lies in,
+
+    mean_ratio - 1 = sum_t mean_k (J_t,policy,k - J_t,DDP,k) / J_DDP,k,
+
+since the terms of each J sum to it (in the summary where the stored optimum has its terms).
 Chunks of tasks are independent work units (:mod:`mybot.agents.parallel`) on a local pool or a
 Ray cluster; with a ``store`` directory each finished task is kept there, and a rerun scores
 only the missing ones. The scores do not depend on where or in which chunks they were made.
@@ -20,7 +27,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +35,7 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.agents.evaluation import Policy, evaluate_policy_cost
+from mybot.agents.evaluation import COST_TERMS, Policy, evaluate_policy_cost
 from mybot.agents.optimum import OptimumTable, load_optimum
 from mybot.agents.parallel import Backend, as_backend, run_units
 from mybot.agents.unit_store import ResultStore
@@ -54,6 +61,12 @@ class TaskScore:
     torque_change: float
     optimum_torque_change: float
     success: bool
+    cost_terms: dict[str, float] = field(default_factory=dict)
+    optimum_cost_terms: dict[str, float] = field(default_factory=dict)
+
+    def excess(self, term: str) -> float:
+        """(J_term,policy - J_term,DDP) / J_DDP: this term's share of ``ratio - 1``."""
+        return (self.cost_terms[term] - self.optimum_cost_terms[term]) / self.optimum_cost
 
 
 @dataclass(frozen=True)
@@ -68,15 +81,21 @@ class BenchmarkResult:
     def ratios(self) -> np.ndarray:
         return np.array([task.ratio for task in self.tasks])
 
-    def summary(self) -> dict[str, float]:
+    def summary(self) -> dict[str, Any]:
         ratios = self.ratios
-        return {
+        summary: dict[str, Any] = {
             "mean_ratio": float(np.mean(ratios)),
             "median_ratio": float(np.median(ratios)),
             "p90_ratio": float(np.quantile(ratios, 0.9)),
             "max_ratio": float(np.max(ratios)),
             "success_rate": float(np.mean([task.success for task in self.tasks])),
         }
+        if all(task.cost_terms and task.optimum_cost_terms for task in self.tasks):
+            summary["excess_by_term"] = {
+                term: float(np.mean([task.excess(term) for task in self.tasks]))
+                for term in COST_TERMS
+            }
+        return summary
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -103,16 +122,35 @@ class BenchmarkResult:
             f"success {100 * s['success_rate']:.0f} %"
         )
 
+    def excess_line(self) -> str | None:
+        """The mean ratio's excess over 1 by term of J, largest first (None where the optimum
+        has no terms)."""
+        excess = self.summary().get("excess_by_term")
+        if excess is None:
+            return None
+        parts = sorted(excess.items(), key=lambda item: -abs(item[1]))
+        return "mean ratio - 1 by term: " + ", ".join(f"{t} {v:+.4f}" for t, v in parts)
+
     def write(self, out: Path) -> list[Path]:
         """``benchmark.json``, ``benchmark.csv`` and the ratio histogram ``ratios.png``."""
         out.mkdir(parents=True, exist_ok=True)
         (out / BENCHMARK_FILE).write_text(json.dumps(self.to_json(), indent=1) + "\n")
+        rows = [_csv_row(task) for task in self.tasks]
         with (out / CSV_FILE).open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(asdict(self.tasks[0])))
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
             writer.writeheader()
-            writer.writerows(asdict(task) for task in self.tasks)
+            writer.writerows(rows)
         plot_ratio_distribution({self.policy.get("label", "policy"): self}, out / PLOT_FILE)
         return [out / BENCHMARK_FILE, out / CSV_FILE, out / PLOT_FILE]
+
+
+def _csv_row(task: TaskScore) -> dict[str, Any]:
+    """One CSV row: the scalar fields, then a column per term (``<term>_cost``, and
+    ``optimum_<term>_cost``)."""
+    row = {k: v for k, v in asdict(task).items() if not isinstance(v, dict)}
+    row.update({f"{term}_cost": value for term, value in task.cost_terms.items()})
+    row.update({f"optimum_{term}_cost": v for term, v in task.optimum_cost_terms.items()})
+    return row
 
 
 PolicyFactory = Callable[[], tuple[Policy, Callable[[np.ndarray], np.ndarray] | None]]
@@ -253,6 +291,8 @@ def _score(unit: _Unit) -> list[TaskScore]:
             torque_change=float(result.torque_change[k]),
             optimum_torque_change=entry.torque_change,
             success=bool(result.final_position_error[k] <= SUCCESS_RADIUS),
+            cost_terms={term: float(values[k]) for term, values in result.cost_terms.items()},
+            optimum_cost_terms=dict(entry.cost_terms),
         )
         for k, entry in enumerate(entries)
     ]

@@ -8,22 +8,35 @@ through the env for given reset seeds and measures per episode
 - its torque-rate term Ts/2 sum_i u_i' W3 u_i (minus the summed ``info["reward_torque_rate"]``),
 - the total torque change sum_i sum_j |tau_{i+1,j} - tau_{i,j}| = Ts sum_i |u_i|_1 in N m
   (from the applied, clipped torque rates ``info["torque_rate"]``),
-- the final end-effector position error |p_N - p*_N| in m (``info["position_error"]``).
+- the final end-effector position error |p_N - p*_N| in m (``info["position_error"]``),
+- each term of J on its own (:data:`COST_TERMS`, from the step's ``info["reward_<term>"]``):
+  where a policy's cost lies, beside the optimum's.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
+from mybot_env.cost import CostTerms
+
+COST_TERMS: tuple[str, ...] = tuple(term.name for term in fields(CostTerms))
+"""The terms of J (eq. 7 and the joint-range and via-point terms), which sum to it; the env
+reports each step's as ``info["reward_<term>"]``, minus it."""
 
 METRICS: tuple[str, ...] = ("cost", "torque_rate_cost", "torque_change", "final_position_error")
 """The per-episode metrics of :class:`EvaluationResult`, in table order."""
+
+
+def add_cost_terms(totals: dict[str, float], info: dict[str, Any]) -> None:
+    """Add one step's terms of J (from its ``info``) to ``totals`` (keyed by :data:`COST_TERMS`)."""
+    for term in COST_TERMS:
+        totals[term] = totals.get(term, 0.0) - info[f"reward_{term}"]
 
 
 class Policy(Protocol):
@@ -45,7 +58,7 @@ class EvaluationResult:
     ``cost`` is J (eq. 7, minus the return), ``torque_rate_cost`` its W3 term,
     ``torque_change`` the summed |delta tau| (N m), ``final_position_error`` the last step's
     |p - p*| (m); ``steps`` the episode lengths and ``diverged`` whether the env ended it
-    for divergence.
+    for divergence; ``cost_terms`` holds each term of J (:data:`COST_TERMS`) per episode.
     """
 
     env_id: str
@@ -57,6 +70,7 @@ class EvaluationResult:
     final_position_error: np.ndarray
     steps: np.ndarray
     diverged: np.ndarray
+    cost_terms: dict[str, np.ndarray]
 
     def mean(self, metric: str) -> float:
         return float(np.mean(self._metric(metric)))
@@ -74,6 +88,7 @@ class EvaluationResult:
         episodes = {
             name: getattr(self, name).tolist() for name in ("seeds", *METRICS, "steps", "diverged")
         }
+        episodes["cost_terms"] = {term: values.tolist() for term, values in self.cost_terms.items()}
         return {
             "env_id": self.env_id,
             "env_kwargs": self.env_kwargs,
@@ -153,8 +168,10 @@ def evaluate_policy_cost(
             )
     finally:
         env.close()
+    episode_terms = [record.pop("cost_terms") for record in records]
+    terms = {term: np.array([totals[term] for totals in episode_terms]) for term in COST_TERMS}
     columns = {name: np.array([record[name] for record in records]) for name in records[0]}
-    return EvaluationResult(env_id=env_id, env_kwargs=env_kwargs, seeds=seeds, **columns)
+    return EvaluationResult(env_id, env_kwargs, seeds, **columns, cost_terms=terms)
 
 
 def _episode(
@@ -164,10 +181,11 @@ def _episode(
     timestep: float,
     normalize_observation: Callable[[np.ndarray], np.ndarray] | None,
     deterministic: bool,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     observation, _ = env.reset(seed=seed)
     state, episode_start = None, True
     total_reward = torque_rate_reward = torque_rate_l1 = 0.0
+    terms: dict[str, float] = {}
     steps, done = 0, False
     while not done:
         policy_input = (
@@ -183,6 +201,7 @@ def _episode(
         total_reward += reward
         torque_rate_reward += info["reward_torque_rate"]
         torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
+        add_cost_terms(terms, info)
         steps, episode_start, done = steps + 1, False, terminated or truncated
     return {
         "cost": -total_reward,
@@ -191,4 +210,5 @@ def _episode(
         "final_position_error": info["position_error"],
         "steps": steps,
         "diverged": bool(info["diverged"]),
+        "cost_terms": terms,
     }

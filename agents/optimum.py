@@ -22,6 +22,7 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
+from mybot.agents.evaluation import add_cost_terms
 from mybot.agents.parallel import Backend, run_units
 from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
 from mybot.agents.unit_store import ResultStore
@@ -39,7 +40,9 @@ class TaskOptimum:
 
     ``cost`` is J (eq. 7, minus the replay's return), ``torque_change`` Ts sum_i |u_i|_1 in
     N m, ``final_position_error`` |p_N - p*_N| in m, ``status`` the solver's
-    :class:`~mybot.optimizers.ddp.DDPStatus` value.
+    :class:`~mybot.optimizers.ddp.DDPStatus` value, ``cost_terms`` each term of J
+    (:data:`~mybot.agents.evaluation.COST_TERMS`; empty in a table written before they were
+    recorded).
     """
 
     seed: int
@@ -50,6 +53,7 @@ class TaskOptimum:
     iterations: int
     start_pose: list[float]
     target_pose: list[float]
+    cost_terms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -143,10 +147,12 @@ def optimum_of_task(
         if from_reference.cost < (1.0 - OTHER_OPTIMUM) * result.cost:
             result = from_reference
         total_reward = torque_rate_l1 = 0.0
+        terms: dict[str, float] = {}
         for torque_rate in result.U:
             _, reward, _, _, info = env.step(unwrapped.action_from_torque_rate(torque_rate))
             total_reward += reward
             torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
+            add_cost_terms(terms, info)
         return TaskOptimum(
             seed=seed,
             cost=-total_reward,
@@ -156,6 +162,7 @@ def optimum_of_task(
             iterations=int(result.iterations),
             start_pose=unwrapped.task.start_pose.tolist(),
             target_pose=unwrapped.task.target_pose.tolist(),
+            cost_terms=terms,
         )
     finally:
         env.close()

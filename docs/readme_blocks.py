@@ -45,6 +45,8 @@ SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
 """The ``scaling.json`` of a finished ``mybot scaling`` run."""
 SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
 """The ``curve.json`` of a finished ``mybot scratch`` run."""
+AMORTIZATION_RESULTS = ROOT / "docs" / "results" / "amortization" / "amortization.json"
+"""The ``--out`` of ``benchmarks/bench_amortization.py``: time to the first action, per step."""
 RATIO_FIGURE = FIGURES / "reach_ratios.png"
 """The per-task ratio distributions of the committed benchmarks of policies (not the DDP's)."""
 
@@ -137,6 +139,45 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     return "\n".join(lines) + "\n"
 
 
+def excess_table(directory: Path = BENCHMARK_RESULTS) -> str:
+    """A markdown table of where each committed policy's mean ratio exceeds 1, by term of J
+    (``excess_by_term`` of its ``benchmark.json``), but the DDP expert's."""
+    from mybot.agents.evaluation import COST_TERMS
+
+    terms = [term for term in COST_TERMS if term != "via_point"]  # reaches have no via points
+    lines = [
+        "| policy (test split) | mean ratio - 1 | " + " | ".join(terms) + " |",
+        "|---" * (len(terms) + 2) + "|",
+    ]
+    for path in sorted(directory.glob("*/benchmark.json")):
+        result = json.loads(path.read_text())
+        if result["policy"]["label"].startswith("DDP expert"):
+            continue
+        excess = result["excess_by_term"]
+        cells = " | ".join(f"{excess[term]:+.4f}" for term in terms)
+        lines.append(f"| {result['policy']['label']} | {result['mean_ratio'] - 1:.4f} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def amortization_table(path: Path = AMORTIZATION_RESULTS) -> str:
+    """The markdown table of a ``bench_amortization.py`` run's ``amortization.json``."""
+    rows = [
+        "| controller | first action | per step (median) | per step (p99) |",
+        "|---|---|---|---|",
+    ]
+    for row in json.loads(path.read_text())["rows"]:
+        rows.append(
+            f"| {row['controller']} | {_ms(row['first_action_ms'])} | "
+            f"{_ms(row['per_step_median_ms'])} | {_ms(row['per_step_p99_ms'])} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def _ms(value: float) -> str:
+    """Milliseconds to 3 significant digits (at least one decimal)."""
+    return f"{value:.3g} ms" if value < 100 else f"{value:.0f} ms"
+
+
 def ratio_figure(directory: Path = BENCHMARK_RESULTS, path: Path = RATIO_FIGURE) -> Path:
     """The ratio distributions of every committed benchmark in ``directory`` but the DDP
     expert's (whose ratios are 1 by construction) in one figure."""
@@ -200,6 +241,8 @@ def update(
     blocks["viapoint"] = (sources["viapoint"] / "viapoint.md").read_text()
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
+    blocks["benchmark:excess"] = excess_table()
+    blocks["amortization"] = amortization_table()
     for block, directory in TUNE_RESULTS.items():
         blocks[block] = (directory / "tune.md").read_text()
     blocks["scaling"] = scaling_table()

@@ -58,6 +58,9 @@ def test_stored_entries_reproduce(stored, position):
     assert again.torque_change == pytest.approx(entry.torque_change, rel=1e-6)
     assert again.final_position_error == pytest.approx(entry.final_position_error, abs=1e-6)
     assert again.status == entry.status
+    for term, value in entry.cost_terms.items():
+        assert again.cost_terms[term] == pytest.approx(value, rel=1e-6, abs=1e-12)
+    assert sum(entry.cost_terms.values()) == pytest.approx(entry.cost, rel=1e-12)
 
 
 def test_the_optimum_is_the_cheaper_of_both_starts():
@@ -87,6 +90,9 @@ def test_ratios_are_costs_over_the_stored_optimum(stored):
         assert score.ratio == pytest.approx(independent / entry.cost, rel=1e-12)
         assert score.optimum_cost == entry.cost
         assert score.success == (score.final_error <= 0.01)
+        for term, value in score.cost_terms.items():  # each term, from the same rollout
+            assert value == pytest.approx(getattr(terms, term), rel=1e-9, abs=1e-15)
+        assert score.optimum_cost_terms == entry.cost_terms
     # a doubled optimum halves every ratio
     doubled = replace(stored, tasks=[replace(t, cost=2 * t.cost) for t in stored.tasks])
     halved = benchmark_policy(ZeroPolicy(), count=2, optimum=doubled, progress=False)
@@ -98,6 +104,24 @@ def test_the_ddp_expert_scores_the_optimum(stored):
     result = benchmark_policy(expert, count=2, progress=False)
     np.testing.assert_allclose(result.ratios, 1.0, rtol=1e-9)
     assert result.summary()["success_rate"] == 1.0
+
+
+def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, tmp_path):
+    """mean_ratio - 1 splits exactly into the terms of J: for a zero policy (which leaves the
+    hand behind, so its excess lies in the pose and velocity terms, and saves torque rate), and
+    for the DDP expert (no excess in any term). A table without terms gives no split."""
+    zero = benchmark_policy(ZeroPolicy(), count=2, progress=False).summary()
+    excess = zero["excess_by_term"]
+    assert sum(excess.values()) == pytest.approx(zero["mean_ratio"] - 1, rel=1e-12)
+    assert excess["pose"] > 1 and excess["torque_rate"] < 0
+    expert = benchmark_policy(DDPExpert(REACH_ENV_ID, mode="open_loop"), count=2, progress=False)
+    assert all(abs(v) < 1e-9 for v in expert.summary()["excess_by_term"].values())
+    expert.write(tmp_path)
+    header = (tmp_path / "benchmark.csv").read_text().splitlines()[0].split(",")
+    assert {"joint_range_cost", "optimum_joint_range_cost"} <= set(header)
+    untermed = replace(stored, tasks=[replace(t, cost_terms={}) for t in stored.tasks])
+    old = benchmark_policy(ZeroPolicy(), count=1, optimum=untermed, progress=False)
+    assert "excess_by_term" not in old.summary() and old.excess_line() is None
 
 
 def test_a_changed_task_is_refused(stored):

@@ -188,6 +188,11 @@ def test_nothing_cites_design_notes_shared_files_or_issues():
 def test_readme_benchmark_table_is_the_committed_benchmark_outputs():
     assert list(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json")), "no committed benchmark"
     assert blocks.read_block(README_TEXT, "benchmark:expert") == blocks.benchmark_table()
+    assert blocks.read_block(README_TEXT, "benchmark:excess") == blocks.excess_table()
+
+
+def test_readme_amortization_table_is_the_committed_timing_run():
+    assert blocks.read_block(README_TEXT, "amortization") == blocks.amortization_table()
 
 
 def test_readme_tuning_blocks_are_the_committed_reports():

@@ -67,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
         store=store,
     )
     print(f"{label}: {result.line()}")
+    if (excess := result.excess_line()) is not None:
+        print(f"{label}: {excess}")
     if args.out is not None:
         for path in result.write(args.out):
             print(f"wrote {path}")

@@ -2,11 +2,12 @@
 
 The default writes the table that ``mybot benchmark`` reads, inside the package
 (``agents/data/optimum-test.json`` for the test split); ``--out FILE`` writes elsewhere. Each
-task is planned with the default DDP preset and its plan replayed through ``env.step``: J,
-total torque change, final position error, solver status and iterations, the task's poses, and
-the versions of the packages that produced it. The tasks run on ``--workers`` local processes
-or, with ``--cluster``, on a Ray cluster; finished tasks are kept beside FILE until the table
-is written, so the same command after an interruption plans only the missing ones.
+task is planned with the default DDP preset and its plan replayed through ``env.step``: J and
+each of its terms, total torque change, final position error, solver status and iterations, the
+task's poses, and the versions of the packages that produced it. The tasks run on
+``--workers`` local processes or, with ``--cluster``, on a Ray cluster; finished tasks are kept
+beside FILE until the table is written, so the same command after an interruption plans only
+the missing ones.
 """
 
 from __future__ import annotations
