@@ -136,8 +136,9 @@ class BenchmarkResult:
         out.mkdir(parents=True, exist_ok=True)
         (out / BENCHMARK_FILE).write_text(json.dumps(self.to_json(), indent=1) + "\n")
         rows = [_csv_row(task) for task in self.tasks]
+        columns = list(dict.fromkeys(name for row in rows for name in row))  # any row's, in order
         with (out / CSV_FILE).open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer = csv.DictWriter(handle, fieldnames=columns)
             writer.writeheader()
             writer.writerows(rows)
         plot_ratio_distribution({self.policy.get("label", "policy"): self}, out / PLOT_FILE)

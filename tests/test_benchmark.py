@@ -122,6 +122,13 @@ def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, tmp_path):
     untermed = replace(stored, tasks=[replace(t, cost_terms={}) for t in stored.tasks])
     old = benchmark_policy(ZeroPolicy(), count=1, optimum=untermed, progress=False)
     assert "excess_by_term" not in old.summary() and old.excess_line() is None
+    # a store may hold scores from before the terms: the CSV leaves their term cells empty
+    mixed = replace(expert, tasks=[old.tasks[0], expert.tasks[1]])
+    mixed.write(tmp_path / "mixed")
+    rows = (tmp_path / "mixed" / "benchmark.csv").read_text().splitlines()
+    assert rows[0] == ",".join(header) and rows[1].endswith(",,,,,")  # no optimum terms
+    assert rows[1].count(",") == rows[2].count(",") == len(header) - 1
+    assert "excess_by_term" not in mixed.summary()
 
 
 def test_a_changed_task_is_refused(stored):
