@@ -5,7 +5,7 @@ anything with ``predict(obs, state, episode_start, deterministic) -> (actions, s
 through the env for given reset seeds and measures per episode
 
 - the cost J of eq. (7) (minus the return; the DDP's optimum is the number to beat),
-- its torque-rate term Ts/2 sum_i u_i' W3 u_i (minus the summed ``info["reward_torque_rate"]``),
+- its torque-rate term Ts/2 sum_i u_i' W3 u_i (one of :data:`COST_TERMS`, below),
 - the total torque change sum_i sum_j |tau_{i+1,j} - tau_{i,j}| = Ts sum_i |u_i|_1 in N m
   (from the applied, clipped torque rates ``info["torque_rate"]``),
 - the final end-effector position error |p_N - p*_N| in m (``info["position_error"]``),
@@ -184,7 +184,7 @@ def _episode(
 ) -> dict[str, Any]:
     observation, _ = env.reset(seed=seed)
     state, episode_start = None, True
-    total_reward = torque_rate_reward = torque_rate_l1 = 0.0
+    total_reward = torque_rate_l1 = 0.0
     terms: dict[str, float] = {}
     steps, done = 0, False
     while not done:
@@ -199,13 +199,12 @@ def _episode(
         )
         observation, reward, terminated, truncated, info = env.step(np.asarray(action).reshape(-1))
         total_reward += reward
-        torque_rate_reward += info["reward_torque_rate"]
         torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
         add_cost_terms(terms, info)
         steps, episode_start, done = steps + 1, False, terminated or truncated
     return {
         "cost": -total_reward,
-        "torque_rate_cost": -torque_rate_reward,
+        "torque_rate_cost": terms["torque_rate"],
         "torque_change": timestep * torque_rate_l1,
         "final_position_error": info["position_error"],
         "steps": steps,

@@ -104,7 +104,8 @@ def main() -> None:
         )
         if isinstance(policy, DDPExpert):
             policy.close()
-    env.close()
+    for policy_env in {policy_env for _, policy_env in controllers.values()}:
+        policy_env.close()
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         record = {

@@ -174,7 +174,7 @@ def amortization_table(path: Path = AMORTIZATION_RESULTS) -> str:
 
 
 def _ms(value: float) -> str:
-    """Milliseconds to 3 significant digits (at least one decimal)."""
+    """Milliseconds to 3 significant digits, in whole milliseconds from 100 ms on."""
     return f"{value:.3g} ms" if value < 100 else f"{value:.0f} ms"
 
 
