@@ -50,7 +50,8 @@ from mybot.agents.residual_policy import (
 from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
 from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.mybot_presets import preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem, plan
+from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.planning import plan
 from mybot_env.envs.reference_residual import DEFAULT_RESIDUAL_SCALE
 
 PLAN_BLOCK = 50

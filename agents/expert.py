@@ -98,7 +98,8 @@ from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.coarse_start import COARSE_FACTOR, check_coarse_factor
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
-from mybot.optimizers.mybot_problem import MyBotProblem, coarse_warm_start
+from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.planning import coarse_warm_start
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM
@@ -148,7 +149,7 @@ class DDPExpert:
         (``"stage"``, myopic); see the module docstring.
     options : DDPOptions, optional
         Solver settings of the nominal plans (default: ``DDPOptions()``, the robust iLQR of
-        :func:`optimizers.mybot_problem.plan`); MPC re-plans use them with
+        :func:`optimizers.planning.plan`); MPC re-plans use them with
         ``max_iterations=mpc_iterations``.
     provider : DynamicsDerivativeProvider, optional
         Dynamics derivatives; an :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider`
@@ -158,7 +159,7 @@ class DDPExpert:
         Keywords of ``gym.make`` when ``env`` is an id.
     coarse_factor : int or None
         A nominal plan starts from its task's optimum on a grid this many times coarser, as
-        :func:`optimizers.mybot_problem.plan` does (:func:`~optimizers.mybot_problem.
+        :func:`optimizers.planning.plan` does (:func:`~optimizers.planning.
         coarse_warm_start`); ``None``, or ``options`` with a ``fixed_step`` (the paper's DDP),
         start from eq. (9)'s controls.
 
@@ -304,7 +305,7 @@ class DDPExpert:
 
         Solved from the reference's x*_0, with the coarse-grid optimum (``coarse_factor``) or
         the reference's controls (eq. 9) as the initial guess, exactly as
-        :func:`optimizers.mybot_problem.plan`, and cached.
+        :func:`optimizers.planning.plan`, and cached.
         """
         batch, single = observation_batch(observation, self._observation_dim)
         if not single:

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from tqdm.auto import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert import DDPExpert
@@ -87,7 +88,7 @@ def main() -> None:
     for label, (policy, policy_env) in controllers.items():
         _time_episode(policy, policy_env, warm_up)  # compile and load everything once
         first, later = [], []
-        for seed in seeds:
+        for seed in tqdm(seeds, desc=label, unit="reach", leave=False):
             times = _time_episode(policy, policy_env, seed)
             first.append(times[0])
             later += times[1:]

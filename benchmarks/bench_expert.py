@@ -18,7 +18,7 @@ import time
 
 from mybot.agents.evaluation import evaluate_policy_cost
 from mybot.agents.expert import EXPERT_MODES, DDPExpert
-from mybot.optimizers.mybot_problem import plan
+from mybot.optimizers.planning import plan
 
 ENV_ID = "mybot_env:MyBotArm-v0"
 

@@ -11,7 +11,7 @@ derivatives come from (:func:`preset_provider`):
   line search, stopping tolerances) with ``method="ilqr"``, on the compiled analytic
   derivatives of :class:`AnalyticRK4Provider`.
 
-:func:`optimizers.mybot_problem.plan` builds the problem and solves it with a preset.
+:func:`optimizers.planning.plan` builds the problem and solves it with a preset.
 """
 
 from __future__ import annotations

@@ -30,42 +30,27 @@ cost-to-go beyond the window's end, as an MPC controller uses). It enters the pr
 derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
 never sees it.
 
-:func:`plan` builds the problem of a task and solves it with a preset of
-:mod:`optimizers.mybot_presets` (solver settings and derivative provider); with the default
-preset it starts from the task's optimum on a coarser time grid (:func:`coarse_warm_start`,
-:mod:`optimizers.coarse_start`), the paper preset from eq. (9)'s controls.
+:func:`mybot.optimizers.planning.plan` builds the problem of a task and solves it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
 
 import mujoco
 import numpy as np
 
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.coarse_start import (
-    COARSE_FACTOR,
-    COARSE_TOLERANCE,
-    coarse_model,
-    coarsened_reference,
-    refined_plan,
-)
-from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.optimizers.ddp_options import control_bounds
 from mybot.optimizers.derivatives import DynamicsDerivativeProvider
-from mybot.optimizers.mybot_presets import Preset, preset_options, preset_provider
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.joint_range_cost import ONSET
 from mybot_env.kinematics import ArmKinematics, position_hessians
-from mybot_env.model import CONTROL_DIM, STATE_DIM, load_model
-from mybot_env.reference import ReferenceTrajectory, compute_reference
-from mybot_env.task import CostWeights, Task
+from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.reference import ReferenceTrajectory
+from mybot_env.task import CostWeights
 
 
 @dataclass(frozen=True)
@@ -372,106 +357,22 @@ class MyBotProblem:
         return X, U
 
 
-class WarmStart(NamedTuple):
-    """What :func:`coarse_warm_start` chose: the initial controls, and the coarse solve behind
-    them (``None`` where there was none)."""
-
-    controls: np.ndarray
-    coarse: DDPResult | None
+_MOVED_TO_PLANNING = ("WarmStart", "coarse_warm_start", "plan")
 
 
-def coarse_warm_start(
-    problem: MyBotProblem, options: DDPOptions, factor: int | None = COARSE_FACTOR
-) -> WarmStart:
-    """Initial controls (N, 7) for solving ``problem`` (a whole task) from the optimum of
-    its task on the grid ``factor`` times coarser (:mod:`optimizers.coarse_start`): the
-    controls of the fine closed-loop rollout that tracks the coarse plan with its own gains
-    (:func:`~optimizers.coarse_start.refined_plan`), with the coarse solve. Eq. (9)'s controls
-    (without a coarse solve) for ``factor=None``, where that grid does not exist and for
-    ``options`` with a ``fixed_step`` (the paper's DDP starts from eq. 9); eq. (9)'s controls
-    (with the coarse solve) where the coarse plan's cost more on ``problem``.
+def __getattr__(name: str) -> object:
+    """The old home of :mod:`mybot.optimizers.planning`'s names: still importable, with a
+    ``DeprecationWarning`` that says where they live now."""
+    if name in _MOVED_TO_PLANNING:
+        import warnings
 
-    Raises ``ValueError`` for a ``factor`` that is neither ``None`` nor an integer >= 2, and
-    for a problem with a terminal cost that would be solved on a coarse grid.
+        from mybot.optimizers import planning
 
-    The coarse solve runs from the coarse eq.-(9) controls on the analytic derivatives with
-    ``options``, but stops once its expected reduction is below :data:`COARSE_TOLERANCE` of J
-    (where ``options`` asks for less): the fine solve replaces the last digits anyway."""
-    reference = problem.reference
-    coarse_reference = None if factor is None else coarsened_reference(reference, factor)
-    if coarse_reference is None or options.fixed_step is not None:
-        return WarmStart(problem.initial_controls(), None)
-    if problem.terminal_cost is not None:
-        raise ValueError(
-            "coarse_warm_start plans a whole task; a problem with a terminal cost (a receding-"
-            "horizon window) has none on the coarse grid: warm-start it from its own plan"
+        warnings.warn(
+            f"mybot.optimizers.mybot_problem.{name} moved to mybot.optimizers.planning.{name}; "
+            "import it from there",
+            DeprecationWarning,
+            stacklevel=2,
         )
-    model = coarse_model(problem.model, factor)
-    coarse = MyBotProblem(model, coarse_reference, provider=AnalyticRK4Provider(model))
-    coarse_options = dataclasses.replace(
-        options,
-        tol_expected_reduction=max(options.tol_expected_reduction, COARSE_TOLERANCE),
-        verbose=False,
-        callback=None,
-    )
-    result = solve(coarse, coarse.initial_state, coarse.initial_controls(), coarse_options)
-    states, controls = problem.closed_loop_rollout(
-        *refined_plan(result.X, result.U, result.K, factor),
-        *control_bounds(options, CONTROL_DIM),
-    )
-    if problem.cost(states, controls) >= problem.cost(reference.states, reference.actions):
-        controls = problem.initial_controls()
-    return WarmStart(controls, result)
-
-
-def plan(
-    task: Task | None = None,
-    preset: Preset = "default",
-    method: Literal["ilqr", "ddp"] | None = None,
-    model: mujoco.MjModel | None = None,
-    coarse_factor: int | None = COARSE_FACTOR,
-    **options: object,
-) -> DDPResult:
-    """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV).
-
-    Parameters
-    ----------
-    task : Task, optional
-        The motion to plan; :meth:`Task.paper` by default.
-    preset : {"default", "paper"}
-        Solver settings and derivatives of :mod:`optimizers.mybot_presets`: ``"default"``, the
-        robust iLQR on analytic derivatives; ``"paper"``, the paper's 10 full-DDP iterations at
-        the fixed step eps = 0.7 on Table II's finite differences.
-    method : {"ilqr", "ddp"}, optional
-        Overrides the preset's method.
-    model : mujoco.MjModel, optional
-        The arm; ``load_model(timestep=task.timestep)`` by default.
-    coarse_factor : int or None
-        With the ``"default"`` preset, the solver starts from the task's optimum on a grid
-        this many times coarser (:func:`coarse_warm_start`, :mod:`optimizers.coarse_start`)
-        where that grid exists; ``None`` starts from eq. (9)'s controls, as the ``"paper"``
-        preset always does.
-    **options
-        Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
-
-    Returns
-    -------
-    DDPResult
-        ``cost_history[0]`` is the cost of the first iterate: the reference's own where the
-        solve starts from eq. (9)'s controls, which reproduce it.
-
-    Raises
-    ------
-    ValueError
-        For an unknown preset or invalid options.
-    """
-    task = Task.paper() if task is None else task
-    model = load_model(timestep=task.timestep) if model is None else model
-    settings = preset_options(preset, method, **options)
-    problem = MyBotProblem(
-        model, compute_reference(model, task), provider=preset_provider(model, preset)
-    )
-    warm = coarse_warm_start(problem, settings, coarse_factor if preset == "default" else None)
-    result = solve(problem, problem.initial_state, warm.controls, settings)
-    result.warm_start = warm.coarse
-    return result
+        return getattr(planning, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.optimizers.mybot_problem import plan
+from mybot.optimizers.planning import plan
 
 
 @pytest.fixture(scope="module")

@@ -28,7 +28,8 @@ from mybot.agents.residual_policy import (
 )
 from mybot.experiments.cli import main
 from mybot.optimizers.mybot_presets import preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem, plan
+from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.planning import plan
 from mybot_env.envs.reference_residual import STATE_ERROR
 
 

@@ -13,7 +13,8 @@ from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPStatus, solve
 from mybot.optimizers.derivatives import FiniteDifferenceProvider
 from mybot.optimizers.mybot_presets import preset_options, preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem, plan
+from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.optimizers.planning import plan
 from mybot.optimizers.problem import ClosedLoopRollout, QuadraticTerminalCost, TrajectoryProblem
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
