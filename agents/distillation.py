@@ -32,6 +32,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -94,6 +95,7 @@ class DistillationConfig:
     dagger_learning_rate: float = 3e-4
     batch_size: int = 256
     residual_scale: float = DEFAULT_RESIDUAL_SCALE
+    joint_range_observation: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -247,14 +249,24 @@ def fit(
         return float(((network.normalized_mlp(inputs) - targets) ** 2).mean())
 
 
-def residual_env(residual_scale: float) -> gym.Env:
-    """The reach env with residual actions, with its wrapper reachable as ``unwrapped_residual``."""
-    env = gym.make(REACH_ENV_ID, reference_residual=True, residual_scale=residual_scale)
+def residual_env(residual_scale: float, joint_range_observation: bool = False) -> gym.Env:
+    """The reach env with residual actions (and the joint-range distances observed with
+    ``joint_range_observation``), its wrapper reachable as ``unwrapped_residual``."""
+    env = gym.make(REACH_ENV_ID, **residual_env_kwargs(residual_scale, joint_range_observation))
     wrapper = env
     while not hasattr(wrapper, "reference_torque_rate"):
         wrapper = wrapper.env
     env.unwrapped_residual = wrapper  # type: ignore[attr-defined]
     return env
+
+
+def residual_env_kwargs(residual_scale: float, joint_range_observation: bool) -> dict[str, Any]:
+    """``gym.make`` keywords of the env a policy is distilled on (the joint-range keyword only
+    where it is set, so the records of policies without it stay as they were)."""
+    kwargs: dict[str, Any] = {"reference_residual": True, "residual_scale": residual_scale}
+    if joint_range_observation:
+        kwargs["joint_range_observation"] = True
+    return kwargs
 
 
 def distill(
@@ -276,15 +288,15 @@ def distill(
     generator = th.Generator().manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     experts = load_or_plan(split_seeds("train", config.tasks), plan_cache, workers)
-    env = residual_env(config.residual_scale)
+    env = residual_env(config.residual_scale, config.joint_range_observation)
     record = PolicyRecord(
         env_id=REACH_ENV_ID,
-        env_kwargs={"reference_residual": True, "residual_scale": config.residual_scale},
+        env_kwargs=residual_env_kwargs(config.residual_scale, config.joint_range_observation),
         hidden=list(config.hidden),
         training={"config": asdict(config), "rounds": []},
         versions=package_versions(),
     )
-    network = ResidualNetwork(config.hidden)
+    network = ResidualNetwork(config.hidden, record.observation_dim)
     samples = [
         rollout_samples(env, expert, rng, noise)
         for expert in tqdm(experts, desc="expert rollouts", unit="task")

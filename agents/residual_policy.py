@@ -37,7 +37,11 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from mybot_env.envs.reference_residual import RESIDUAL_OBSERVATION_DIM, STATE_ERROR
+from mybot_env.envs.reference_residual import (
+    RESIDUAL_OBSERVATION_DIM,
+    STATE_ERROR,
+    residual_observation_dim,
+)
 from mybot_env.model import CONTROL_DIM
 
 POLICY_WEIGHTS = "policy.pt"
@@ -46,20 +50,25 @@ STATE_DIM = STATE_ERROR.stop - STATE_ERROR.start
 
 
 class ResidualNetwork(nn.Module):
-    """r(o) = K (x - x*) + s * MLP((o - m) / d) in Nm/s (module docstring)."""
+    """r(o) = K (x - x*) + s * MLP((o - m) / d) in Nm/s (module docstring), of observations of
+    size ``observation_dim`` (:func:`mybot_env.envs.reference_residual.residual_observation_dim`).
+    """
 
-    def __init__(self, hidden: tuple[int, ...] = (256, 256)) -> None:
+    def __init__(
+        self, hidden: tuple[int, ...] = (256, 256), observation_dim: int = RESIDUAL_OBSERVATION_DIM
+    ) -> None:
         super().__init__()
+        self.observation_dim = observation_dim
         layers: list[nn.Module] = []
-        width = RESIDUAL_OBSERVATION_DIM
+        width = observation_dim
         for size in hidden:
             layers += [nn.Linear(width, size), nn.SiLU()]
             width = size
         layers.append(nn.Linear(width, CONTROL_DIM))
         self.mlp = nn.Sequential(*layers)
         self.register_buffer("feedback", th.zeros(CONTROL_DIM, STATE_DIM, dtype=th.float64))
-        self.register_buffer("observation_mean", th.zeros(RESIDUAL_OBSERVATION_DIM))
-        self.register_buffer("observation_std", th.ones(RESIDUAL_OBSERVATION_DIM))
+        self.register_buffer("observation_mean", th.zeros(observation_dim))
+        self.register_buffer("observation_std", th.ones(observation_dim))
         self.register_buffer("label_std", th.ones(CONTROL_DIM))
 
     def set_statistics(
@@ -76,7 +85,7 @@ class ResidualNetwork(nn.Module):
         self.label_std.copy_(th.as_tensor(residual.std(0) + 1e-8, dtype=th.float32))
 
     def linear_part(self, observations: np.ndarray) -> np.ndarray:
-        """K (x - x*) of observations (n, 74), in float64."""
+        """K (x - x*) of observations (n, observation_dim), in float64."""
         return observations[:, STATE_ERROR] @ self.feedback.numpy().T
 
     def normalized_mlp(self, observations: th.Tensor) -> th.Tensor:
@@ -84,7 +93,8 @@ class ResidualNetwork(nn.Module):
         return self.mlp((observations - self.observation_mean) / self.observation_std)
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        """Residual torque rates (n, 7) in Nm/s of raw observations (n, 74), float64."""
+        """Residual torque rates (n, 7) in Nm/s of raw observations (n, observation_dim),
+        float64."""
         linear = observations.double()[:, STATE_ERROR] @ self.feedback.T
         return linear + (self.normalized_mlp(observations.float()) * self.label_std).double()
 
@@ -93,11 +103,19 @@ class ResidualEnsemble(nn.Module):
     """The mean residual of ``members`` :class:`ResidualNetwork` networks of one architecture, each
     with its own gain, statistics and MLP (module docstring)."""
 
-    def __init__(self, hidden: tuple[int, ...], members: int) -> None:
+    def __init__(
+        self,
+        hidden: tuple[int, ...],
+        members: int,
+        observation_dim: int = RESIDUAL_OBSERVATION_DIM,
+    ) -> None:
         super().__init__()
         if members < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {members}")
-        self.members = nn.ModuleList(ResidualNetwork(hidden) for _ in range(members))
+        self.observation_dim = observation_dim
+        self.members = nn.ModuleList(
+            ResidualNetwork(hidden, observation_dim) for _ in range(members)
+        )
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """The members' mean residual torque rates (n, 7) in Nm/s, float64."""
@@ -116,11 +134,16 @@ class PolicyRecord:
     versions: dict[str, str] = field(default_factory=dict)
     members: int = 1
 
+    @property
+    def observation_dim(self) -> int:
+        """The size of the observations of the env the record's keywords make."""
+        return residual_observation_dim(self.env_kwargs.get("joint_range_observation", False))
+
     def network(self) -> ResidualNetwork | ResidualEnsemble:
         """An untrained network of this record's architecture."""
         if self.members == 1:
-            return ResidualNetwork(tuple(self.hidden))
-        return ResidualEnsemble(tuple(self.hidden), self.members)
+            return ResidualNetwork(tuple(self.hidden), self.observation_dim)
+        return ResidualEnsemble(tuple(self.hidden), self.members, self.observation_dim)
 
 
 class ResidualReachPolicy:
@@ -132,7 +155,7 @@ class ResidualReachPolicy:
         self.residual_scale = float(record.env_kwargs["residual_scale"])
 
     def residual(self, observations: np.ndarray) -> np.ndarray:
-        """Residual torque rates (n, 7) in Nm/s of observations (n, 74)."""
+        """Residual torque rates (n, 7) in Nm/s of observations (n, observation_dim)."""
         with th.no_grad():
             return self.network(th.as_tensor(observations, dtype=th.float64)).numpy()
 
@@ -143,18 +166,19 @@ class ResidualReachPolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
-        """Actions for one observation (74,) or a batch (n, 74), clipped to [-1, 1] like SB3's.
+        """Actions for one observation (d,) or a batch (n, d), clipped to [-1, 1] like SB3's,
+        with d the observation size of the env of the record's keywords.
 
-        Raises ``ValueError`` for an observation that is not the reference-residual env's.
+        Raises ``ValueError`` for an observation that is not that env's.
         """
         observation = np.asarray(observation, dtype=float)
         single = observation.ndim == 1
         batch = observation[None] if single else observation
-        if batch.ndim != 2 or batch.shape[1] != RESIDUAL_OBSERVATION_DIM:
+        size = self.network.observation_dim
+        if batch.ndim != 2 or batch.shape[1] != size:
             raise ValueError(
-                f"observations must have shape ({RESIDUAL_OBSERVATION_DIM},) or (n, "
-                f"{RESIDUAL_OBSERVATION_DIM}) (gym.make(..., reference_residual=True)), got "
-                f"{observation.shape}"
+                f"observations must have shape ({size},) or (n, {size}) (gym.make(..., "
+                f"**{self.record.env_kwargs})), got {observation.shape}"
             )
         action = np.clip(self.residual(batch) / self.residual_scale, -1.0, 1.0)
         return (action[0] if single else action), None
@@ -243,7 +267,7 @@ def ensemble_policy(directories: Sequence[Path | str]) -> ResidualReachPolicy:
                 f"{record.hidden}, {directories[0]} in {first.env_id} {first.env_kwargs} with "
                 f"hidden {first.hidden}: members must agree"
             )
-    network = ResidualEnsemble(tuple(first.hidden), len(members))
+    network = ResidualEnsemble(tuple(first.hidden), len(members), first.observation_dim)
     for slot, member in zip(network.members, members, strict=True):
         slot.load_state_dict(member.network.state_dict())
     sources = [

@@ -106,6 +106,24 @@ def test_distill_saves_a_policy_that_reloads_identically_and_plans_nothing_twice
     assert len(result.tasks) == 2 and all(np.isfinite(t.ratio) for t in result.tasks)
 
 
+def test_a_policy_distilled_with_the_joint_range_distances_observes_and_records_them(tmp_path):
+    config = DistillationConfig(
+        tasks=1, noise_levels=(0.0,), dagger_rounds=0, hidden=(8,), epochs=1,
+        joint_range_observation=True,
+    )  # fmt: skip
+    policy = distill(config, tmp_path)
+    kwargs = {"reference_residual": True, "residual_scale": 8.0, "joint_range_observation": True}
+    assert load_residual_policy(tmp_path).record.env_kwargs == kwargs
+    env = residual_env(8.0, joint_range_observation=True)
+    observation, _ = env.reset(seed=100_000)
+    assert observation.shape == (88,) and policy.network.observation_mean.shape == (88,)
+    # the fitted statistics span the new entries: the distances vary over the data
+    assert np.all(policy.network.observation_std[74:].numpy() > 1e-3)
+    assert np.all(np.abs(policy.predict(observation)[0]) <= 1.0)
+    with pytest.raises(ValueError, match=r"observations must have shape \(88,\)"):
+        policy.predict(observation[:74])
+
+
 def test_bad_inputs_raise_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="noise_levels"):
         DistillationConfig(noise_levels=(-1.0,))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,11 +14,13 @@ import mybot_env  # noqa: F401
 from mybot_env.cost import trajectory_cost
 from mybot_env.envs import MyBotArmReachEnv
 from mybot_env.envs.reference_residual import (
+    JOINT_RANGE_DISTANCES,
     REFERENCE_TORQUE_RATE,
     RESIDUAL_OBSERVATION_DIM,
     STATE_ERROR,
     ReferenceResidual,
 )
+from mybot_env.task import Task
 
 
 def _residual_env(env_id: str = "MyBotArmReach-v0", **kwargs) -> gym.Env:
@@ -83,3 +87,37 @@ def test_default_envs_are_unchanged_and_bad_keywords_say_what_to_do():
         env.step(np.array([np.nan] * 7))
     with pytest.raises(TypeError, match="wraps a MyBotArmEnv"):
         ReferenceResidual(env)
+
+
+def test_joint_range_observation_is_each_joints_distance_to_the_barriers_thresholds():
+    plain, env = _residual_env(), _residual_env(joint_range_observation=True)
+    plain_obs, _ = plain.reset(seed=5)
+    observation, _ = env.reset(seed=5)
+    assert env.observation_space.shape == observation.shape == (JOINT_RANGE_DISTANCES.stop,)
+    assert np.array_equal(observation[:RESIDUAL_OBSERVATION_DIM], plain_obs)
+    arm = env.unwrapped
+    barrier = arm.cost.joint_range
+    # push every joint one way until some crosses its threshold: a distance is negative exactly
+    # when the step from that state is charged the joint-range term (l_i of x_i, eq. 7)
+    crossed = False
+    for _ in range(arm.cost.horizon):
+        distances = observation[JOINT_RANGE_DISTANCES]
+        q = arm.state[:7]
+        assert np.array_equal(distances, np.concatenate([q - barrier.lower, barrier.upper - q]))
+        observation, _, terminated, truncated, info = env.step(np.ones(7))
+        charged = info["reward_joint_range"] < 0
+        assert charged == bool(np.any(distances < 0))
+        crossed |= charged
+        if terminated or truncated:
+            break
+    assert crossed
+
+
+def test_joint_range_observation_needs_the_residual_env_and_a_joint_range_term():
+    with pytest.raises(ValueError, match="only with reference_residual=True"):
+        gym.make("MyBotArmReach-v0", joint_range_observation=True)
+    with pytest.raises(ValueError, match="joint_range_observation must be True or False"):
+        _residual_env(joint_range_observation=1)
+    no_barrier = replace(Task(), joint_range_weight=0.0)
+    with pytest.raises(ValueError, match="needs a task with a joint-range term"):
+        _residual_env("MyBotArm-v0", task=no_barrier, joint_range_observation=True)

@@ -14,7 +14,6 @@ from mybot.agents.policies import RunPolicy
 from mybot.agents.residual_policy import (
     POLICY_WEIGHTS,
     PolicyRecord,
-    ResidualNetwork,
     ResidualReachPolicy,
     ensemble_policy,
     load_residual_policy,
@@ -28,17 +27,17 @@ KWARGS = {"reference_residual": True, "residual_scale": 8.0}
 def save_member(directory, seed, hidden=(16,), kwargs=KWARGS):
     """A small random policy saved like `mybot distill`'s."""
     th.manual_seed(seed)
-    network = ResidualNetwork(hidden)
-    with th.no_grad():
-        network.label_std.uniform_(0.1, 0.3)
-        network.observation_std.uniform_(0.5, 2.0)
-        network.feedback.normal_(0.0, 0.05)
     record = PolicyRecord(
         env_id=REACH_ENV_ID,
         env_kwargs=dict(kwargs),
         hidden=list(hidden),
         training={"seed": seed},
     )
+    network = record.network()
+    with th.no_grad():
+        network.label_std.uniform_(0.1, 0.3)
+        network.observation_std.uniform_(0.5, 2.0)
+        network.feedback.normal_(0.0, 0.05)
     return ResidualReachPolicy(network, record).save(directory)
 
 
@@ -89,3 +88,20 @@ def test_bad_members_raise_clear_errors(members, tmp_path):
         PriorCorrection(load_residual_policy(nested))
     with pytest.raises(SystemExit, match="mybot ensemble: an ensemble needs at least 2"):
         main(["ensemble", "--out", str(tmp_path / "one"), str(members[0])])
+
+
+def test_members_that_observe_the_joint_range_distances_make_an_ensemble_of_their_size(tmp_path):
+    kwargs = {**KWARGS, "joint_range_observation": True}
+    members = [save_member(tmp_path / f"jr-{k}", seed=k, kwargs=kwargs) for k in range(2)]
+    observations = np.random.default_rng(1).standard_normal((5, 88))
+    ensemble = load_residual_policy(ensemble_policy(members).save(tmp_path / "jr-ensemble"))
+    mean = np.mean([load_residual_policy(m).residual(observations) for m in members], axis=0)
+    assert np.allclose(ensemble.residual(observations), mean, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"observations must have shape \(88,\)"):
+        ensemble.predict(np.zeros(74))
+    factory = RunPolicy(tmp_path / "jr-ensemble")
+    assert factory.env_kwargs() == kwargs
+    result = benchmark_policy(factory, count=1, env_kwargs=factory.env_kwargs(), progress=False)
+    assert np.isfinite(result.tasks[0].ratio)
+    with pytest.raises(ValueError, match="members must agree"):
+        ensemble_policy([members[0], save_member(tmp_path / "plain", seed=3)])

@@ -60,6 +60,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--epochs", type=int, default=EPOCHS, help="first-fit epochs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--joint-range-observation",
+        action="store_true",
+        help="act on the env with joint_range_observation=True (the joints' distances to the "
+        "task's joint-range thresholds observed too)",
+    )
+    parser.add_argument(
         "--plans",
         type=Path,
         default=None,
@@ -87,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         config = DistillationConfig(
             tasks=args.tasks, noise_levels=args.noise, dagger_rounds=args.rounds,
             hidden=args.hidden, epochs=args.epochs, seed=args.seed,
+            joint_range_observation=args.joint_range_observation,
         )  # fmt: skip
     except ValueError as error:
         raise SystemExit(f"mybot distill: {error}") from error

@@ -17,7 +17,21 @@ reference's own feedforward:
 | 67-73 | u*_i, the reference's torque rate at step i      | Nm/s              |
 
 Both are functions of (p0, pN, i) and the state, which the env already observes, so the
-observation stays Markov. The task, the reward (eq. 7 on the applied u_i), ``info`` and the
+observation stays Markov. With ``joint_range_observation=True`` it also observes how far each
+joint lies from the task's joint-range thresholds (:mod:`mybot_env.joint_range_cost`), where
+the cost's barrier starts:
+
+| Num   | Observation                                     | Unit              |
+|-------|-------------------------------------------------|-------------------|
+| 74-80 | q - lower (negative past the lower threshold)   | rad               |
+| 81-87 | upper - q (negative past the upper threshold)   | rad               |
+
+The thresholds are the ranges less the task's margin, or the start posture where that lies
+inside the margin, so they depend on the task; a learner would otherwise have to infer them,
+to a fraction of the barrier's onset width, from the poses. An optimum that rides along a
+threshold keeps it within a few mrad, and one a learner overshoots costs it many times J.
+
+The task, the reward (eq. 7 on the applied u_i), ``info`` and the
 episode end are the env's own: minus the return is still the J of the applied torque rates, and
 a zero action replays the reference. The default envs (no keyword) are unchanged.
 """
@@ -45,6 +59,14 @@ STATE_ERROR = slice(OBSERVATION_DIM, OBSERVATION_DIM + 21)
 REFERENCE_TORQUE_RATE = slice(STATE_ERROR.stop, STATE_ERROR.stop + CONTROL_DIM)
 """Observation slice of u*_i."""
 RESIDUAL_OBSERVATION_DIM = REFERENCE_TORQUE_RATE.stop
+"""Observations of the wrapped env by default."""
+JOINT_RANGE_DISTANCES = slice(RESIDUAL_OBSERVATION_DIM, RESIDUAL_OBSERVATION_DIM + 2 * CONTROL_DIM)
+"""Observation slice of [q - lower, upper - q] with ``joint_range_observation=True``."""
+
+
+def residual_observation_dim(joint_range_observation: bool = False) -> int:
+    """The wrapped env's observation size, with or without the joint-range distances."""
+    return JOINT_RANGE_DISTANCES.stop if joint_range_observation else RESIDUAL_OBSERVATION_DIM
 
 
 class ReferenceResidual(gym.Wrapper):
@@ -56,17 +78,25 @@ class ReferenceResidual(gym.Wrapper):
         The arm env (paper task or reaches), not yet wrapped.
     residual_scale : float
         Nm/s of a unit action (> 0).
+    joint_range_observation : bool
+        Append the joints' distances to the joint-range thresholds (module docstring).
 
     Raises
     ------
     TypeError
         If ``env`` is not a :class:`MyBotArmEnv` with the default 46 observations.
     ValueError
-        For a non-positive or non-finite ``residual_scale``, or an action of the wrong shape
-        or with non-finite entries.
+        For a non-positive or non-finite ``residual_scale``, ``joint_range_observation`` on a
+        task without a joint-range term, or an action of the wrong shape or with non-finite
+        entries.
     """
 
-    def __init__(self, env: MyBotArmEnv, residual_scale: float = DEFAULT_RESIDUAL_SCALE) -> None:
+    def __init__(
+        self,
+        env: MyBotArmEnv,
+        residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+        joint_range_observation: bool = False,
+    ) -> None:
         if not isinstance(env, MyBotArmEnv) or env.observation_space.shape != (OBSERVATION_DIM,):
             raise TypeError(
                 "ReferenceResidual wraps a MyBotArmEnv or MyBotArmReachEnv (not yet wrapped, "
@@ -77,11 +107,21 @@ class ReferenceResidual(gym.Wrapper):
             raise ValueError(
                 f"residual_scale must be a positive number (Nm/s), got {residual_scale!r}"
             )
+        if not isinstance(joint_range_observation, bool):
+            raise ValueError(
+                f"joint_range_observation must be True or False, got {joint_range_observation!r}"
+            )
+        if joint_range_observation and env.cost.joint_range is None:
+            raise ValueError(
+                "joint_range_observation=True needs a task with a joint-range term "
+                "(joint_range_weight > 0); this task has none"
+            )
         super().__init__(env)
         self.residual_scale = scale
+        self.joint_range_observation = joint_range_observation
         self.action_space = spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
         self.observation_space = spaces.Box(
-            -np.inf, np.inf, (RESIDUAL_OBSERVATION_DIM,), np.float64
+            -np.inf, np.inf, (residual_observation_dim(joint_range_observation),), np.float64
         )
 
     @property
@@ -109,12 +149,16 @@ class ReferenceResidual(gym.Wrapper):
         return self.arm.action_from_torque_rate(torque_rate)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        """The arm's observation with x_i - x*_i and u*_i appended."""
+        """The arm's observation with x_i - x*_i and u*_i (and the joint-range distances)
+        appended."""
         arm = self.arm
         i = min(arm.step_index, arm.cost.horizon)
-        return np.concatenate(
-            [observation, arm.state - arm.reference.states[i], self.reference_torque_rate()]
-        )
+        parts = [observation, arm.state - arm.reference.states[i], self.reference_torque_rate()]
+        if self.joint_range_observation:
+            # the task's thresholds are drawn at reset, so they are read each step
+            q, barrier = arm.state[:CONTROL_DIM], arm.cost.joint_range
+            parts += [q - barrier.lower, barrier.upper - q]
+        return np.concatenate(parts)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -131,23 +175,30 @@ def _factory(env_class: type[MyBotArmEnv]):
     def make(
         reference_residual: bool = False,
         residual_scale: float = DEFAULT_RESIDUAL_SCALE,
+        joint_range_observation: bool = False,
         **kwargs: Any,
     ) -> gym.Env:
         if not isinstance(reference_residual, bool):
             raise ValueError(
                 f"reference_residual must be True or False, got {reference_residual!r}"
             )
-        if not reference_residual and residual_scale != DEFAULT_RESIDUAL_SCALE:
+        if not reference_residual and (
+            residual_scale != DEFAULT_RESIDUAL_SCALE or joint_range_observation is not False
+        ):
             raise ValueError(
-                "residual_scale applies only with reference_residual=True; pass both or neither"
+                "residual_scale and joint_range_observation apply only with "
+                "reference_residual=True; pass reference_residual=True with them"
             )
         env = env_class(**kwargs)
-        return ReferenceResidual(env, residual_scale) if reference_residual else env
+        if not reference_residual:
+            return env
+        return ReferenceResidual(env, residual_scale, joint_range_observation)
 
     make.__name__ = make.__qualname__ = f"make_{env_class.__name__}"
     make.__doc__ = (
         f"A :class:`{env_class.__name__}`; with ``reference_residual=True`` wrapped in "
-        ":class:`ReferenceResidual` (``residual_scale`` Nm/s per unit action)."
+        ":class:`ReferenceResidual` (``residual_scale`` Nm/s per unit action; "
+        "``joint_range_observation=True`` observes the joint-range distances too)."
     )
     make.metadata = env_class.metadata  # type: ignore[attr-defined]  (read by gym.make)
     return make
