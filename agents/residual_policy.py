@@ -58,7 +58,6 @@ class ResidualNetwork(nn.Module):
         self, hidden: tuple[int, ...] = (256, 256), observation_dim: int = RESIDUAL_OBSERVATION_DIM
     ) -> None:
         super().__init__()
-        self.observation_dim = observation_dim
         layers: list[nn.Module] = []
         width = observation_dim
         for size in hidden:
@@ -83,6 +82,11 @@ class ResidualNetwork(nn.Module):
         self.observation_std.copy_(th.as_tensor(observations.std(0) + 1e-8, dtype=th.float32))
         residual = labels - self.linear_part(observations)
         self.label_std.copy_(th.as_tensor(residual.std(0) + 1e-8, dtype=th.float32))
+
+    @property
+    def observation_dim(self) -> int:
+        """The size of the observations it takes (that of its normalization statistics)."""
+        return self.observation_mean.numel()
 
     def linear_part(self, observations: np.ndarray) -> np.ndarray:
         """K (x - x*) of observations (n, observation_dim), in float64."""
@@ -112,10 +116,14 @@ class ResidualEnsemble(nn.Module):
         super().__init__()
         if members < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {members}")
-        self.observation_dim = observation_dim
         self.members = nn.ModuleList(
             ResidualNetwork(hidden, observation_dim) for _ in range(members)
         )
+
+    @property
+    def observation_dim(self) -> int:
+        """The size of the observations its members take."""
+        return self.members[0].observation_dim
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """The members' mean residual torque rates (n, 7) in Nm/s, float64."""
