@@ -130,7 +130,8 @@ class PriorCorrection:
     def actions(self, observations: np.ndarray, thetas: np.ndarray) -> tuple[np.ndarray, ...]:
         """Unclipped actions of row k's theta on observation k, and the correction part.
 
-        ``observations`` (n, 74), ``thetas`` (n, 35); returns (a_theta, a_theta - a_prior).
+        ``observations`` (n, the prior's observation size), ``thetas`` (n, 35); returns
+        (a_theta, a_theta - a_prior).
         """
         network = self.prior.network
         with th.no_grad():
@@ -148,7 +149,9 @@ class PriorCorrection:
     def fold(self, theta: np.ndarray) -> ResidualNetwork:
         """A copy of the prior's network whose output is a_theta's (times residual_scale)."""
         gamma, beta, offset = self.split(theta)
-        network = ResidualNetwork(tuple(self.prior.record.hidden))
+        network = ResidualNetwork(
+            tuple(self.prior.record.hidden), self.prior.network.observation_dim
+        )
         network.load_state_dict(self.prior.network.state_dict())
         last = network.mlp[-1]
         with th.no_grad():

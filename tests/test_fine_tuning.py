@@ -29,19 +29,30 @@ from mybot.agents.task_splits import REACH_ENV_ID
 from mybot.experiments.cli import main
 
 KWARGS = {"reference_residual": True, "residual_scale": 8.0}
+JOINT_RANGE_KWARGS = KWARGS | {"joint_range_observation": True}
 
 
-@pytest.fixture()
-def prior_dir(tmp_path):
+def save_prior(directory, env_kwargs):
     """A small random prior: a weak MLP residual on the reference, saved like `mybot distill`'s."""
     th.manual_seed(0)
-    network = ResidualNetwork((16,))
+    record = PolicyRecord(env_id=REACH_ENV_ID, env_kwargs=dict(env_kwargs), hidden=[16])
+    network = ResidualNetwork((16,), record.observation_dim)
     with th.no_grad():
         network.label_std.fill_(0.2)
         network.observation_std.uniform_(0.5, 2.0)
         network.feedback.normal_(0.0, 0.05)
-    record = PolicyRecord(env_id=REACH_ENV_ID, env_kwargs=dict(KWARGS), hidden=[16])
-    return ResidualReachPolicy(network, record).save(tmp_path / "prior")
+    return ResidualReachPolicy(network, record).save(directory)
+
+
+@pytest.fixture()
+def prior_dir(tmp_path):
+    return save_prior(tmp_path / "prior", KWARGS)
+
+
+@pytest.fixture(params=[KWARGS, JOINT_RANGE_KWARGS], ids=["plain", "joint-range-observation"])
+def any_prior_dir(request, tmp_path):
+    """Priors of both observation sizes (74, and 88 with the joint-range distances)."""
+    return save_prior(tmp_path / "prior", request.param)
 
 
 def test_the_loss_falls_monotonically_as_the_policy_moves_toward_the_prior(prior_dir):
@@ -97,11 +108,11 @@ def test_ars_update_descends_a_quadratic():
     assert loss(theta) < 0.2 * start
 
 
-def test_the_folded_network_acts_like_prior_plus_correction(prior_dir):
-    prior = load_residual_policy(prior_dir)
+def test_the_folded_network_acts_like_prior_plus_correction(any_prior_dir):
+    prior = load_residual_policy(any_prior_dir)
     correction = PriorCorrection(prior)
     rng = np.random.default_rng(3)
-    observations = rng.standard_normal((10, 74))
+    observations = rng.standard_normal((10, prior.network.observation_dim))
     theta = 0.1 * rng.standard_normal(PARAMETER_DIM)
     folded = correction.policy(theta, {"method": "test"})
     actions, _ = correction.actions(observations, np.tile(theta, (10, 1)))
@@ -110,12 +121,12 @@ def test_the_folded_network_acts_like_prior_plus_correction(prior_dir):
     assert np.allclose(unchanged.residual(observations), prior.residual(observations))
 
 
-def test_lockstep_costs_are_the_sequential_evaluations(prior_dir):
-    prior = load_residual_policy(prior_dir)
+def test_lockstep_costs_are_the_sequential_evaluations(any_prior_dir):
+    prior = load_residual_policy(any_prior_dir)
     rollouts = LockstepRollouts(PriorCorrection(prior))
     cost, pull, steps = rollouts.run([5, 6], np.zeros((2, PARAMETER_DIM)))
     rollouts.close()
-    reference = evaluate_policy_cost(prior, REACH_ENV_ID, [5, 6], KWARGS)
+    reference = evaluate_policy_cost(prior, REACH_ENV_ID, [5, 6], prior.record.env_kwargs)
     assert np.allclose(cost, reference.cost, rtol=1e-6)  # float32 MLP, batched
     assert steps == reference.steps.sum() and np.all(pull == 0)
 
