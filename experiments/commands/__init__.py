@@ -9,6 +9,7 @@ from mybot.experiments.commands import (
     ensemble,
     evaluate,
     finetune,
+    fresh_dagger,
     optimum,
     reference,
     reproduce,
@@ -22,5 +23,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, ensemble, finetune, scratch, scaling, viapoint, tune,
+    distill, fresh_dagger, ensemble, finetune, scratch, scaling, viapoint, tune,
 ]  # fmt: skip
