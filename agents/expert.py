@@ -18,40 +18,11 @@ Modes
     u_i = U_i + K_i (x_i - X_i): the same plan with the DDP's feedback gains K (the forward
     pass of eq. 14 at eps = 0). It corrects reset noise to first order.
 ``"mpc"``
-    Model-predictive control: at the episode's first step and then every ``replan_every``
-    steps it re-solves the tail problem from the observed x_i over steps i..N (cost
-    l_i + ... + l_N of eq. 7 on the tail of the same reference, :func:`reference_tail`), for
-    at most ``mpc_iterations`` iterations, warm-started from the previous plan (the nominal
-    one at the first step) shifted to step i and run in closed loop from x_i. Between
-    re-plans it applies the latest plan in closed loop. Without disturbances inside the
-    episode (the env is deterministic after reset) its J is then at most the closed-loop
-    expert's, up to round-off: each re-plan starts from closed loop's trajectory and the line
-    search accepts only decreases.
-
-    With ``mpc_horizon = H`` the re-plan is receding-horizon instead: it solves only steps
-    i..M, M = min(i + H, N), of the same reference (:func:`reference_tail` with
-    ``stop=M``), so its time no longer grows with the remaining horizon. The window's cost
-    is l_i + ... + l_{M-1} + l_M, where l_M is eq. 7's terminal form at step M (the pose and
-    pose-velocity terms of the stage cost l_M, without its torque-rate term: nothing acts at
-    M inside the window); at M = N that is the real l_N. For M < N, ``window_terminal``
-    says what stands for the steps beyond M:
-
-    ``"value"`` (default)
-        The nominal plan's cost-to-go beyond l_M: the quadratic model of l_M + ... + l_N
-        from its last backward pass (eqs. 10-12) less l_M's pose and pose-velocity terms,
-        which the window keeps exactly (:class:`~mybot.agents.expert_plans.CostToGo`). No
-        term is counted twice, and a window from the nominal trajectory is stationary at the
-        nominal plan, which MPC then replays. Under reset noise 0.05 windows of 20 to 50
-        steps cost within 5e-4 of full-horizon MPC (the model is quadratic around the
-        nominal trajectory, so the gap shrinks with the window: 1e-4 at 80 steps).
-    ``"stage"``
-        Nothing: the window is myopic about the steps beyond M (it costs 2-18 % more than
-        full-horizon MPC with H = 50 to 80, ``benchmarks/bench_mpc.py``).
-
-    Either way a window's J (:attr:`Plan.cost`, :attr:`SolveRecord.cost`) is what its solver
-    minimized, terminal term included; the environment's reward is eq. (7) alone. Windows
-    lose the guarantee above; the plan beyond the previous window's end is warm-started
-    from the nominal plan in closed loop.
+    Model-predictive control: every ``replan_every`` steps it re-solves the rest of the
+    reach (or a receding window of ``mpc_horizon`` steps) from the observed x_i, warm-started
+    from its latest plan in closed loop, and applies the latest plan in closed loop between
+    re-plans (:mod:`mybot.agents.expert_mpc`). Without disturbances inside the episode its J is
+    at most the closed-loop expert's.
 
 The DDP's controls are torque rates u; the expert returns env actions a = u / action_scale
 (float64, exact for the default power-of-two scale). An action outside [-1, 1] (a plan or a
@@ -62,7 +33,8 @@ u_max=...)``.
 
 The plan types (:func:`reference_tail`, :class:`Plan`, :class:`CostToGo`, :class:`SolveRecord`)
 live in :mod:`mybot.agents.expert_plans`, the observation checks and :data:`PHASE_TOLERANCE` in
-:mod:`mybot.agents.expert_observations`; all of them can be imported from here too.
+:mod:`mybot.agents.expert_observations`, the MPC re-plan and :data:`WINDOW_TERMINALS` in
+:mod:`mybot.agents.expert_mpc`; all of them can be imported from here too.
 """
 
 from __future__ import annotations
@@ -71,13 +43,20 @@ import copy
 import time
 import warnings
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
+from mybot.agents.expert_mpc import (  # noqa: F401  (WINDOW_TERMINALS re-exported)
+    WINDOW_TERMINALS,
+    MPCTrack,
+    WindowTerminal,
+    closed_loop_warm_start,
+    tail_problem,
+)
 from mybot.agents.expert_observations import (  # noqa: F401  (PHASE_TOLERANCE re-exported)
     PHASE_TOLERANCE,
     STATE,
@@ -92,7 +71,7 @@ from mybot.agents.expert_plans import (
     NominalPlan,
     Plan,
     SolveRecord,
-    reference_tail,
+    reference_tail,  # noqa: F401  (re-exported)
 )
 from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.coarse_start import COARSE_FACTOR, check_coarse_factor
@@ -107,20 +86,9 @@ from mybot_env.reference import ReferenceTrajectory, compute_reference
 
 ExpertMode = Literal["closed_loop", "open_loop", "mpc"]
 EXPERT_MODES: tuple[str, ...] = ("closed_loop", "open_loop", "mpc")
-WindowTerminal = Literal["value", "stage"]
-WINDOW_TERMINALS: tuple[str, ...] = ("value", "stage")
 
 PLAN_CACHE_SIZE = 16
 """Nominal plans kept (one per reference, least recently used dropped first)."""
-
-
-@dataclass
-class _Track:
-    """MPC state of one observation row (one env of a VecEnv): its reference and latest plan."""
-
-    key: bytes
-    plan: Plan
-    last_step: int
 
 
 class DDPExpert:
@@ -232,7 +200,7 @@ class DDPExpert:
         self._observation_dim = unwrapped.observation_dim
         self._references = {self._key_of(unwrapped.task): unwrapped.reference}
         self._plans: OrderedDict[bytes, NominalPlan] = OrderedDict()
-        self._tracks: dict[int, _Track] = {}
+        self._tracks: dict[int, MPCTrack] = {}
         if isinstance(env, str):
             unwrapped.close()
 
@@ -354,15 +322,9 @@ class DDPExpert:
             return nominal.plan.torque_rate(i, x, feedback=self.mode == "closed_loop")
         key = obs[TASK].tobytes()
         track = self._tracks.get(row)
-        if (
-            episode_start
-            or track is None
-            or track.key != key
-            or i == 0
-            or i < track.last_step  # time went back: a reset
-        ):
+        if episode_start or track is None or track.is_new_episode(key, i):
             plan = self._replan(nominal, nominal.plan, i, x)
-            track = self._tracks[row] = _Track(key, plan, i)
+            track = self._tracks[row] = MPCTrack(key, plan, i)
         elif i - track.plan.start >= self.replan_every:
             track.plan = self._replan(nominal, track.plan, i, x)
         track.last_step = i
@@ -411,33 +373,12 @@ class DDPExpert:
             ) from error
 
     def _replan(self, nominal: NominalPlan, previous: Plan, i: int, x: np.ndarray) -> Plan:
-        """MPC: solve the tail problem i..N (or the window i..M, M = min(i + H, N), ending
-        with the nominal plan's cost-to-go beyond l_M if ``window_terminal="value"`` and
-        M < N) from x for at most ``mpc_iterations`` iterations.
-
-        The warm start is the previous plan shifted to step i and run in closed loop from x
-        (u_j = U_j + K_j (x_j - X_j) along the model), continued past the previous plan's end
-        (a window's) by the nominal plan in closed loop: the solver's first iterate is then
-        what the closed-loop expert would do from x, and its line search only accepts
-        decreases, so a re-plan never predicts a higher tail cost than closed loop from the
-        same state.
-        """
+        """MPC: solve the tail i..N (or the window i..min(i + H, N)) from x for at most
+        ``mpc_iterations`` iterations, warm-started from ``previous`` in closed loop
+        (:mod:`mybot.agents.expert_mpc`)."""
         stop = self.horizon if self.mpc_horizon is None else min(i + self.mpc_horizon, self.horizon)
-        terminal_cost = None
-        if nominal.cost_to_go is not None and stop < self.horizon:
-            terminal_cost = nominal.cost_to_go.terminal_cost(stop)
-        problem = MyBotProblem(
-            self.model,
-            reference_tail(nominal.reference, i, stop),
-            provider=self.provider,
-            terminal_cost=terminal_cost,
-        )
-        warm_start = np.empty((problem.horizon, CONTROL_DIM))
-        state = x
-        for j in range(problem.horizon):
-            source = previous if i + j < previous.stop else nominal.plan
-            warm_start[j] = source.torque_rate(i + j, state, feedback=True)
-            state = problem.step(j, state, warm_start[j])
+        problem = tail_problem(self.model, self.provider, nominal, i, stop)
+        warm_start = closed_loop_warm_start(problem, nominal.plan, previous, i, x)
         return Plan.from_result(i, self._solve(problem, i, x, warm_start, nominal=False))
 
     def _solve(
