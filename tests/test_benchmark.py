@@ -29,6 +29,30 @@ def stored():
     return load_optimum("test")
 
 
+PORTABLE = (1, 57)
+"""Positions of test tasks whose optimum is the same on both kinds of machine we ran on.
+
+On some reaches the IK of the start pose, started from q = 0, takes 30-40 iterations and ends
+at another point of the arm's self-motion depending on the round-off of the matrix products:
+for seed 200000, q0's third joint is 0.218 rad with OpenBLAS's default kernels on an AMD EPYC
+and 0.010 rad with OPENBLAS_CORETYPE=Nehalem. The reference, the initial state and the
+optimum then differ with the machine: re-planned on that EPYC (AVX2, no AVX-512), 32 of the
+100 stored test optima, planned on an AVX-512 machine, differ by more than 1e-6 in J. These two
+tasks (start IK in 8 iterations or fewer) reproduce on both."""
+
+
+@pytest.fixture(scope="module")
+def portable(stored):
+    """The stored optimum of the :data:`PORTABLE` tasks alone."""
+    return replace(stored, tasks=[stored.tasks[k] for k in PORTABLE])
+
+
+@pytest.fixture(scope="module", params=["test", "validation"])
+def stored_split(request):
+    """Each split whose optimum ships with the package, with its name."""
+    return request.param, load_optimum(request.param)
+
+
 def test_splits_are_disjoint_fixed_ranges():
     names = list(SPLITS)
     for k, first in enumerate(names):
@@ -43,13 +67,15 @@ def test_splits_are_disjoint_fixed_ranges():
         split_of(-1)
 
 
-def test_stored_optimum_covers_the_test_split_converged(stored):
-    assert [task.seed for task in stored.tasks] == split_seeds("test")
+def test_stored_optimum_covers_its_split_converged(stored_split):
+    split, stored = stored_split
+    assert stored.split == split
+    assert [task.seed for task in stored.tasks] == split_seeds(split)
     assert all(task.status.startswith("converged") for task in stored.tasks)
     assert {"mujoco", "numpy", "gymnasium"} <= set(stored.versions)
 
 
-@pytest.mark.parametrize("position", [0, 57])
+@pytest.mark.parametrize("position", PORTABLE)
 def test_stored_entries_reproduce(stored, position):
     entry = stored.tasks[position]
     again = optimum_of_task(entry.seed)
@@ -99,22 +125,23 @@ def test_ratios_are_costs_over_the_stored_optimum(stored):
     np.testing.assert_allclose(halved.ratios, result.ratios / 2, rtol=1e-12)
 
 
-def test_the_ddp_expert_scores_the_optimum(stored):
+def test_the_ddp_expert_scores_the_optimum(portable):
     expert = DDPExpert(REACH_ENV_ID, mode="open_loop")
-    result = benchmark_policy(expert, count=2, progress=False)
+    result = benchmark_policy(expert, optimum=portable, progress=False)
     np.testing.assert_allclose(result.ratios, 1.0, rtol=1e-9)
     assert result.summary()["success_rate"] == 1.0
 
 
-def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, tmp_path):
+def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, portable, tmp_path):
     """mean_ratio - 1 splits exactly into the terms of J: for a zero policy (which leaves the
     hand behind, so its excess lies in the pose and velocity terms, and saves torque rate), and
     for the DDP expert (no excess in any term). A table without terms gives no split."""
-    zero = benchmark_policy(ZeroPolicy(), count=2, progress=False).summary()
+    zero = benchmark_policy(ZeroPolicy(), optimum=portable, progress=False).summary()
     excess = zero["excess_by_term"]
     assert sum(excess.values()) == pytest.approx(zero["mean_ratio"] - 1, rel=1e-12)
     assert excess["pose"] > 1 and excess["torque_rate"] < 0
-    expert = benchmark_policy(DDPExpert(REACH_ENV_ID, mode="open_loop"), count=2, progress=False)
+    expert = DDPExpert(REACH_ENV_ID, mode="open_loop")
+    expert = benchmark_policy(expert, optimum=portable, progress=False)
     assert all(abs(v) < 1e-9 for v in expert.summary()["excess_by_term"].values())
     expert.write(tmp_path)
     header = (tmp_path / "benchmark.csv").read_text().splitlines()[0].split(",")

@@ -15,6 +15,7 @@ from mybot.agents.collection import collect_demonstrations
 from mybot.agents.demonstrations import episode_files, iter_episodes, load_demonstrations
 from mybot.agents.parallel import LocalPool, make_backend, map_trials, map_units, run_units
 from mybot.agents.shipped_files import read_files, write_files
+from mybot.agents.task_splits import split_seeds
 from mybot.agents.unit_store import ResultStore
 from mybot.experiments.cli import main
 
@@ -215,9 +216,12 @@ def test_an_interrupted_optimum_plans_only_the_missing_tasks(tmp_path, monkeypat
     planned.clear()
     monkeypatch.setattr(optimum, "optimum_of_task", lambda s: planned.append(s) or plan_task(s))
     assert main(argv) == 0
-    stored = optimum.load_optimum("test").tasks[:3]
-    assert planned == [task.seed for task in stored[1:]]  # the first one was kept
+    seeds = split_seeds("test", 3)
+    assert planned == seeds[1:]  # the first one was kept
     table = optimum.load_optimum("test", out)
-    assert [t.seed for t in table.tasks] == [t.seed for t in stored]
-    assert [t.cost for t in table.tasks] == pytest.approx([t.cost for t in stored], rel=1e-6)
+    assert [t.seed for t in table.tasks] == seeds
+    # against plans made here: a reach's optimum may differ between machines (test_benchmark.py)
+    assert [t.cost for t in table.tasks] == pytest.approx(
+        [plan_task(seed).cost for seed in seeds], rel=1e-9
+    )
     assert not (tmp_path / ".optimum-test.json.units").exists()
