@@ -210,3 +210,21 @@ def test_a_kept_optimum_is_copied_once_and_refuses_too_few_tasks(stored, tmp_pat
     assert again.tasks == stored.tasks[:3]
     with pytest.raises(ValueError, match="fewer than --test-tasks 101"):
         kept_optimum(tmp_path, "test", 101, workers=1)
+
+
+def test_benchmark_against_a_table_planned_on_this_machine(tmp_path):
+    """`--optimum FILE` scores against a table `mybot optimum --out FILE` planned here: the open-
+    loop expert then scores 1 on test task 0 too, whose packaged optimum is another machine's
+    (``PORTABLE``)."""
+    table = tmp_path / "optimum-test.json"
+    assert main(["optimum", "--split", "test", "--count", "1", "--out", str(table)]) == 0
+    out = tmp_path / "bench"
+    args = ["benchmark", "--expert", "open_loop", "--optimum", str(table), "--out", str(out)]
+    assert main(args) == 0
+    written = json.loads((out / "benchmark.json").read_text())
+    assert [task["seed"] for task in written["tasks"]] == split_seeds("test", 1)
+    assert written["tasks"][0]["ratio"] == pytest.approx(1.0, rel=1e-9)
+    with pytest.raises(SystemExit, match="holds the test split, not --split validation"):
+        main([*args[:-2], "--split", "validation"])
+    with pytest.raises(SystemExit, match="no stored optimum at"):
+        main(["benchmark", "--expert", "open_loop", "--optimum", str(tmp_path / "none.json")])

@@ -9,6 +9,11 @@ so nothing is planned again. Writes ``benchmark.json`` (mean, median and p90 rat
 rate, every task), ``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios)
 into ``--out``.
 
+A task's optimum is tied to the kind of machine that planned it (the start pose's IK can end
+elsewhere in the arm's self-motion with another CPU's round-off; README). On another kind,
+``mybot optimum --split SPLIT --out FILE`` plans the table there and ``--optimum FILE`` scores
+against it instead of the packaged one.
+
 The tasks run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster; the
 scores are the same either way. With ``--out`` each finished task is kept in ``OUT/units``,
 so the same command again after an interruption scores only the missing tasks.
@@ -21,6 +26,7 @@ from pathlib import Path
 
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.expert import EXPERT_MODES
+from mybot.agents.optimum import load_optimum
 from mybot.agents.policies import ExpertPolicy, ReferenceReplay, RunPolicy
 from mybot.experiments.commands.backend_arguments import backend_from_arguments
 from mybot.experiments.commands.task_arguments import add_task_arguments, check_task_arguments
@@ -42,11 +48,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--reference", action="store_true", help="score the reference replayed, no optimization"
     )
     add_task_arguments(parser, out_help="output directory (default: print only)")
+    parser.add_argument(
+        "--optimum",
+        type=Path,
+        metavar="FILE",
+        help="a `mybot optimum --out FILE` table of --split instead of the packaged one",
+    )
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     check_task_arguments(args)
+    optimum = None
+    if args.optimum is not None:
+        try:
+            optimum = load_optimum(args.split, args.optimum)
+        except FileNotFoundError as error:
+            raise SystemExit(f"mybot benchmark: {error}") from error
+        if optimum.split != args.split:
+            raise SystemExit(
+                f"mybot benchmark: {args.optimum} holds the {optimum.split} split, not "
+                f"--split {args.split}; pass --split {optimum.split} or another table"
+            )
     if args.policy is not None:
         factory = RunPolicy(args.policy)
         env_kwargs, label = factory.env_kwargs(), str(args.policy)
@@ -63,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         args.count,
         env_kwargs,
         backend_from_arguments(args),
+        optimum=optimum,
         label=label,
         store=store,
     )
