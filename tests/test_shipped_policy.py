@@ -17,11 +17,12 @@ ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "experiments" / "policies" / "reach-best"
 COMMITTED = ROOT / "docs" / "results" / "benchmark" / "reach-best" / "benchmark.json"
 PORTABLE = (6, 7, 8)
-"""Positions of test tasks a policy scores the same on both kinds of machine we ran on (to 1.4e-7
-of the ratio on an AMD EPYC without AVX-512 for the scores committed from an AVX-512 machine).
-On others the start pose's IK ends at another point of the arm's self-motion with the round-off
-of the matrix products (``tests/test_benchmark.py``, ``PORTABLE``), and the task with it: the
-first three test tasks' ratios moved by up to 7 %, the same tasks for every policy."""
+"""Positions of test tasks a policy scores the same on both kinds of machine we ran on: on an
+AMD EPYC without AVX-512 the four shipped policies' ratios there are within 2.1e-7 of the scores
+committed from an AVX-512 machine. On others the start pose's IK ends at another point of the
+arm's self-motion with the round-off of the matrix products (``tests/test_benchmark.py``,
+``PORTABLE``), and the task with it: on test tasks 0, 2 and 3 the ratios moved by up to 7.6 %
+(12 % for the PPO baseline), on the same tasks for every policy."""
 
 
 def _portable_scores(factory: RunPolicy, committed: dict, positions: tuple[int, ...]):
