@@ -101,13 +101,29 @@ class DistillationConfig:
     def __post_init__(self) -> None:
         if self.tasks < 1 or self.dagger_rounds < 0 or self.epochs < 1:
             raise ValueError("tasks and epochs must be >= 1 and dagger_rounds >= 0")
-        if not self.noise_levels or any(not np.isfinite(s) or s < 0 for s in self.noise_levels):
-            raise ValueError(
-                f"noise_levels must be one or more finite numbers >= 0 (Nm/s), got "
-                f"{self.noise_levels!r}"
-            )
-        if not 0.0 <= self.dagger_beta < 1.0:
-            raise ValueError(f"dagger_beta must lie in [0, 1), got {self.dagger_beta}")
+        check_dart_settings("noise_levels", self.noise_levels, self.dagger_beta, allow_none=False)
+
+
+def check_dart_settings(
+    name: str, noise_levels: Sequence[float], dagger_beta: float, allow_none: bool
+) -> None:
+    """Raise ``ValueError`` unless ``noise_levels`` (the setting ``name``; empty only if
+    ``allow_none``) are finite torque-rate noise levels >= 0 and ``dagger_beta`` lies in [0, 1)."""
+    if (not noise_levels and not allow_none) or any(
+        not np.isfinite(s) or s < 0 for s in noise_levels
+    ):
+        amount = "finite numbers" if allow_none else "one or more finite numbers"
+        raise ValueError(f"{name} must be {amount} >= 0 (Nm/s), got {noise_levels!r}")
+    if not 0.0 <= dagger_beta < 1.0:
+        raise ValueError(f"dagger_beta must lie in [0, 1), got {dagger_beta}")
+
+
+def training_randomness(seed: int) -> tuple[th.Generator, np.random.Generator]:
+    """Seed torch for a fit from ``seed`` on one thread, and return the fit's batch generator and
+    the rollouts' noise generator."""
+    th.set_num_threads(1)  # small batches: more threads only contend with the env and planners
+    th.manual_seed(seed)
+    return th.Generator().manual_seed(seed), np.random.default_rng(seed)
 
 
 def stabilized_gains(
@@ -283,10 +299,7 @@ def distill(
     """
     out = Path(out)
     plan_cache = out / "plans" if plan_cache is None else Path(plan_cache)
-    th.set_num_threads(1)  # small batches: more threads only contend with the env and planners
-    th.manual_seed(config.seed)
-    generator = th.Generator().manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+    generator, rng = training_randomness(config.seed)
     experts = load_or_plan(split_seeds("train", config.tasks), plan_cache, workers)
     env = residual_env(config.residual_scale, config.joint_range_observation)
     record = PolicyRecord(

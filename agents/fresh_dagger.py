@@ -33,11 +33,17 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from tqdm.auto import tqdm
 
 from mybot.agents.collection import package_versions
-from mybot.agents.distillation import fit, load_or_plan, residual_env, rollout_samples
+from mybot.agents.distillation import (
+    check_dart_settings,
+    fit,
+    load_or_plan,
+    residual_env,
+    rollout_samples,
+    training_randomness,
+)
 from mybot.agents.expert import DDPExpert
 from mybot.agents.residual_policy import (
     PolicyRecord,
@@ -72,13 +78,9 @@ class FreshDaggerConfig:
             )
         if self.epochs < 1 or self.batch_size < 1 or not self.learning_rate > 0:
             raise ValueError("epochs and batch_size must be >= 1 and learning_rate > 0")
-        if any(not np.isfinite(s) or s < 0 for s in self.fresh_noise_levels):
-            raise ValueError(
-                f"fresh_noise_levels must be finite numbers >= 0 (Nm/s), got "
-                f"{self.fresh_noise_levels!r}"
-            )
-        if not 0.0 <= self.dagger_beta < 1.0:
-            raise ValueError(f"dagger_beta must lie in [0, 1), got {self.dagger_beta}")
+        check_dart_settings(
+            "fresh_noise_levels", self.fresh_noise_levels, self.dagger_beta, allow_none=True
+        )
 
 
 def mpc_labelled_samples(
@@ -144,10 +146,7 @@ def fresh_dagger(
     tasks = int(prior_training["config"]["tasks"])
     out = Path(out)
     plan_cache = out / "plans" if plan_cache is None else Path(plan_cache)
-    th.set_num_threads(1)  # small batches: more threads only contend with the env and planners
-    th.manual_seed(config.seed)
-    generator = th.Generator().manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
+    generator, rng = training_randomness(config.seed)
     plans = load_or_plan(split_seeds("train", tasks + config.fresh_tasks), plan_cache, workers)
     trained, fresh = plans[:tasks], plans[tasks:]
     kwargs = policy.record.env_kwargs
