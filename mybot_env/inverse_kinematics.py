@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from mybot_env.kinematics import ArmKinematics, euler_to_rotation, rotation_error
+from mybot_env.kinematics import ArmKinematics, posture_error
+from mybot_env.self_motion import nearest_on_self_motion
 
 
 class InverseKinematicsError(RuntimeError):
@@ -28,19 +29,6 @@ class InverseKinematicsResult:
     iterations: int
 
 
-def posture_error(kinematics: ArmKinematics, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
-    """Delta p of eq. (3): position error and rotation-vector orientation error (base frame).
-
-    The orientation error is the rotation vector from the current to the target orientation, so
-    that it matches the angular rows of the geometric Jacobian (Euler-angle differences would
-    not); it is zero exactly when the Euler angles agree.
-    """
-    position, rotation = kinematics.site_frame(q)
-    return np.concatenate(
-        [target_pose[:3] - position, rotation_error(euler_to_rotation(target_pose[3:]), rotation)]
-    )
-
-
 def solve_inverse_kinematics(
     kinematics: ArmKinematics,
     target_pose: np.ndarray,
@@ -49,12 +37,20 @@ def solve_inverse_kinematics(
     damping: float = 0.001,
     max_iterations: int = 10_000,
     tolerance: float = 1e-6,
+    nearest_to_seed: bool = False,
 ) -> InverseKinematicsResult:
     """Iterate eq. (3), q <- q + J^T (J J^T + lambda^2 I)^-1 Delta p, until |Delta p| < tolerance.
 
     The 6x6 system is solved by a Cholesky factorization (J J^T + lambda^2 I is symmetric
     positive definite; the paper uses LDL^T). After each update q is projected onto
     ``joint_ranges`` (nv, 2), which keeps ELY at q4 <= 0 as the paper requires.
+
+    With ``nearest_to_seed`` the converged posture then walks along the arm's self-motion to
+    the posture nearest ``initial_q`` that reaches the pose inside the ranges
+    (:func:`mybot_env.self_motion.nearest_on_self_motion`): the answer no longer depends on
+    where the damped iteration happened to stop, which on some poses varies with the CPU's
+    round-off. ``residual`` is then the final posture error (below 1e-12) and ``iterations``
+    counts both stages.
 
     Raises
     ------
@@ -71,7 +67,9 @@ def solve_inverse_kinematics(
         error = posture_error(kinematics, q, target_pose)
         residual = float(np.linalg.norm(error))
         if residual < tolerance:
-            return InverseKinematicsResult(q, residual, iteration)
+            if not nearest_to_seed:
+                return InverseKinematicsResult(q, residual, iteration)
+            return _nearest_to_seed(kinematics, target_pose, q, initial_q, joint_ranges, iteration)
         if iteration == max_iterations:
             break
         jacobian = kinematics.jacobian(q)
@@ -86,3 +84,26 @@ def solve_inverse_kinematics(
         residual,
         max_iterations,
     )
+
+
+def _nearest_to_seed(
+    kinematics: ArmKinematics,
+    target_pose: np.ndarray,
+    q: np.ndarray,
+    seed: np.ndarray,
+    joint_ranges: np.ndarray,
+    iterations: int,
+) -> InverseKinematicsResult:
+    """The self-motion walk after the damped iteration converged at q."""
+    seed = np.clip(np.asarray(seed, dtype=float), joint_ranges[:, 0], joint_ranges[:, 1])
+    try:
+        q, steps = nearest_on_self_motion(kinematics, target_pose, q, seed, joint_ranges)
+    except ValueError as error:
+        raise InverseKinematicsError(
+            f"inverse kinematics reached pose {np.array2string(target_pose, precision=4)} but "
+            f"could not move to the posture nearest the seed: {error}",
+            float(np.linalg.norm(posture_error(kinematics, q, target_pose))),
+            iterations,
+        ) from error
+    residual = float(np.linalg.norm(posture_error(kinematics, q, target_pose)))
+    return InverseKinematicsResult(q, residual, iterations + steps)

@@ -98,6 +98,19 @@ def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     return error
 
 
+def posture_error(kinematics: ArmKinematics, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:
+    """Delta p of eq. (3): position error and rotation-vector orientation error (base frame).
+
+    The orientation error is the rotation vector from the current to the target orientation, so
+    that it matches the angular rows of the geometric Jacobian (Euler-angle differences would
+    not); it is zero exactly when the Euler angles agree.
+    """
+    position, rotation = kinematics.site_frame(q)
+    return np.concatenate(
+        [target_pose[:3] - position, rotation_error(euler_to_rotation(target_pose[3:]), rotation)]
+    )
+
+
 class ArmKinematics:
     """End-effector kinematics of a MuJoCo arm model, on a private ``MjData``.
 

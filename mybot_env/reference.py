@@ -119,7 +119,9 @@ def via_point_desired_path(task: Task, knot_positions: np.ndarray) -> MinimumJer
 def compute_reference(model: mujoco.MjModel, task: Task) -> ReferenceTrajectory:
     """Build the reference of Sec. III for ``task`` on ``model`` (whose timestep must be Ts).
 
-    1. Damped least-squares IK (eq. 3) of p0 (from the zero posture) and pN.
+    1. Damped least-squares IK (eq. 3) of p0 (from the zero posture) and pN; with
+       ``task.ik_nearest_to_seed``, each then moves along the self-motion to the posture
+       nearest its seed.
     2. Minimum-jerk joint path between them (eq. 4).
        With via points (``task.via_points``), the IK of each via pose is seeded by the
        solution before it along the chain p0, via 1, ..., via V, pN (pN's by the last via
@@ -142,6 +144,7 @@ def compute_reference(model: mujoco.MjModel, task: Task) -> ReferenceTrajectory:
         damping=task.ik_damping,
         max_iterations=task.ik_max_iterations,
         tolerance=task.ik_tolerance,
+        nearest_to_seed=task.ik_nearest_to_seed,
     )
     start_ik = solve_inverse_kinematics(
         kinematics, task.start_pose, np.zeros(model.nq), **ik_settings

@@ -21,12 +21,15 @@ PAPER_ENV_ID = "MyBotArm-v0"
 """The paper's task: p0 to pN, N = 200, Ts = 0.01 s, the weights of eq. (17)."""
 REACH_ENV_ID = "MyBotArmReach-v0"
 """A new reachable start and target, and their reference, at each reset."""
+PORTABLE_REACH_ENV_ID = "MyBotArmReach-v1"
+"""v0's reaches with each IK ending at the posture nearest its seed: the same on every CPU."""
 VIA_POINT_ENV_ID = "MyBotArmViaPoint-v0"
 """A new start, target and 1 to 3 via points, and their reference, at each reset."""
 
 _ENTRY_POINTS = {
     PAPER_ENV_ID: "mybot_env.envs.reference_residual:make_paper_env",
     REACH_ENV_ID: "mybot_env.envs.reference_residual:make_reach_env",
+    PORTABLE_REACH_ENV_ID: "mybot_env.envs.reference_residual:make_portable_reach_env",
     VIA_POINT_ENV_ID: "mybot_env.envs.mybot_via_point:MyBotArmViaPointEnv",
 }
 

@@ -73,6 +73,10 @@ class Task:
     ``timestep`` Ts seconds, the weights of eq. (7), the damped-least-squares IK settings
     (eq. 3) and the computed-torque gains (eq. 5). :meth:`paper` is Table II with eq. (17).
 
+    ``ik_nearest_to_seed`` (off in the paper's task) makes each IK of the reference end at the
+    posture nearest its seed along the arm's self-motion (:mod:`mybot_env.self_motion`), so
+    that the reference is the same on every CPU; off, it is where eq. (3)'s iteration stops.
+
     ``joint_range_weight`` w (1/rad^2) and ``joint_range_margin`` (rad) set the joint-range term
     that the cost adds to eq. (7) (:mod:`mybot_env.joint_range_cost`): a quadratic barrier
     ``margin`` inside the joint ranges, which keeps plans where MuJoCo's limit constraint does
@@ -97,6 +101,7 @@ class Task:
     ik_damping: float = 0.001
     ik_max_iterations: int = 10_000
     ik_tolerance: float = 1e-6
+    ik_nearest_to_seed: bool = False
     kp: float = 100.0
     kv: float = 10.0
     joint_range_weight: float = 100.0
@@ -125,6 +130,10 @@ class Task:
                     f"Task.{name} must be finite and >= 0 (0 turns the joint-range term off), "
                     f"got {value!r}"
                 )
+        if not isinstance(self.ik_nearest_to_seed, bool | np.bool_):
+            raise ValueError(
+                f"Task.ik_nearest_to_seed must be True or False, got {self.ik_nearest_to_seed!r}"
+            )
         self._check_via_points()
 
     def _check_via_points(self) -> None:

@@ -22,7 +22,7 @@ import mybot_env  # noqa: E402, F401  (registers the ids)
 from mybot_env.arm_parameters import JOINT_RANGES  # noqa: E402
 from mybot_env.cost import trajectory_cost  # noqa: E402
 from mybot_env.dynamics import rollout  # noqa: E402
-from mybot_env.envs import MyBotArmEnv, MyBotArmReachEnv  # noqa: E402
+from mybot_env.envs import MyBotArmEnv, MyBotArmReachEnv, MyBotArmReachPortableEnv  # noqa: E402
 from mybot_env.envs.mybot_arm import (  # noqa: E402
     DEFAULT_ACTION_SCALE,
     DIVERGENCE_JOINT_SPEED,
@@ -31,10 +31,19 @@ from mybot_env.envs.mybot_arm import (  # noqa: E402
 )
 from mybot_env.kinematics import ArmKinematics  # noqa: E402
 from mybot_env.model import load_model  # noqa: E402
-from mybot_env.registration import PAPER_ENV_ID, REACH_ENV_ID  # noqa: E402
+from mybot_env.registration import (  # noqa: E402
+    PAPER_ENV_ID,
+    PORTABLE_REACH_ENV_ID,
+    REACH_ENV_ID,
+)
 from mybot_env.task import CostWeights, Task  # noqa: E402
 
-ENV_CLASSES = [MyBotArmEnv, MyBotArmReachEnv]
+ENV_CLASSES = [MyBotArmEnv, MyBotArmReachEnv, MyBotArmReachPortableEnv]
+ENV_IDS = {
+    MyBotArmEnv: PAPER_ENV_ID,
+    MyBotArmReachEnv: REACH_ENV_ID,
+    MyBotArmReachPortableEnv: PORTABLE_REACH_ENV_ID,
+}
 # The only check_env warnings: unbounded observations (as in Gymnasium's own MuJoCo envs: the
 # paper bounds neither torques nor velocities) and, for an env built without gym.make, no spec
 # from which to build the other render modes.
@@ -42,6 +51,7 @@ KNOWN_CHECK_ENV_WARNINGS = (
     "A Box observation space minimum value is -infinity",
     "A Box observation space maximum value is infinity",
     "Not able to test alternative render modes",
+    "MyBotArmReach-v0 is out of date",  # gym.make's note that v1 exists
 )
 
 
@@ -383,7 +393,7 @@ def test_gymnasium_check_env(env_class):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env_class(render_mode="rgb_array"))  # checks this render mode too
-        spec_env = gym.make(PAPER_ENV_ID if env_class is MyBotArmEnv else REACH_ENV_ID)
+        spec_env = gym.make(ENV_IDS[env_class])
         check_env(spec_env.unwrapped, skip_render_check=True)  # "human" needs a display
     unexpected = [
         str(w.message)

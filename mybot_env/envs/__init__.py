@@ -2,7 +2,7 @@
 mybot_env.registration)."""
 
 from mybot_env.envs.mybot_arm import MyBotArmEnv
-from mybot_env.envs.mybot_reach import MyBotArmReachEnv
+from mybot_env.envs.mybot_reach import MyBotArmReachEnv, MyBotArmReachPortableEnv
 from mybot_env.envs.mybot_via_point import MyBotArmViaPointEnv
 
-__all__ = ["MyBotArmEnv", "MyBotArmReachEnv", "MyBotArmViaPointEnv"]
+__all__ = ["MyBotArmEnv", "MyBotArmReachEnv", "MyBotArmReachPortableEnv", "MyBotArmViaPointEnv"]

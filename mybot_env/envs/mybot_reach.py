@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -11,6 +11,7 @@ from mybot_env.arm_parameters import JOINT_NAMES, JOINT_RANGES
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError, solve_inverse_kinematics
 from mybot_env.reference import ReferenceTrajectory, compute_reference, initial_guess
+from mybot_env.task import Task
 
 START_JOINT_BOX = np.array(
     [[-0.6, 0.3], [-0.2, 0.5], [-0.5, 0.5], [-0.8, 0.0], [-0.4, 0.4], [-0.4, 0.4], [-0.4, 0.4]]
@@ -76,6 +77,11 @@ class MyBotArmReachEnv(MyBotArmEnv):
     shape, a non-finite one, an unknown option or a pose the IK cannot reach raises ValueError.
     """
 
+    nearest_to_seed: ClassVar[bool] = False
+    """Whether each episode's IK ends at the posture nearest its seed (``MyBotArmReach-v1``)
+    rather than where eq. (3)'s iteration stops; a template task that sets
+    ``ik_nearest_to_seed`` turns it on too."""
+
     def _episode_reference(self, options: dict[str, Any]) -> ReferenceTrajectory:
         unknown = sorted(set(options) - set(_POSE_OPTIONS))
         if unknown:
@@ -89,11 +95,18 @@ class MyBotArmReachEnv(MyBotArmEnv):
             start_pose = self._sample_pose(START_JOINT_BOX, np.zeros(self.model.nq))
         if target_pose is None:
             target_pose = self._sample_pose(TARGET_JOINT_BOX, initial_guess(template))
-        task = replace(template, start_pose=start_pose, target_pose=target_pose)
+        task = self.task_from_observation(template, np.concatenate([start_pose, target_pose]))
         try:
             return compute_reference(self.model, task)
         except InverseKinematicsError as error:
             raise ValueError(f"reset options {sorted(options)}: {error}") from error
+
+    @classmethod
+    def task_from_observation(cls, template: Task, task_observation: np.ndarray) -> Task:
+        """The task that the observation names (see :class:`MyBotArmEnv`), with this env's
+        choice of IK (:attr:`nearest_to_seed`)."""
+        task = super().task_from_observation(template, task_observation)
+        return replace(task, ik_nearest_to_seed=cls.nearest_to_seed or task.ik_nearest_to_seed)
 
     @staticmethod
     def _pose_option(options: dict[str, Any], name: str) -> np.ndarray | None:
@@ -129,6 +142,7 @@ class MyBotArmReachEnv(MyBotArmEnv):
                     damping=task.ik_damping,
                     max_iterations=min(SAMPLING_IK_ITERATIONS, task.ik_max_iterations),
                     tolerance=task.ik_tolerance,
+                    nearest_to_seed=self.nearest_to_seed or task.ik_nearest_to_seed,
                 )
             except InverseKinematicsError:
                 continue
@@ -138,3 +152,23 @@ class MyBotArmReachEnv(MyBotArmEnv):
             f"{joint_box.tolist()}: the IK settings of the task (damping {task.ik_damping}, "
             f"tolerance {task.ik_tolerance}) may be too strict"
         )
+
+
+class MyBotArmReachPortableEnv(MyBotArmReachEnv):
+    r"""``MyBotArmReach-v1``: the reaches of ``MyBotArmReach-v0`` with a reference that is the
+    same on every CPU.
+
+    On a reach whose start or target IK presses against the joint ranges for many iterations,
+    v0's eq. (3) iteration stops at a point of the arm's self-motion that depends on the
+    round-off of its matrix products: the same seed gives another start posture, reference
+    and optimum on another CPU. Here each IK instead ends at the posture nearest its seed (the
+    zero posture for p0, :func:`~mybot_env.reference.initial_guess` for pN) along the
+    self-motion, inside the ranges (:mod:`mybot_env.self_motion`). Everything else (spaces,
+    reward, sampling boxes, keywords, reset options) is v0's; the same seed draws the same
+    joint configurations as long as the sampling IK accepts the same draws. That acceptance
+    (eq. 3 reaching the pose within :data:`SAMPLING_IK_ITERATIONS`) can itself still tip with
+    round-off on rare draws whose iteration is erratic: of 1,200 draws, 9 were kept with one
+    seed and redrawn with the seed moved by 1e-12.
+    """
+
+    nearest_to_seed: ClassVar[bool] = True

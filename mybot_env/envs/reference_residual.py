@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike
 
 from mybot_env.envs.arguments import OBSERVATION_DIM
 from mybot_env.envs.mybot_arm import MyBotArmEnv
-from mybot_env.envs.mybot_reach import MyBotArmReachEnv
+from mybot_env.envs.mybot_reach import MyBotArmReachEnv, MyBotArmReachPortableEnv
 from mybot_env.model import CONTROL_DIM
 
 DEFAULT_RESIDUAL_SCALE = 8.0
@@ -208,3 +208,5 @@ make_paper_env = _factory(MyBotArmEnv)
 """Entry point of ``MyBotArm-v0``."""
 make_reach_env = _factory(MyBotArmReachEnv)
 """Entry point of ``MyBotArmReach-v0``."""
+make_portable_reach_env = _factory(MyBotArmReachPortableEnv)
+"""Entry point of ``MyBotArmReach-v1``."""
