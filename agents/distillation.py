@@ -48,7 +48,7 @@ from mybot.agents.residual_policy import (
     ResidualReachPolicy,
     mean_feedback_gain,
 )
-from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.optimizers.backward_pass import backward_pass, expand
 from mybot.optimizers.mybot_presets import preset_provider
 from mybot.optimizers.mybot_problem import MyBotProblem
@@ -147,9 +147,9 @@ def stabilized_gains(
 
 
 def plan_task(seed: int) -> ExpertPlan:
-    """Plan the reach that ``MyBotArmReach-v0``'s ``reset(seed=seed)`` draws (default preset),
+    """Plan the reach that ``MyBotArmReach-v1``'s ``reset(seed=seed)`` draws (default preset),
     with the :func:`stabilized_gains` of its plan."""
-    env = gym.make(REACH_ENV_ID)
+    env = gym.make(TASK_FAMILY_ENV_ID)
     try:
         env.reset(seed=seed)
         arm = env.unwrapped
@@ -166,7 +166,12 @@ def plan_task(seed: int) -> ExpertPlan:
 
 
 def load_or_plan(seeds: Sequence[int], cache: Path, workers: int = 1) -> list[ExpertPlan]:
-    """The plans of ``seeds``, from ``cache`` where a block is stored, else planned and stored."""
+    """The plans of ``seeds``, from ``cache`` where a block is stored, else planned and stored.
+
+    Each block file names the env its reaches were drawn from; a block of another env (or one
+    written before blocks named it, when the family was ``MyBotArmReach-v0``) is refused with
+    a ``ValueError``, never used for the task family's reaches.
+    """
     cache.mkdir(parents=True, exist_ok=True)
     plans: list[ExpertPlan] = []
     blocks = [list(seeds[k : k + PLAN_BLOCK]) for k in range(0, len(seeds), PLAN_BLOCK)]
@@ -174,6 +179,13 @@ def load_or_plan(seeds: Sequence[int], cache: Path, workers: int = 1) -> list[Ex
         path = cache / f"plans-{block[0]:06d}-{len(block)}.npz"
         if path.is_file():
             with np.load(path) as stored:
+                env_id = str(stored["env_id"]) if "env_id" in stored else "MyBotArmReach-v0"
+                if env_id != TASK_FAMILY_ENV_ID:
+                    raise ValueError(
+                        f"{path} holds plans of {env_id}'s reaches, not of the task family "
+                        f"{TASK_FAMILY_ENV_ID}'s: give another plan cache (--plans) or delete "
+                        f"{cache}"
+                    )
                 plans += [
                     ExpertPlan(int(s), x, u, k, float(c), str(st))
                     for s, x, u, k, c, st in zip(
@@ -191,6 +203,7 @@ def load_or_plan(seeds: Sequence[int], cache: Path, workers: int = 1) -> list[Ex
         temporary = path.with_name(path.stem + ".tmp.npz")
         np.savez(
             temporary,
+            env_id=TASK_FAMILY_ENV_ID,
             seed=[p.seed for p in new],
             X=[p.states for p in new],
             U=[p.controls for p in new],
@@ -268,7 +281,9 @@ def fit(
 def residual_env(residual_scale: float, joint_range_observation: bool = False) -> gym.Env:
     """The reach env with residual actions (and the joint-range distances observed with
     ``joint_range_observation``), its wrapper reachable as ``unwrapped_residual``."""
-    env = gym.make(REACH_ENV_ID, **residual_env_kwargs(residual_scale, joint_range_observation))
+    env = gym.make(
+        TASK_FAMILY_ENV_ID, **residual_env_kwargs(residual_scale, joint_range_observation)
+    )
     wrapper = env
     while not hasattr(wrapper, "reference_torque_rate"):
         wrapper = wrapper.env
@@ -303,7 +318,7 @@ def distill(
     experts = load_or_plan(split_seeds("train", config.tasks), plan_cache, workers)
     env = residual_env(config.residual_scale, config.joint_range_observation)
     record = PolicyRecord(
-        env_id=REACH_ENV_ID,
+        env_id=TASK_FAMILY_ENV_ID,
         env_kwargs=residual_env_kwargs(config.residual_scale, config.joint_range_observation),
         hidden=list(config.hidden),
         training={"config": asdict(config), "rounds": []},

@@ -52,7 +52,7 @@ from mybot.agents.residual_policy import (
     load_residual_policy,
     weights_digest,
 )
-from mybot.agents.task_splits import REACH_ENV_ID
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot_env.envs.reference_residual import STATE_ERROR
 from mybot_env.model import CONTROL_DIM
 
@@ -181,7 +181,7 @@ class LockstepRollouts:
     def run(self, seeds: Sequence[int], thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         """(J per episode, mean squared correction per episode, env steps taken)."""
         while len(self.envs) < len(seeds):
-            self.envs.append(gym.make(REACH_ENV_ID, **self.kwargs))
+            self.envs.append(gym.make(TASK_FAMILY_ENV_ID, **self.kwargs))
         envs = self.envs[: len(seeds)]
         observations = np.array(
             [env.reset(seed=int(s))[0] for env, s in zip(envs, seeds, strict=True)]

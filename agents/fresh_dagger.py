@@ -48,10 +48,9 @@ from mybot.agents.expert import DDPExpert
 from mybot.agents.residual_policy import (
     PolicyRecord,
     ResidualReachPolicy,
-    load_residual_policy,
-    weights_digest,
+    named_policy,
 )
-from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot_env.envs.arguments import OBSERVATION_DIM
 
 METHOD = "DAgger on fresh reaches with MPC labels"
@@ -106,26 +105,22 @@ def mpc_labelled_samples(
             return np.array(observations), np.array(labels)
 
 
-def distilled_prior(prior_dir: Path | str) -> ResidualReachPolicy:
-    """The single distilled policy saved in ``prior_dir``.
+def distilled_prior(prior: Path | str) -> tuple[ResidualReachPolicy, str]:
+    """The single distilled policy that ``prior`` names (a directory, or ``DIR:K`` for member K
+    of an ensemble) and the SHA-256 of its weights.
 
-    Raises ``ValueError`` for an ensemble or for a policy that ``mybot distill`` did not write
-    (its record must name its training reaches and noise levels).
+    Raises ``ValueError`` for an ensemble named without ``:K`` or for a policy that ``mybot
+    distill`` did not write (its record must name its training reaches and noise levels).
     """
-    prior = load_residual_policy(prior_dir)
-    if prior.record.members != 1:
-        raise ValueError(
-            f"{prior_dir} is an ensemble of {prior.record.members} policies; run fresh DAgger on "
-            "each member and ensemble the results"
-        )
-    config = prior.record.training.get("config", {})
+    policy, source = named_policy(str(prior))
+    config = policy.record.training.get("config", {})
     if "tasks" not in config or "noise_levels" not in config:
         raise ValueError(
-            f"{prior_dir} was not written by `mybot distill` (its record names no training "
-            f"reaches; its method is {prior.record.training.get('method', 'unknown')!r}); give a "
+            f"{prior} was not written by `mybot distill` (its record names no training "
+            f"reaches; its method is {policy.record.training.get('method', 'unknown')!r}); give a "
             "distilled policy"
         )
-    return prior
+    return policy, source.get("member_sha256", source["sha256"])
 
 
 def fresh_dagger(
@@ -135,13 +130,14 @@ def fresh_dagger(
     plan_cache: Path | str | None = None,
     workers: int = 1,
 ) -> ResidualReachPolicy:
-    """Continue the distilled policy in ``prior_dir`` with DAgger on fresh reaches (module
-    docstring) and save it in ``out`` after every round; returns the last round's policy.
+    """Continue the distilled policy that ``prior_dir`` names (a directory or ``DIR:K``, see
+    :func:`distilled_prior`) with DAgger on fresh reaches (module docstring) and save it in
+    ``out`` after every round; returns the last round's policy.
 
     Plans of the prior's training reaches and of the fresh ones are cached in ``plan_cache``
     (default ``OUT/plans``; the prior's own cache can be shared).
     """
-    policy = distilled_prior(prior_dir)
+    policy, prior_sha256 = distilled_prior(prior_dir)
     prior_training = policy.record.training
     tasks = int(prior_training["config"]["tasks"])
     out = Path(out)
@@ -151,15 +147,15 @@ def fresh_dagger(
     trained, fresh = plans[:tasks], plans[tasks:]
     kwargs = policy.record.env_kwargs
     env = residual_env(kwargs["residual_scale"], kwargs.get("joint_range_observation", False))
-    expert = DDPExpert(REACH_ENV_ID, mode="mpc")
+    expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="mpc")
     record = PolicyRecord(
-        env_id=REACH_ENV_ID,
+        env_id=TASK_FAMILY_ENV_ID,
         env_kwargs=dict(kwargs),
         hidden=list(policy.record.hidden),
         training={
             "method": METHOD,
             "prior": str(prior_dir),
-            "prior_sha256": weights_digest(prior_dir),
+            "prior_sha256": prior_sha256,
             "prior_training": prior_training,
             "config": asdict(config),
             "rounds": [],

@@ -11,9 +11,9 @@ opens it, and ``dataset.recover_environment()`` makes the env the episodes were 
 
 Dataset ids
 -----------
-``mybot/paper/ddp-v0`` (``MyBotArm-v0``) and ``mybot/reach/ddp-v0`` (``MyBotArmReach-v0``)
-for the closed-loop expert; the open-loop and MPC experts get ``ddp-open-loop-v0`` and
-``ddp-mpc-v0`` instead (:func:`dataset_id_for`).
+``mybot/paper/ddp-v0`` (``MyBotArm-v0``) and ``mybot/reach/ddp-v1`` (``MyBotArmReach-v1``;
+``MyBotArmReach-v0``'s were ``-v0``) for the closed-loop expert; the open-loop and MPC experts
+get ``ddp-open-loop-vN`` and ``ddp-mpc-vN`` instead (:func:`dataset_id_for`).
 
 Contents
 --------
@@ -66,18 +66,23 @@ DATA_FOLDER = "data"
 METADATA_KEY = "mybot"
 """Key of the dataset metadata that holds the npz set's metadata."""
 
-DATASET_IDS: dict[str, str] = {
-    "MyBotArm-v0": "mybot/paper/ddp",
-    "MyBotArmReach-v0": "mybot/reach/ddp",
+DATASET_IDS: dict[str, tuple[str, int]] = {
+    "MyBotArm-v0": ("mybot/paper/ddp", 0),
+    "MyBotArmReach-v0": ("mybot/reach/ddp", 0),
+    "MyBotArmReach-v1": ("mybot/reach/ddp", 1),
 }
-"""Env id (without the ``mybot_env:`` module prefix) to dataset id, before mode and version."""
+"""Env id (without the ``mybot_env:`` module prefix) to dataset id before mode and version, and
+the dataset version its demonstrations start at (v1's reaches are new data: version 1)."""
 
 
-def dataset_id_for(env_id: str, expert_mode: str = "closed_loop", version: int = 0) -> str:
+def dataset_id_for(
+    env_id: str, expert_mode: str = "closed_loop", version: int | None = None
+) -> str:
     """The documented dataset id of an env's expert demonstrations.
 
-    ``"mybot_env:MyBotArmReach-v0"`` -> ``"mybot/reach/ddp-v0"`` (closed loop), or
-    ``"mybot/reach/ddp-mpc-v0"`` for ``expert_mode="mpc"``; raises ValueError for other envs.
+    ``"mybot_env:MyBotArmReach-v1"`` -> ``"mybot/reach/ddp-v1"`` (closed loop), or
+    ``"mybot/reach/ddp-mpc-v1"`` for ``expert_mode="mpc"`` (``MyBotArmReach-v0``'s are
+    ``-v0``); ``version`` overrides the env's. Raises ValueError for other envs.
     """
     name = env_id.split(":")[-1]
     if name not in DATASET_IDS:
@@ -86,7 +91,8 @@ def dataset_id_for(env_id: str, expert_mode: str = "closed_loop", version: int =
             "--dataset-id NAMESPACE/NAME-vN"
         )
     mode = "" if expert_mode == "closed_loop" else "-" + expert_mode.replace("_", "-")
-    return f"{DATASET_IDS[name]}{mode}-v{version}"
+    dataset, env_version = DATASET_IDS[name]
+    return f"{dataset}{mode}-v{env_version if version is None else version}"
 
 
 def check_dataset_id(dataset_id: str) -> str:

@@ -24,7 +24,7 @@ import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
 from mybot.agents.evaluation import add_cost_terms
 from mybot.agents.parallel import Backend, run_units
-from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.agents.unit_store import ResultStore
 from mybot.optimizers.planning import plan
 
@@ -127,7 +127,7 @@ table: above the two solves' stopping tolerances (both stop once the model expec
 
 
 def optimum_of_task(
-    seed: int, env_id: str = REACH_ENV_ID, env_kwargs: dict[str, Any] | None = None
+    seed: int, env_id: str = TASK_FAMILY_ENV_ID, env_kwargs: dict[str, Any] | None = None
 ) -> TaskOptimum:
     """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env.
 
@@ -135,7 +135,7 @@ def optimum_of_task(
     unless the same solve from eq. (9)'s controls (``coarse_factor=None``) ends more than
     :data:`OTHER_OPTIMUM` cheaper. A local method's optimum depends on where it starts: the two
     agree to the stopping tolerance on nearly every reach (then the table holds the plan the DDP
-    expert acts on), but on one of 480 random reaches (seed 3098) the coarse start settled in
+    expert acts on), but on one of 480 random reaches of v0 (seed 3098) the coarse start settled in
     another local optimum 4.1 % higher, with the wrist turned 2.4 rad the other way, and the
     table is what learned policies are measured against."""
     env = gym.make(env_id, **(env_kwargs or {}))
@@ -183,7 +183,7 @@ def compute_optimum(
     done: dict[int, TaskOptimum] = {}
     results = None
     if store is not None:
-        results = ResultStore(store, {"split": split, "env_id": REACH_ENV_ID})
+        results = ResultStore(store, {"split": split, "env_id": TASK_FAMILY_ENV_ID})
         done = {k: TaskOptimum(**results.read(f"seed_{s:06d}")) for k, s in enumerate(seeds)
                 if f"seed_{s:06d}" in results.names()}  # fmt: skip
 
@@ -197,7 +197,7 @@ def compute_optimum(
     tasks = [done[k] for k in range(len(seeds))]
     return OptimumTable(
         split=split,
-        env_id=REACH_ENV_ID,
+        env_id=TASK_FAMILY_ENV_ID,
         env_kwargs={},
         tasks=tasks,
         versions=package_versions(),

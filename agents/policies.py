@@ -15,7 +15,7 @@ import numpy as np
 
 from mybot.agents.expert import DDPExpert, ExpertMode
 from mybot.agents.shipped_files import read_files, write_files
-from mybot.agents.task_splits import REACH_ENV_ID
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot_env.arm_parameters import JOINT_NAMES
 
 ARM_JOINTS = len(JOINT_NAMES)
@@ -81,7 +81,7 @@ class ExpertPolicy:
         self.kwargs = dict(env_kwargs or {})
 
     def __call__(self) -> tuple[DDPExpert, None]:
-        return DDPExpert(REACH_ENV_ID, mode=self.mode, env_kwargs=self.kwargs), None
+        return DDPExpert(TASK_FAMILY_ENV_ID, mode=self.mode, env_kwargs=self.kwargs), None
 
 
 class ZeroResidual:

@@ -243,55 +243,104 @@ def mean_feedback_gain(gains: list[np.ndarray], window: slice = slice(20, 150)) 
     return np.mean([np.asarray(k)[window].mean(0) for k in gains], axis=0)
 
 
-def ensemble_policy(directories: Sequence[Path | str]) -> ResidualReachPolicy:
-    """The :class:`ResidualEnsemble` of the single policies saved in ``directories``.
+def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:
+    """The :class:`ResidualEnsemble` of the single policies that ``members`` name: a policy
+    directory, or ``DIR:K`` for member K (from 0) of the ensemble saved in DIR.
 
-    Its record keeps each member's source directory, the SHA-256 of its weights and its
+    Its record keeps each member's source, the SHA-256 of the weights it came from and its
     training record.
 
     Raises
     ------
     ValueError
-        For fewer than two directories, one that holds no loadable policy or an ensemble, or
-        members that differ in env, env keywords or architecture.
+        For fewer than two members, a name that holds no loadable policy, an ensemble named
+        without ``:K`` or a K it does not have, or members that differ in env, env keywords or
+        architecture.
     """
     from mybot.agents.collection import package_versions
 
-    if len(directories) < 2:
-        raise ValueError(f"an ensemble needs at least 2 member policies, got {len(directories)}")
-    members = [load_residual_policy(directory) for directory in directories]
-    first = members[0].record
-    for directory, member in zip(directories, members, strict=True):
+    if len(members) < 2:
+        raise ValueError(f"an ensemble needs at least 2 member policies, got {len(members)}")
+    loaded = [named_policy(str(name)) for name in members]
+    first = loaded[0][0].record
+    for name, (member, _) in zip(members, loaded, strict=True):
         record = member.record
-        if record.members != 1:
-            raise ValueError(f"{directory} is itself an ensemble; list its members instead")
         if (record.env_id, record.env_kwargs, record.hidden) != (
             first.env_id,
             first.env_kwargs,
             first.hidden,
         ):
             raise ValueError(
-                f"{directory} acts in {record.env_id} {record.env_kwargs} with hidden "
-                f"{record.hidden}, {directories[0]} in {first.env_id} {first.env_kwargs} with "
+                f"{name} acts in {record.env_id} {record.env_kwargs} with hidden "
+                f"{record.hidden}, {members[0]} in {first.env_id} {first.env_kwargs} with "
                 f"hidden {first.hidden}: members must agree"
             )
-    network = ResidualEnsemble(tuple(first.hidden), len(members), first.observation_dim)
-    for slot, member in zip(network.members, members, strict=True):
+    network = ResidualEnsemble(tuple(first.hidden), len(loaded), first.observation_dim)
+    for slot, (member, _) in zip(network.members, loaded, strict=True):
         slot.load_state_dict(member.network.state_dict())
-    sources = [
-        {
-            "source": str(directory),
-            "sha256": weights_digest(directory),
-            "training": member.record.training,
-        }
-        for directory, member in zip(directories, members, strict=True)
-    ]
     record = PolicyRecord(
         env_id=first.env_id,
         env_kwargs=dict(first.env_kwargs),
         hidden=list(first.hidden),
-        training={"method": "mean residual of the members", "members": sources},
+        training={
+            "method": "mean residual of the members",
+            "members": [source for _, source in loaded],
+        },
         versions=package_versions(),
-        members=len(members),
+        members=len(loaded),
     )
     return ResidualReachPolicy(network, record)
+
+
+def named_policy(name: str) -> tuple[ResidualReachPolicy, dict[str, Any]]:
+    """The single policy that ``name`` names (a policy directory, or ``DIR:K``: member K of the
+    ensemble in DIR) and where it came from: ``source`` (the name), ``sha256`` (of the weights
+    file read), ``training`` and, for a member, ``member_of`` and ``member_sha256`` (the
+    member's own source and weights digest, from the ensemble's record).
+
+    Raises
+    ------
+    ValueError
+        If the name holds no loadable policy, names an ensemble without ``:K``, or a K that
+        its ensemble does not have.
+    """
+    directory, index = Path(name), None
+    if not is_residual_policy_dir(directory) and ":" in name:
+        path, _, position = name.rpartition(":")
+        if position.isdigit():
+            directory, index = Path(path), int(position)
+    policy = load_residual_policy(directory)
+    record = policy.record
+    if index is None:
+        if record.members != 1:
+            raise ValueError(
+                f"{name} is itself an ensemble of {record.members}; name its members as "
+                f"{name}:K, K from 0 to {record.members - 1}"
+            )
+        return policy, {
+            "source": name,
+            "sha256": weights_digest(directory),
+            "training": record.training,
+        }
+    if record.members == 1 or index >= record.members:
+        raise ValueError(
+            f"{name}: {directory} holds "
+            + ("a single policy, name it without :K" if record.members == 1
+               else f"an ensemble of {record.members}, K must be below {record.members}")
+        )  # fmt: skip
+    source = record.training["members"][index]
+    single = PolicyRecord(
+        env_id=record.env_id,
+        env_kwargs=dict(record.env_kwargs),
+        hidden=list(record.hidden),
+        training=source["training"],
+        versions=record.versions,
+    )
+    entry = {
+        "source": name,
+        "sha256": weights_digest(directory),
+        "member_of": source["source"],
+        "member_sha256": source["sha256"],
+        "training": source["training"],
+    }
+    return ResidualReachPolicy(policy.network.members[index], single), entry

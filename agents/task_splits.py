@@ -1,10 +1,12 @@
 """Fixed train, validation and test splits of the reach task family.
 
-A reach task is one reset of ``MyBotArmReach-v0`` (default keywords): ``env.reset(seed=s)``
-draws its start pose, target pose and reference from the seed alone, so a split is a range of
-reset seeds. The three ranges are disjoint and fixed; results on the test split are
-comparable across versions only while the env's sampling stays the same, which the stored
-optimum checks (:mod:`mybot.agents.optimum` keeps each task's poses).
+A reach task is one reset of ``MyBotArmReach-v1`` (default keywords): ``env.reset(seed=s)``
+draws its start pose, target pose and reference from the seed alone, the same on every CPU, so
+a split is a range of reset seeds. (v0 draws the same way, but the posture its IK ends at
+depends on the CPU's round-off on about a third of the reaches, which made a stored optimum
+valid only on the machine kind that planned it.) The three ranges are disjoint and fixed;
+results on the test split are comparable across versions only while the env's sampling stays
+the same, which the stored optimum checks (:mod:`mybot.agents.optimum` keeps each task's poses).
 
 | split        | seeds             | tasks   | used for                                       |
 |--------------|-------------------|---------|------------------------------------------------|
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-REACH_ENV_ID = "MyBotArmReach-v0"
+TASK_FAMILY_ENV_ID = "MyBotArmReach-v1"
 """The task family the splits index (its default keywords)."""
 
 SplitName = Literal["train", "validation", "test"]

@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert import DDPExpert
-from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 
 
 def _untrained_policy(env: gym.Env):
@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="also write DIR/amortization.json")
     args = parser.parse_args()
 
-    env = gym.make(REACH_ENV_ID)
+    env = gym.make(TASK_FAMILY_ENV_ID)
     controllers: dict[str, tuple[object, gym.Env]] = {}
     if args.policy:
         from mybot.agents.policies import RunPolicy
@@ -73,12 +73,14 @@ def main() -> None:
         for directory in args.policy:
             factory = RunPolicy(directory)
             learned, _ = factory()
-            learned_env = gym.make(REACH_ENV_ID, **factory.env_kwargs())
+            learned_env = gym.make(TASK_FAMILY_ENV_ID, **factory.env_kwargs())
             controllers[f"learned policy ({directory.name})"] = (learned, learned_env)
     else:
         controllers["learned policy (untrained PPO)"] = (_untrained_policy(env), env)
-    controllers["DDP closed loop"] = (DDPExpert(REACH_ENV_ID, mode="closed_loop"), env)
-    mpc = DDPExpert(REACH_ENV_ID, mode="mpc", replan_every=1, mpc_iterations=1, mpc_horizon=30)
+    controllers["DDP closed loop"] = (DDPExpert(TASK_FAMILY_ENV_ID, mode="closed_loop"), env)
+    mpc = DDPExpert(
+        TASK_FAMILY_ENV_ID, mode="mpc", replan_every=1, mpc_iterations=1, mpc_horizon=30
+    )
     controllers["DDP-MPC (H = 30)"] = (mpc, env)
     warm_up = split_seeds("train", 1)[0]
     seeds = split_seeds("validation", args.tasks)

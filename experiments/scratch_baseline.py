@@ -23,12 +23,12 @@ from typing import Any
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.optimum import OptimumTable
 from mybot.agents.policies import RunPolicy
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 
 SCRATCH_CONFIG = Path(str(files("mybot.experiments") / "configs" / "ppo-reach-scratch.yml"))
 """RL Zoo's PPO hyperparameters for Reacher-v2 on the reference-residual reach env."""
 RUN_FOLDER = "run"
 CURVE_JSON = "curve.json"
-REACH_ENV = "MyBotArmReach-v0"
 
 
 def chunk_targets(timesteps: int, every: int) -> list[int]:
@@ -104,7 +104,7 @@ def scratch_learning_curve(
     for target in targets:
         if any(entry["env_steps"] == target for entry in history):
             continue
-        arguments = ["train", "--algo", algo, "--env", REACH_ENV, "--config", str(config),
+        arguments = ["train", "--algo", algo, "--env", TASK_FAMILY_ENV_ID, "--config", str(config),
                      "--warm-start", "none", "--timesteps", str(target), "--seed", str(seed),
                      "--out", str(run), "--eval-freq", "0"]  # fmt: skip
         if not progress:

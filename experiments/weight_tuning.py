@@ -257,14 +257,14 @@ def w3_sweep(
 
 
 def reach_tasks(seeds: Sequence[int]) -> list[Task]:
-    """The tasks ``MyBotArmReach-v0`` draws on ``reset(seed=s)`` for each seed (its default
+    """The tasks ``MyBotArmReach-v1`` draws on ``reset(seed=s)`` for each seed (its default
     keywords: eq. 17's weights, the paper's N and Ts)."""
     import gymnasium as gym
 
     import mybot_env  # noqa: F401  (registers the ids)
-    from mybot.agents.task_splits import REACH_ENV_ID
+    from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 
-    env = gym.make(REACH_ENV_ID)
+    env = gym.make(TASK_FAMILY_ENV_ID)
     try:
         tasks = []
         for seed in seeds:

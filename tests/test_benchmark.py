@@ -11,10 +11,11 @@ import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.benchmark import BenchmarkResult, benchmark_policy
 from mybot.agents.expert import DDPExpert
 from mybot.agents.optimum import load_optimum, optimum_of_task
-from mybot.agents.task_splits import REACH_ENV_ID, SPLITS, split_of, split_seeds
+from mybot.agents.task_splits import SPLITS, TASK_FAMILY_ENV_ID, split_of, split_seeds
 from mybot.experiments.cli import main
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
+from mybot_env.registration import REACH_ENV_ID
 
 
 class ZeroPolicy:
@@ -29,16 +30,11 @@ def stored():
     return load_optimum("test")
 
 
-PORTABLE = (1, 57)
-"""Positions of test tasks whose optimum is the same on both kinds of machine we ran on.
-
-On some reaches the IK of the start pose, started from q = 0, takes 30-40 iterations and ends
-at another point of the arm's self-motion depending on the round-off of the matrix products:
-for seed 200000, q0's third joint is 0.218 rad with OpenBLAS's default kernels on an AMD EPYC
-and 0.010 rad with OPENBLAS_CORETYPE=Nehalem. The reference, the initial state and the
-optimum then differ with the machine: re-planned on that EPYC (AVX2, no AVX-512), 32 of the
-100 stored test optima, planned on an AVX-512 machine, differ by more than 1e-6 in J. These two
-tasks (start IK in 8 iterations or fewer) reproduce on both."""
+PORTABLE = (0, 32)
+"""Positions of test tasks to re-plan: two whose start posture, on ``MyBotArmReach-v0``, moved
+with the CPU's round-off (its IK stopped at another point of the self-motion: 0.2 rad and more
+between OpenBLAS's default and Nehalem kernels). On v1, the task family, every reach is the same
+on every CPU (``tests/test_self_motion.py``), so these reproduce like any other."""
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +86,9 @@ def test_stored_entries_reproduce(stored, position):
 
 
 def test_the_optimum_is_the_cheaper_of_both_starts():
-    """On seed 3098 the coarse-grid warm start settles in another local optimum, 4.1 % above the
-    one the solve from eq. (9) finds: the table keeps the cheaper."""
+    """On v0's seed 3098 the coarse-grid warm start settles in another local optimum, 4.1 % above
+    the one the solve from eq. (9) finds: the table keeps the cheaper. (v0's reach, whose start
+    IK takes 9 iterations, is the same on both CPU kinds we ran on.)"""
     from mybot.optimizers.planning import plan
 
     env = gym.make(REACH_ENV_ID)
@@ -100,13 +97,13 @@ def test_the_optimum_is_the_cheaper_of_both_starts():
     env.close()
     warm, cold = plan(task=task), plan(task=task, coarse_factor=None)
     assert warm.cost > 1.03 * cold.cost
-    assert optimum_of_task(3098).cost == pytest.approx(cold.cost, rel=1e-9)
+    assert optimum_of_task(3098, env_id=REACH_ENV_ID).cost == pytest.approx(cold.cost, rel=1e-9)
 
 
 def test_ratios_are_costs_over_the_stored_optimum(stored):
     """A zero policy's cost, recomputed by an independent rollout, over the stored J."""
     result = benchmark_policy(ZeroPolicy(), count=2, progress=False)
-    env = gym.make(REACH_ENV_ID).unwrapped
+    env = gym.make(TASK_FAMILY_ENV_ID).unwrapped
     for score, entry in zip(result.tasks, stored.tasks[:2], strict=True):
         env.reset(seed=entry.seed)
         states = rollout(env.model, env.reference.initial_state, np.zeros((200, 7)))
@@ -126,7 +123,7 @@ def test_ratios_are_costs_over_the_stored_optimum(stored):
 
 
 def test_the_ddp_expert_scores_the_optimum(portable):
-    expert = DDPExpert(REACH_ENV_ID, mode="open_loop")
+    expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="open_loop")
     result = benchmark_policy(expert, optimum=portable, progress=False)
     np.testing.assert_allclose(result.ratios, 1.0, rtol=1e-9)
     assert result.summary()["success_rate"] == 1.0
@@ -140,7 +137,7 @@ def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, portable, tm
     excess = zero["excess_by_term"]
     assert sum(excess.values()) == pytest.approx(zero["mean_ratio"] - 1, rel=1e-12)
     assert excess["pose"] > 1 and excess["torque_rate"] < 0
-    expert = DDPExpert(REACH_ENV_ID, mode="open_loop")
+    expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="open_loop")
     expert = benchmark_policy(expert, optimum=portable, progress=False)
     assert all(abs(v) < 1e-9 for v in expert.summary()["excess_by_term"].values())
     expert.write(tmp_path)
@@ -191,7 +188,7 @@ def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
     assert main(["benchmark", "--reference", "--count", "2", "--out", str(out)]) == 0
     written = json.loads((out / "benchmark.json").read_text())
     assert written["policy"]["label"] == "reference replay (no optimization)"
-    env = gym.make(REACH_ENV_ID).unwrapped
+    env = gym.make(TASK_FAMILY_ENV_ID).unwrapped
     for score, entry in zip(written["tasks"], stored.tasks[:2], strict=True):
         env.reset(seed=entry.seed)
         reference_cost = plan(task=env.task, max_iterations=1, coarse_factor=None).cost_history[0]

@@ -99,10 +99,10 @@ def test_demos_command_writes_the_paper_and_reach_sets(tmp_path, capsys):
     assert main(["demos", "--out", str(tmp_path), "--paper-and-random", "2", "--no-progress"]) == 0
     paper, reach = load_demonstrations(tmp_path / "paper"), load_demonstrations(tmp_path / "reach")
     assert paper.episodes == 1 and reach.episodes == 2
-    assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v0"
+    assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v1"
     targets = reach.observations[reach.episode_starts][:, 40:46]
     assert not np.allclose(targets[0], targets[1])
-    assert "2 episodes of mybot_env:MyBotArmReach-v0" in capsys.readouterr().out
+    assert "2 episodes of mybot_env:MyBotArmReach-v1" in capsys.readouterr().out
 
 
 def test_demos_command_with_one_env(tmp_path):

@@ -26,6 +26,7 @@ from mybot.agents.residual_policy import (
     load_residual_policy,
     mean_feedback_gain,
 )
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.experiments.cli import main
 from mybot.optimizers.mybot_presets import preset_provider
 from mybot.optimizers.mybot_problem import MyBotProblem
@@ -183,6 +184,20 @@ def test_the_command_keeps_plans_in_the_given_cache(tmp_path):
           "--hidden", "8", "--epochs", "1", "--plans", str(cache), "--workers", "1"])  # fmt: skip
     assert [p.name for p in cache.iterdir()] == ["plans-000000-1.npz"]
     assert not (out / "plans").exists() and load_residual_policy(out).record.hidden == [8]
+
+
+def test_a_plan_cache_of_another_env_is_refused(tmp_path):
+    """Plans are per reach seed and env: a block written for v0's reaches (before blocks named
+    their env) must not stand in for the task family's."""
+    cache = tmp_path / "plans"
+    load_or_plan([0], cache)
+    block = cache / "plans-000000-1.npz"
+    with np.load(block) as stored:
+        assert str(stored["env_id"]) == TASK_FAMILY_ENV_ID
+        old = {key: stored[key] for key in stored.files if key != "env_id"}
+    np.savez(block, **old)
+    with pytest.raises(ValueError, match="holds plans of MyBotArmReach-v0's reaches"):
+        load_or_plan([0], cache)
 
 
 def test_the_command_scores_against_a_given_validation_optimum_and_refuses_a_short_one(

@@ -12,7 +12,7 @@ from mybot.optimizers.planning import plan
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
 
 PAPER = "mybot_env:MyBotArm-v0"
-REACH = "mybot_env:MyBotArmReach-v0"
+REACH = "mybot_env:MyBotArmReach-v1"
 NOISE = 0.05
 """Reset noise (rad, rad/s) under which open loop drifts: its J is about 5x closed loop's."""
 MPC_MARGIN = 1e-9

@@ -25,7 +25,7 @@ from mybot.agents.residual_policy import (
     ResidualReachPolicy,
     load_residual_policy,
 )
-from mybot.agents.task_splits import REACH_ENV_ID
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.experiments.cli import main
 
 KWARGS = {"reference_residual": True, "residual_scale": 8.0}
@@ -35,7 +35,7 @@ JOINT_RANGE_KWARGS = KWARGS | {"joint_range_observation": True}
 def save_prior(directory, env_kwargs):
     """A small random prior: a weak MLP residual on the reference, saved like `mybot distill`'s."""
     th.manual_seed(0)
-    record = PolicyRecord(env_id=REACH_ENV_ID, env_kwargs=dict(env_kwargs), hidden=[16])
+    record = PolicyRecord(env_id=TASK_FAMILY_ENV_ID, env_kwargs=dict(env_kwargs), hidden=[16])
     network = ResidualNetwork((16,), record.observation_dim)
     with th.no_grad():
         network.label_std.fill_(0.2)
@@ -126,7 +126,7 @@ def test_lockstep_costs_are_the_sequential_evaluations(any_prior_dir):
     rollouts = LockstepRollouts(PriorCorrection(prior))
     cost, pull, steps = rollouts.run([5, 6], np.zeros((2, PARAMETER_DIM)))
     rollouts.close()
-    reference = evaluate_policy_cost(prior, REACH_ENV_ID, [5, 6], prior.record.env_kwargs)
+    reference = evaluate_policy_cost(prior, TASK_FAMILY_ENV_ID, [5, 6], prior.record.env_kwargs)
     assert np.allclose(cost, reference.cost, rtol=1e-6)  # float32 MLP, batched
     assert steps == reference.steps.sum() and np.all(pull == 0)
 

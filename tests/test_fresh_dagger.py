@@ -23,7 +23,7 @@ from mybot.agents.residual_policy import (
     load_residual_policy,
     weights_digest,
 )
-from mybot.agents.task_splits import REACH_ENV_ID, split_seeds
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.experiments.cli import main
 
 STEPS = 200  # a reach episode
@@ -45,7 +45,7 @@ def test_the_labels_are_the_mpc_experts_actions_on_the_learners_own_states(prior
     seed = split_seeds("train", 3)[2]  # a reach the prior was not distilled on
     (plan,) = load_or_plan([seed], prior_dir / "plans")
     env = residual_env(learner.residual_scale)
-    expert = DDPExpert(REACH_ENV_ID, mode="mpc")
+    expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="mpc")
     observations, labels = mpc_labelled_samples(env, seed, learner, expert)
     assert observations.shape == (STEPS, 74) and labels.shape == (STEPS, 7)
     # the states are the learner's: its own actions replayed give the same episode
@@ -98,10 +98,14 @@ def test_bad_priors_and_settings_raise_clear_errors(prior_dir, tmp_path, capsys)
     with pytest.raises(ValueError, match="fresh_noise_levels"):
         FreshDaggerConfig(fresh_noise_levels=(float("nan"),))
     ensemble = ensemble_policy([prior_dir, prior_dir]).save(tmp_path / "ensemble")
-    with pytest.raises(ValueError, match="ensemble of 2 policies; run fresh DAgger on each member"):
+    with pytest.raises(ValueError, match="itself an ensemble of 2; name its members as"):
         distilled_prior(ensemble)
+    member, digest = distilled_prior(f"{ensemble}:1")  # a member of an ensemble is a prior
+    assert digest == weights_digest(prior_dir)
+    prior = load_residual_policy(prior_dir)
+    assert member.record.members == 1 and member.record.training == prior.record.training
     record = PolicyRecord(
-        env_id=REACH_ENV_ID,
+        env_id=TASK_FAMILY_ENV_ID,
         env_kwargs={"reference_residual": True, "residual_scale": 8.0},
         hidden=[16],
         training={"method": "residual ARS fine-tuning"},

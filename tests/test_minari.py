@@ -154,21 +154,21 @@ def test_demos_command_writes_minari_datasets_and_a_rerun_extends(tmp_path, monk
     assert main(argv) == 0
     assert "MINARI_DATASETS_PATH=sets" in capsys.readouterr().out
     with datasets_path("sets"):
-        assert set(minari.list_local_datasets()) == {"mybot/paper/ddp-v0", "mybot/reach/ddp-v0"}
-        reach = minari.load_dataset("mybot/reach/ddp-v0")
+        assert set(minari.list_local_datasets()) == {"mybot/paper/ddp-v0", "mybot/reach/ddp-v1"}
+        reach = minari.load_dataset("mybot/reach/ddp-v1")
         assert reach.total_episodes == 1 and reach.recover_environment().spec.kwargs == {
             "horizon": 5
         }
     # The npz store keeps the episodes; the same command again adds none, a larger count
     # extends the store and rebuilds the dataset.
-    assert load_demonstrations(tmp_path / "sets/npz/mybot/reach/ddp-v0").episodes == 1
+    assert load_demonstrations(tmp_path / "sets/npz/mybot/reach/ddp-v1").episodes == 1
     assert main(argv) == 0
-    assert load_demonstrations("sets/mybot/reach/ddp-v0").episodes == 1
+    assert load_demonstrations("sets/mybot/reach/ddp-v1").episodes == 1
     argv[argv.index("--paper-and-random") + 1] = "2"
     assert main(argv) == 0
-    reach = load_demonstrations("sets/mybot/reach/ddp-v0")
+    reach = load_demonstrations("sets/mybot/reach/ddp-v1")
     np.testing.assert_array_equal(reach.episode_seeds, [0, 1])
-    assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v0"
+    assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v1"
 
 
 def test_demos_command_checks_the_dataset_id(tmp_path):
@@ -185,6 +185,7 @@ def test_demos_command_checks_the_dataset_id(tmp_path):
 def test_dataset_ids_follow_env_and_expert_mode():
     assert dataset_id_for(PAPER) == "mybot/paper/ddp-v0"
     assert dataset_id_for("mybot_env:MyBotArmReach-v0", "mpc") == "mybot/reach/ddp-mpc-v0"
+    assert dataset_id_for("mybot_env:MyBotArmReach-v1") == "mybot/reach/ddp-v1"
     assert dataset_id_for("MyBotArm-v0", "open_loop", version=2) == "mybot/paper/ddp-open-loop-v2"
     with pytest.raises(ValueError, match="--dataset-id"):
         dataset_id_for("CartPole-v1")

@@ -18,7 +18,7 @@ from mybot.agents.residual_policy import (
     ensemble_policy,
     load_residual_policy,
 )
-from mybot.agents.task_splits import REACH_ENV_ID
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.experiments.cli import main
 
 KWARGS = {"reference_residual": True, "residual_scale": 8.0}
@@ -28,7 +28,7 @@ def save_member(directory, seed, hidden=(16,), kwargs=KWARGS):
     """A small random policy saved like `mybot distill`'s."""
     th.manual_seed(seed)
     record = PolicyRecord(
-        env_id=REACH_ENV_ID,
+        env_id=TASK_FAMILY_ENV_ID,
         env_kwargs=dict(kwargs),
         hidden=list(hidden),
         training={"seed": seed},
@@ -88,6 +88,33 @@ def test_bad_members_raise_clear_errors(members, tmp_path):
         PriorCorrection(load_residual_policy(nested))
     with pytest.raises(SystemExit, match="mybot ensemble: an ensemble needs at least 2"):
         main(["ensemble", "--out", str(tmp_path / "one"), str(members[0])])
+
+
+def test_a_member_of_an_ensemble_is_named_dir_colon_k(members, tmp_path):
+    """``DIR:K`` takes member K out of a saved ensemble: an ensemble of two such members and a
+    third single policy acts as the ensemble of the three original directories."""
+    observations = np.random.default_rng(1).standard_normal((8, 74))
+    pair = ensemble_policy(members[:2]).save(tmp_path / "pair")
+    regrouped = ensemble_policy([f"{pair}:1", f"{pair}:0", members[2]])
+    original = ensemble_policy([members[1], members[0], members[2]])
+    assert np.allclose(
+        regrouped.residual(observations), original.residual(observations), atol=1e-12
+    )
+    sources = regrouped.record.training["members"]
+    assert [s["source"] for s in sources[:2]] == [f"{pair}:1", f"{pair}:0"]
+    assert sources[0]["member_of"] == str(members[1]) and sources[0]["training"] == {"seed": 1}
+    assert (
+        sources[0]["member_sha256"]
+        == hashlib.sha256((members[1] / POLICY_WEIGHTS).read_bytes()).hexdigest()
+    )
+    main(["ensemble", "--out", str(tmp_path / "cli"), f"{pair}:0", str(members[2])])
+    assert load_residual_policy(tmp_path / "cli").record.members == 2
+    with pytest.raises(ValueError, match="K must be below 2"):
+        ensemble_policy([f"{pair}:2", members[2]])
+    with pytest.raises(ValueError, match="a single policy, name it without :K"):
+        ensemble_policy([f"{members[0]}:0", members[2]])
+    with pytest.raises(ValueError, match=f"name its members as {pair}:K, K from 0 to 1"):
+        ensemble_policy([pair, members[2]])
 
 
 def test_members_that_observe_the_joint_range_distances_make_an_ensemble_of_their_size(tmp_path):

@@ -16,13 +16,11 @@ from mybot.agents.policies import RunPolicy
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "experiments" / "policies" / "reach-best"
 COMMITTED = ROOT / "docs" / "results" / "benchmark" / "reach-best" / "benchmark.json"
-PORTABLE = (6, 7, 8)
-"""Positions of test tasks a policy scores the same on both kinds of machine we ran on: on an
-AMD EPYC without AVX-512 the four shipped policies' ratios there are within 2.1e-7 of the scores
-committed from an AVX-512 machine. On others the start pose's IK ends at another point of the
-arm's self-motion with the round-off of the matrix products (``tests/test_benchmark.py``,
-``PORTABLE``), and the task with it: on test tasks 0, 2 and 3 the ratios moved by up to 7.6 %
-(12 % for the PPO baseline), on the same tasks for every policy."""
+PORTABLE = (0, 2, 3)
+"""Positions of test tasks to score again: three whose v0 reach moved with the CPU's round-off
+(its start IK stopped at another point of the self-motion, and the policies' ratios moved by up
+to 7.6 %). On v1 the task is the same on every CPU; what remains is the policies' own round-off
+in torch's kernels (below 1e-6 relative here)."""
 
 
 def _portable_scores(factory: RunPolicy, committed: dict, positions: tuple[int, ...]):
@@ -88,10 +86,45 @@ def test_readme_scratch_baseline_quotes_its_committed_curve_and_run():
     assert f"{tuned['env_steps']:,} RL steps" in readme
 
 
-@pytest.mark.parametrize("name", ["reach-ppo-scratch", "reach-distilled-2000", "reach-ensemble"])
+@pytest.mark.parametrize(
+    "name", ["reach-ppo-scratch", "reach-distilled-2000", "reach-ensemble", "reach-ensemble-fresh"]
+)
 def test_shipped_baseline_reproduces_its_committed_test_scores(name):
     factory = RunPolicy(ROOT / "experiments" / "policies" / name)
     committed = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
     for task, stored in _portable_scores(factory, committed, PORTABLE[::2]):
         assert task.seed == stored["seed"]
         assert task.ratio == pytest.approx(stored["ratio"], rel=1e-6)
+
+
+def test_readme_fresh_ensemble_paragraph_quotes_its_committed_benchmarks():
+    """The validation means that chose ``reach-ensemble-fresh`` and its test row are the
+    committed ``mybot benchmark`` outputs; its members are the named ones."""
+    readme = (ROOT / "README.md").read_text()
+    validation = {
+        name: json.loads(
+            (ROOT / "docs" / "results" / "validation" / name / "benchmark.json").read_text()
+        )
+        for name in ("reach-ensemble", "reach-ensemble-fresh")
+    }
+    test = json.loads(
+        (COMMITTED.parent.parent / "reach-ensemble-fresh" / "benchmark.json").read_text()
+    )
+    fresh, shipped = validation["reach-ensemble-fresh"], validation["reach-ensemble"]
+    assert fresh["split"] == shipped["split"] == "validation" and len(fresh["tasks"]) == 200
+    assert f"{fresh['mean_ratio']:.4f} against `reach-ensemble`'s {shipped['mean_ratio']:.4f}" in (
+        " ".join(readme.split())
+    )
+    assert f"mean {test['mean_ratio']:.4f}, median {test['median_ratio']:.4f}" in readme
+    assert test["success_rate"] == 1.0
+    record = json.loads(
+        (ROOT / "experiments" / "policies" / "reach-ensemble-fresh" / "policy.json").read_text()
+    )
+    members = record["training"]["members"]
+    assert [m["source"] for m in members[2:]] == [
+        "experiments/policies/reach-ensemble:2",
+        "experiments/policies/reach-ensemble:3",
+        "experiments/policies/reach-distilled",
+    ]
+    priors = [m["training"]["prior"] for m in members[:2]]
+    assert priors[0] == "experiments/policies/reach-distilled-2000"

@@ -3,7 +3,7 @@
 ``--policy RUN_DIR`` scores a ``mybot train`` run (its model, normalization statistics and the
 env keywords of its run.json); ``--expert MODE`` scores the DDP expert instead, and
 ``--reference`` the reference replayed without optimization (the computed-torque torque rates
-of eq. 9). Every task of ``--split`` (default: test) is one reset seed of MyBotArmReach-v0; its
+of eq. 9). Every task of ``--split`` (default: test) is one reset seed of MyBotArmReach-v1; its
 cost J (eq. 7) is divided by the stored optimum of the same task (:mod:`mybot.agents.optimum`),
 so nothing is planned again. Writes ``benchmark.json`` (mean, median and p90 ratio, success
 rate, every task), ``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios)

@@ -4,7 +4,7 @@ By default (no ``--env``) two demonstration sets, in the :mod:`agents.demonstrat
 
 - ``DIR/paper``: one episode of ``mybot_env:MyBotArm-v0`` (the paper task; deterministic
   without reset noise, so one episode is the whole expert),
-- ``DIR/reach``: ``--paper-and-random K`` episodes of ``mybot_env:MyBotArmReach-v0``, a new
+- ``DIR/reach``: ``--paper-and-random K`` episodes of ``mybot_env:MyBotArmReach-v1``, a new
   random start and target each, seeds S, S+1, ...
 
 With ``--env ID`` a single set of ``--episodes N`` episodes of that env goes to ``DIR`` itself.
@@ -36,13 +36,14 @@ from mybot.agents.demonstrations import iter_episodes, load_demonstrations
 from mybot.agents.expert import EXPERT_MODES
 from mybot.agents.minari_dataset import check_dataset_id, dataset_id_for, write_minari_dataset
 from mybot.agents.parallel import Backend
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.experiments.commands.backend_arguments import (
     add_backend_arguments,
     backend_from_arguments,
 )
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
-REACH_ENV = "mybot_env:MyBotArmReach-v0"
+REACH_ENV = f"mybot_env:{TASK_FAMILY_ENV_ID}"
 DEFAULT_RANDOM_EPISODES = 100
 
 

@@ -1,9 +1,10 @@
 """``mybot ensemble``: one reach policy that acts with the mean residual of several.
 
-Each MEMBER is a ``mybot distill`` policy directory (same env keywords and architecture, e.g.
-distilled with different ``--seed`` values); OUT gets ``policy.pt`` and ``policy.json`` of the
-ensemble (:func:`mybot.agents.residual_policy.ensemble_policy`), which ``mybot benchmark
---policy OUT`` scores like any distilled policy.
+Each MEMBER is a ``mybot distill`` policy directory, or DIR:K for member K (from 0) of the
+ensemble in DIR, all with the same env keywords and architecture (e.g. distilled with different
+``--seed`` values); OUT gets ``policy.pt`` and ``policy.json`` of the ensemble
+(:func:`mybot.agents.residual_policy.ensemble_policy`), which ``mybot benchmark --policy OUT``
+scores like any distilled policy.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("members", type=Path, nargs="+", metavar="MEMBER", help="policy dirs")
+    parser.add_argument(
+        "members", type=Path, nargs="+", metavar="MEMBER", help="policy dirs, or DIR:K"
+    )
     parser.add_argument("--out", type=Path, required=True, help="ensemble policy directory")
     parser.set_defaults(run=run)
 

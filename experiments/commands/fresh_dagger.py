@@ -26,7 +26,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--prior", type=Path, required=True, help="a `mybot distill` policy")
+    parser.add_argument(
+        "--prior",
+        type=Path,
+        required=True,
+        help="a `mybot distill` policy dir, or DIR:K (member K of an ensemble)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="policy directory")
     parser.add_argument("--fresh-tasks", type=int, default=FRESH_TASKS, help="unseen reaches")
     parser.add_argument("--rounds", type=int, default=ROUNDS, help="rounds over them")

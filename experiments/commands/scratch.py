@@ -1,6 +1,6 @@
 """``mybot scratch``: the from-scratch baseline of ``mybot finetune``, scored as it learns.
 
-Trains ``--algo`` without warm start on MyBotArmReach-v0 (``--config``: by default RL Zoo's PPO
+Trains ``--algo`` without warm start on MyBotArmReach-v1 (``--config``: by default RL Zoo's PPO
 hyperparameters for Reacher-v2 on the reference-residual env) to ``--timesteps`` env steps in
 chunks of ``--every``, and after each chunk scores the policy on the first
 ``--validation-tasks`` validation reaches against their DDP optimum, as ``mybot finetune``

@@ -8,7 +8,7 @@ several processes or machines running it on one database (a shared SQLite file o
 PostgreSQL or MySQL across machines: ``--storage postgresql://user:pass@host/db``) share the
 trials. Writes DIR/front.csv, sweep.csv (the W3-only baseline), budgets.json, tune.md, tune.png.
 
-``--family`` tunes on the first ``--tasks`` K training reaches of ``MyBotArmReach-v0`` (mean
+``--family`` tunes on the first ``--tasks`` K training reaches of ``MyBotArmReach-v1`` (mean
 reduction and mean final error over them) and re-scores on the first ``--validation``
 validation reaches each budget's tuned weights and the W3-only sweep's best point within it.
 

@@ -4,11 +4,11 @@
 # reference-residual observation and action of the fine-tuned policy (zero action = the
 # reference), at its budget of 300,000 env steps.
 #
-#   mybot train --algo ppo --env MyBotArmReach-v0 --config experiments/configs/ppo-reach-scratch.yml \
+#   mybot train --algo ppo --env MyBotArmReach-v1 --config experiments/configs/ppo-reach-scratch.yml \
 #     --warm-start none --out runs/ppo-scratch
 #
 # Not the small-step settings of ppo.yml, which keep a warm start and barely explore.
-MyBotArmReach-v0:
+MyBotArmReach-v0: &reach_scratch
   policy: MlpPolicy
   n_envs: 1
   normalize: true
@@ -25,3 +25,5 @@ MyBotArmReach-v0:
   gae_lambda: 1.0
   max_grad_norm: 0.9
   vf_coef: 0.950368
+
+MyBotArmReach-v1: *reach_scratch

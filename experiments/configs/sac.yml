@@ -44,6 +44,10 @@ MyBotArmReach-v0:
   <<: *paper
   n_timesteps: 200000
 
+MyBotArmReach-v1:
+  <<: *paper
+  n_timesteps: 200000
+
 # The project's own keys per env id: warm starts (`mybot train --warm-start bc|bc+demos`).
 mybot:
   MyBotArm-v0: &paper_warm_start
@@ -54,3 +58,4 @@ mybot:
       dagger_iterations: 6
       dagger_episodes: 2
   MyBotArmReach-v0: *paper_warm_start
+  MyBotArmReach-v1: *paper_warm_start
