@@ -1,6 +1,6 @@
 """The paper's further work: its optimization on a path with via points.
 
-A task of MyBotArmViaPoint-v0 (the paper's p0 and pN by default, 1 to 3 drawn via points) is
+A task of MyBotArmViaPoint-v1 (the paper's p0 and pN by default, 1 to 3 drawn via points) is
 optimized from its reference (IK at every via pose, minimum-jerk path through them, computed
 torque) by the default iLQR, with the task's via-point term and, for comparison, without it
 (w_v = 0: eq. 7 alone, which tracks the reference but no longer insists on the via poses).
@@ -25,7 +25,7 @@ from mybot.experiments.figures import (
 )
 from mybot.experiments.paper_experiment import PresetRun, run_preset, write_run
 from mybot_env.cost import TrackingCost, trajectory_cost
-from mybot_env.envs.mybot_via_point import DEFAULT_VIA_POINT_WEIGHT, MyBotArmViaPointEnv
+from mybot_env.envs.mybot_via_point import DEFAULT_VIA_POINT_WEIGHT, MyBotArmViaPointPortableEnv
 from mybot_env.kinematics import ArmKinematics
 from mybot_env.metrics import position_error_norms
 from mybot_env.reference import compute_reference
@@ -40,9 +40,9 @@ def via_point_task(
     draw_endpoints: bool = False,
     via_point_weight: float = DEFAULT_VIA_POINT_WEIGHT,
 ) -> Task:
-    """The task MyBotArmViaPoint-v0 draws at ``reset(seed=seed)``: the paper's p0 and pN with
+    """The task MyBotArmViaPoint-v1 draws at ``reset(seed=seed)``: the paper's p0 and pN with
     drawn via points, or (``draw_endpoints``) drawn p0 and pN too."""
-    env = MyBotArmViaPointEnv(via_point_weight=via_point_weight)
+    env = MyBotArmViaPointPortableEnv(via_point_weight=via_point_weight)
     paper = Task.paper()
     options = (
         {} if draw_endpoints else {"start_pose": paper.start_pose, "target_pose": paper.target_pose}

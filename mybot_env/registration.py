@@ -25,12 +25,15 @@ PORTABLE_REACH_ENV_ID = "MyBotArmReach-v1"
 """v0's reaches with each IK ending at the posture nearest its seed: the same on every CPU."""
 VIA_POINT_ENV_ID = "MyBotArmViaPoint-v0"
 """A new start, target and 1 to 3 via points, and their reference, at each reset."""
+PORTABLE_VIA_POINT_ENV_ID = "MyBotArmViaPoint-v1"
+"""v0's via-point tasks, each IK ending at the posture nearest its seed: alike on every CPU."""
 
 _ENTRY_POINTS = {
     PAPER_ENV_ID: "mybot_env.envs.reference_residual:make_paper_env",
     REACH_ENV_ID: "mybot_env.envs.reference_residual:make_reach_env",
     PORTABLE_REACH_ENV_ID: "mybot_env.envs.reference_residual:make_portable_reach_env",
     VIA_POINT_ENV_ID: "mybot_env.envs.mybot_via_point:MyBotArmViaPointEnv",
+    PORTABLE_VIA_POINT_ENV_ID: "mybot_env.envs.mybot_via_point:MyBotArmViaPointPortableEnv",
 }
 
 HORIZON = Task.paper().horizon

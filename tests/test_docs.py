@@ -73,20 +73,11 @@ def test_readme_sweep_equals_a_rerun(model, paper_reference, tmp_path):
 
 
 def test_readme_via_point_table_equals_a_rerun(model):
-    """Where seed 0 draws the README's task. The draw solves IK, and on some machines the IK ends
-    at another point of the arm's self-motion with the round-off of the matrix products
-    (``tests/test_benchmark.py``, ``PORTABLE``), so the draw goes another way: on an AMD EPYC
-    without AVX-512, seed 0 draws three via points (t = 0.43, 1.09, 1.48 s) where the README's task
-    has two (t = 0.74, 1.49 s)."""
+    """The README's table is ``mybot viapoint``'s on MyBotArmViaPoint-v1's seed 0, a draw that
+    is the same on every CPU (v0's drew three via points on an AMD EPYC without AVX-512 where it
+    drew two on an AVX-512 machine)."""
     run = run_via_point(model, via_point_task(seed=0), progress=False)
-    shown, rerun = blocks.read_block(README_TEXT, "viapoint"), run.table()
-    via_times = re.compile(r"t = [0-9.]+ s")
-    if via_times.findall(shown) != via_times.findall(rerun):
-        pytest.skip(
-            f"seed 0 draws another via-point task on this machine (via points at "
-            f"{via_times.findall(rerun)}, the README's at {via_times.findall(shown)})"
-        )
-    assert shown == rerun
+    assert blocks.read_block(README_TEXT, "viapoint") == run.table()
 
 
 def test_readme_comparison_table_is_the_committed_report():

@@ -14,7 +14,7 @@ from mybot_env.envs.mybot_reach import HAND_PITCH_SPREAD, START_JOINT_BOX, TARGE
 from mybot_env.inverse_kinematics import InverseKinematicsError, solve_inverse_kinematics
 from mybot_env.kinematics import ArmKinematics, posture_error
 from mybot_env.reference import compute_reference, initial_guess
-from mybot_env.registration import PORTABLE_REACH_ENV_ID
+from mybot_env.registration import PORTABLE_REACH_ENV_ID, PORTABLE_VIA_POINT_ENV_ID
 from mybot_env.self_motion import POSE_TOLERANCE, nearest_on_self_motion, null_direction
 from mybot_env.task import Task
 
@@ -143,9 +143,14 @@ def reset_digest(env_id: str, seeds, **environment: str) -> np.ndarray:
     return np.array(json.loads(completed.stdout))
 
 
-def test_v1_draws_the_same_reaches_with_other_blas_kernels():
-    """Other matrix kernels (other round-off, as on another CPU) leave every v1 reach as it
-    is: poses and reference to 1e-9."""
-    default = reset_digest(PORTABLE_REACH_ENV_ID, SEEDS_THAT_MOVE_ON_V0)
-    other = reset_digest(PORTABLE_REACH_ENV_ID, SEEDS_THAT_MOVE_ON_V0, OPENBLAS_CORETYPE="Nehalem")
+@pytest.mark.parametrize(
+    ("env_id", "seeds"),
+    [(PORTABLE_REACH_ENV_ID, SEEDS_THAT_MOVE_ON_V0), (PORTABLE_VIA_POINT_ENV_ID, (0, 2))],
+)
+def test_v1_draws_the_same_tasks_with_other_blas_kernels(env_id, seeds):
+    """Other matrix kernels (other round-off, as on another CPU) leave every v1 task as it is:
+    poses and reference to 1e-9. (Via-point seed 0 is the README's task; on v0 it drew three
+    via points on one CPU and two on another.)"""
+    default = reset_digest(env_id, seeds)
+    other = reset_digest(env_id, seeds, OPENBLAS_CORETYPE="Nehalem")
     np.testing.assert_allclose(other, default, rtol=0, atol=1e-9)

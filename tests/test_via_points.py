@@ -1,5 +1,5 @@
 """Via points: the task's checks, the reference through them, the via-point term's derivatives,
-MyBotArmViaPoint-v0 and its replay, and ``mybot viapoint``."""
+MyBotArmViaPoint-v1 and its replay, and ``mybot viapoint``."""
 
 import json
 import pickle
@@ -24,12 +24,12 @@ from mybot_env.reference import compute_reference, minimum_jerk_path
 from mybot_env.task import Task, ViaPoint
 from mybot_env.via_point_path import minimum_jerk_via_path
 
-VIA_ID = "mybot_env:MyBotArmViaPoint-v0"
+VIA_ID = "mybot_env:MyBotArmViaPoint-v1"
 
 
 @pytest.fixture(scope="module")
 def via_task():
-    """The paper's p0 and pN through the via points MyBotArmViaPoint-v0 draws for them at
+    """The paper's p0 and pN through the via points MyBotArmViaPoint-v1 draws for them at
     seed 0 (the task of ``mybot viapoint``)."""
     return via_point_task(seed=0)
 

@@ -22,7 +22,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument(
-        "--seed", type=int, default=0, help="MyBotArmViaPoint-v0 reset seed of the task (0)"
+        "--seed", type=int, default=0, help="MyBotArmViaPoint-v1 reset seed of the task (0)"
     )
     parser.add_argument(
         "--draw-endpoints",

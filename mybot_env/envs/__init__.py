@@ -3,6 +3,12 @@ mybot_env.registration)."""
 
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.envs.mybot_reach import MyBotArmReachEnv, MyBotArmReachPortableEnv
-from mybot_env.envs.mybot_via_point import MyBotArmViaPointEnv
+from mybot_env.envs.mybot_via_point import MyBotArmViaPointEnv, MyBotArmViaPointPortableEnv
 
-__all__ = ["MyBotArmEnv", "MyBotArmReachEnv", "MyBotArmReachPortableEnv", "MyBotArmViaPointEnv"]
+__all__ = [
+    "MyBotArmEnv",
+    "MyBotArmReachEnv",
+    "MyBotArmReachPortableEnv",
+    "MyBotArmViaPointEnv",
+    "MyBotArmViaPointPortableEnv",
+]

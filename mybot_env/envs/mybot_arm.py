@@ -384,7 +384,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         if options:
             raise ValueError(
                 f"{type(self).__name__}.reset takes no options, got {sorted(options)}; "
-                "MyBotArmReach-v0 accepts start_pose and target_pose"
+                "MyBotArmReach-v1 (and v0) accept start_pose and target_pose"
             )
         return self.reference
 

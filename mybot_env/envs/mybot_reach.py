@@ -86,7 +86,7 @@ class MyBotArmReachEnv(MyBotArmEnv):
         unknown = sorted(set(options) - set(_POSE_OPTIONS))
         if unknown:
             raise ValueError(
-                f"unknown reset option(s) {unknown}; MyBotArmReach-v0 accepts {_POSE_OPTIONS}"
+                f"unknown reset option(s) {unknown}; MyBotArmReach-v0 and v1 accept {_POSE_OPTIONS}"
             )
         template = self.task
         start_pose = self._pose_option(options, "start_pose")

@@ -4,7 +4,7 @@ reset (the paper's further work: "a path having multiple via-points")."""
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -154,9 +154,13 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
         unknown = sorted(set(options) - set(_OPTIONS))
         if unknown:
             raise ValueError(
-                f"unknown reset option(s) {unknown}; MyBotArmViaPoint-v0 accepts {_OPTIONS}"
+                f"unknown reset option(s) {unknown}; MyBotArmViaPoint-v0 and v1 accept {_OPTIONS}"
             )
-        template = replace(self.task, via_points=())
+        template = replace(
+            self.task,
+            via_points=(),
+            ik_nearest_to_seed=self.nearest_to_seed or self.task.ik_nearest_to_seed,
+        )
         start_pose = self._pose_option(options, "start_pose")
         target_pose = self._pose_option(options, "target_pose")
         if start_pose is None:
@@ -198,6 +202,7 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
             damping=task.ik_damping,
             max_iterations=min(SAMPLING_IK_ITERATIONS, task.ik_max_iterations),
             tolerance=task.ik_tolerance,
+            nearest_to_seed=task.ik_nearest_to_seed,
         )
         knots = [np.zeros(self.model.nq)]
         try:
@@ -252,3 +257,13 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
             f"no via points in {MAX_SAMPLING_ATTEMPTS} draws whose chain IK converges and whose "
             "minimum-jerk path stays inside the joint ranges"
         )
+
+
+class MyBotArmViaPointPortableEnv(MyBotArmViaPointEnv):
+    """``MyBotArmViaPoint-v1``: the via-point tasks of ``MyBotArmViaPoint-v0`` with every IK of
+    the chain (p0, via points, pN) ending at the posture nearest its seed along the self-motion
+    (as ``MyBotArmReach-v1``, :class:`mybot_env.envs.mybot_reach.MyBotArmReachPortableEnv`), so
+    that a seed draws the same task and reference on every CPU. Spaces, reward, keywords and
+    reset options are v0's."""
+
+    nearest_to_seed: ClassVar[bool] = True
