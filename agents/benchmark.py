@@ -213,7 +213,9 @@ def benchmark_policy(
         The policy's name in the JSON and the plot.
     store : path, optional
         A directory keeping each finished task's score (:class:`~mybot.agents.unit_store.
-        ResultStore`); tasks already there are not scored again.
+        ResultStore`); tasks already there are not scored again. A factory with a ``digest()``
+        (:class:`~mybot.agents.policies.RunPolicy`: the SHA-256 of its files) ties the store to
+        those weights; an object with ``predict`` is known by its ``label`` alone.
 
     Raises
     ------
@@ -242,6 +244,9 @@ def benchmark_policy(
     results = None
     if store is not None:
         identity = {"split": optimum.split, "policy": description, "optimum": optimum.created}
+        digest = getattr(make_policy, "digest", None)
+        if callable(digest):  # a policy read from files: scores of other weights never count
+            identity["policy_digest"] = digest()
         results = ResultStore(store, identity)
         for name in results.names():
             score = TaskScore(**results.read(name))

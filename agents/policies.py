@@ -6,6 +6,7 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import tempfile
 from pathlib import Path
@@ -60,6 +61,14 @@ class RunPolicy:
     def env_kwargs(self) -> dict[str, Any]:
         """The ``gym.make`` keywords the policy was trained with."""
         return dict(self.kwargs)
+
+    def digest(self) -> str:
+        """SHA-256 over the run's files (names and contents): which policy this is, so that a
+        store of its scores is not reused for another policy saved at the same path."""
+        hasher = hashlib.sha256()
+        for name in sorted(self.files):
+            hasher.update(name.encode() + b"\0" + hashlib.sha256(self.files[name]).digest())
+        return hasher.hexdigest()
 
     def __call__(self) -> tuple[Any, None]:
         with tempfile.TemporaryDirectory(prefix="mybot-run-") as copy:

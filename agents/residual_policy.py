@@ -254,8 +254,8 @@ def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:
     ------
     ValueError
         For fewer than two members, a name that holds no loadable policy, an ensemble named
-        without ``:K`` or a K it does not have, or members that differ in env, env keywords or
-        architecture.
+        without ``:K`` or a K it does not have, or members that differ in env (other than its
+        version: the ensemble acts in the newest), env keywords or architecture.
     """
     from mybot.agents.collection import package_versions
 
@@ -265,21 +265,22 @@ def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:
     first = loaded[0][0].record
     for name, (member, _) in zip(members, loaded, strict=True):
         record = member.record
-        if (record.env_id, record.env_kwargs, record.hidden) != (
-            first.env_id,
+        if (_env_name(record.env_id), record.env_kwargs, record.hidden) != (
+            _env_name(first.env_id),
             first.env_kwargs,
             first.hidden,
         ):
             raise ValueError(
                 f"{name} acts in {record.env_id} {record.env_kwargs} with hidden "
                 f"{record.hidden}, {members[0]} in {first.env_id} {first.env_kwargs} with "
-                f"hidden {first.hidden}: members must agree"
+                f"hidden {first.hidden}: members must agree (versions of one env may mix)"
             )
+    env_id = max((member.record.env_id for member, _ in loaded), key=_env_version)
     network = ResidualEnsemble(tuple(first.hidden), len(loaded), first.observation_dim)
     for slot, (member, _) in zip(network.members, loaded, strict=True):
         slot.load_state_dict(member.network.state_dict())
     record = PolicyRecord(
-        env_id=first.env_id,
+        env_id=env_id,
         env_kwargs=dict(first.env_kwargs),
         hidden=list(first.hidden),
         training={
@@ -290,6 +291,19 @@ def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:
         members=len(loaded),
     )
     return ResidualReachPolicy(network, record)
+
+
+def _env_name(env_id: str) -> str:
+    """The env id without its version: ``MyBotArmReach-v1`` -> ``MyBotArmReach``. Versions of
+    one env share their spaces (v1 of the reach env changes only which posture its IK ends at),
+    so members trained on either can be averaged."""
+    return env_id.rsplit("-v", 1)[0]
+
+
+def _env_version(env_id: str) -> int:
+    """The version number of an env id (0 without one)."""
+    name, _, version = env_id.rpartition("-v")
+    return int(version) if name and version.isdigit() else 0
 
 
 def named_policy(name: str) -> tuple[ResidualReachPolicy, dict[str, Any]]:

@@ -117,6 +117,23 @@ def test_a_member_of_an_ensemble_is_named_dir_colon_k(members, tmp_path):
         ensemble_policy([pair, members[2]])
 
 
+def test_members_of_two_versions_of_one_env_make_an_ensemble_of_the_newer(members, tmp_path):
+    """A member trained on MyBotArmReach-v0 and one on v1 share their spaces: they average, and
+    the ensemble acts in v1; another env is refused."""
+
+    def saved_with_env(source, env_id, name):
+        policy = load_residual_policy(source)
+        policy.record.env_id = env_id
+        return policy.save(tmp_path / name)
+
+    old = saved_with_env(members[0], "MyBotArmReach-v0", "old")
+    assert ensemble_policy([old, members[1]]).record.env_id == "MyBotArmReach-v1"
+    assert ensemble_policy([members[1], old]).record.env_id == "MyBotArmReach-v1"
+    paper = saved_with_env(members[0], "MyBotArm-v0", "paper")
+    with pytest.raises(ValueError, match="members must agree"):
+        ensemble_policy([paper, members[1]])
+
+
 def test_members_that_observe_the_joint_range_distances_make_an_ensemble_of_their_size(tmp_path):
     kwargs = {**KWARGS, "joint_range_observation": True}
     members = [save_member(tmp_path / f"jr-{k}", seed=k, kwargs=kwargs) for k in range(2)]
@@ -132,3 +149,20 @@ def test_members_that_observe_the_joint_range_distances_make_an_ensemble_of_thei
     assert np.isfinite(result.tasks[0].ratio)
     with pytest.raises(ValueError, match="members must agree"):
         ensemble_policy([members[0], save_member(tmp_path / "plain", seed=3)])
+
+
+def test_a_benchmark_store_is_not_reused_for_other_weights_at_the_same_path(members, tmp_path):
+    """The per-task store of ``mybot benchmark --out`` belongs to the weights it scored: a
+    policy saved anew at the same path is refused the old scores, not given them."""
+    directory, store = tmp_path / "policy", tmp_path / "scores"
+    load_residual_policy(members[0]).save(directory)
+    kwargs = RunPolicy(directory).env_kwargs()
+    first = benchmark_policy(RunPolicy(directory), count=1, env_kwargs=kwargs, progress=False,
+                             label="p", store=store)  # fmt: skip
+    again = benchmark_policy(RunPolicy(directory), count=1, env_kwargs=kwargs, progress=False,
+                             label="p", store=store)  # fmt: skip
+    assert again.tasks == first.tasks  # the same weights: the stored score
+    load_residual_policy(members[1]).save(directory)
+    with pytest.raises(ValueError, match="holds the finished units"):
+        benchmark_policy(RunPolicy(directory), count=1, env_kwargs=kwargs, progress=False,
+                         label="p", store=store)  # fmt: skip

@@ -115,16 +115,22 @@ def test_readme_fresh_ensemble_paragraph_quotes_its_committed_benchmarks():
     assert f"{fresh['mean_ratio']:.4f} against `reach-ensemble`'s {shipped['mean_ratio']:.4f}" in (
         " ".join(readme.split())
     )
-    assert f"mean {test['mean_ratio']:.4f}, median {test['median_ratio']:.4f}" in readme
+    assert f"mean {test['mean_ratio']:.4f}, median {test['median_ratio']:.4f}" in " ".join(
+        readme.split()
+    )
     assert test["success_rate"] == 1.0
     record = json.loads(
         (ROOT / "experiments" / "policies" / "reach-ensemble-fresh" / "policy.json").read_text()
     )
     members = record["training"]["members"]
-    assert [m["source"] for m in members[2:]] == [
+    assert [m["source"] for m in members[2:5]] == [
         "experiments/policies/reach-ensemble:2",
         "experiments/policies/reach-ensemble:3",
         "experiments/policies/reach-distilled",
     ]
-    priors = [m["training"]["prior"] for m in members[:2]]
-    assert priors[0] == "experiments/policies/reach-distilled-2000"
+    priors = [m["training"]["prior"] for m in (members[0], members[5])]
+    assert priors == [
+        "experiments/policies/reach-distilled-2000",
+        "experiments/policies/reach-ensemble:3",
+    ]
+    assert members[5]["training"]["prior_sha256"] == members[3]["member_sha256"]
