@@ -1,8 +1,8 @@
 """Fixed train, validation and test splits of the reach task family.
 
 A reach task is one reset of ``MyBotArmReach-v1`` (default keywords): ``env.reset(seed=s)``
-draws its start pose, target pose and reference from the seed alone, the same on every CPU, so
-a split is a range of reset seeds. (v0 draws the same way, but the posture its IK ends at
+draws its start pose, target pose and reference from the seed alone, so a split is a range of
+reset seeds. (v0 draws the same way, but the posture its IK ends at
 depends on the CPU's round-off on about a third of the reaches, which made a stored optimum
 valid only on the machine kind that planned it.) The three ranges are disjoint and fixed;
 results on the test split are comparable across versions only while the env's sampling stays

@@ -22,11 +22,11 @@ PAPER_ENV_ID = "MyBotArm-v0"
 REACH_ENV_ID = "MyBotArmReach-v0"
 """A new reachable start and target, and their reference, at each reset."""
 PORTABLE_REACH_ENV_ID = "MyBotArmReach-v1"
-"""v0's reaches with each IK ending at the posture nearest its seed: the same on every CPU."""
+"""v0's reaches with each IK ending at the posture nearest its seed, free of its round-off."""
 VIA_POINT_ENV_ID = "MyBotArmViaPoint-v0"
 """A new start, target and 1 to 3 via points, and their reference, at each reset."""
 PORTABLE_VIA_POINT_ENV_ID = "MyBotArmViaPoint-v1"
-"""v0's via-point tasks, each IK ending at the posture nearest its seed: alike on every CPU."""
+"""v0's via-point tasks, each IK ending at the posture nearest its seed, free of its round-off."""
 
 _ENTRY_POINTS = {
     PAPER_ENV_ID: "mybot_env.envs.reference_residual:make_paper_env",

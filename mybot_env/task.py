@@ -75,7 +75,7 @@ class Task:
 
     ``ik_nearest_to_seed`` (off in the paper's task) makes each IK of the reference end at the
     posture nearest its seed along the arm's self-motion (:mod:`mybot_env.self_motion`), so
-    that the reference is the same on every CPU; off, it is where eq. (3)'s iteration stops.
+    that the reference does not depend on round-off; off, it is where eq. (3)'s iteration stops.
 
     ``joint_range_weight`` w (1/rad^2) and ``joint_range_margin`` (rad) set the joint-range term
     that the cost adds to eq. (7) (:mod:`mybot_env.joint_range_cost`): a quadratic barrier

@@ -155,8 +155,8 @@ class MyBotArmReachEnv(MyBotArmEnv):
 
 
 class MyBotArmReachPortableEnv(MyBotArmReachEnv):
-    r"""``MyBotArmReach-v1``: the reaches of ``MyBotArmReach-v0`` with a reference that is the
-    same on every CPU.
+    r"""``MyBotArmReach-v1``: the reaches of ``MyBotArmReach-v0`` with a reference that does not
+    depend on the round-off of the IK.
 
     On a reach whose start or target IK presses against the joint ranges for many iterations,
     v0's eq. (3) iteration stops at a point of the arm's self-motion that depends on the
@@ -168,8 +168,10 @@ class MyBotArmReachPortableEnv(MyBotArmReachEnv):
     joint configurations as long as the sampling IK accepts the same draws. That acceptance
     (eq. 3 reaching the pose within :data:`SAMPLING_IK_ITERATIONS`) can itself still tip with
     round-off on rare draws whose iteration is erratic: of 1,200 draws, 9 were kept with one
-    seed and redrawn with the seed moved by 1e-12. The walks make a reset about 1.3 times as
-    long as v0's (80 resets of each, interleaved on one machine).
+    seed and redrawn with the seed moved by 1e-12, and with OpenBLAS's default and Nehalem
+    kernels 6 of the 200 validation seeds (none of the 100 test seeds) drew another task. The
+    walks make a reset about 1.3 times as long as v0's (80 resets of each, interleaved on one
+    machine).
     """
 
     nearest_to_seed: ClassVar[bool] = True

@@ -263,7 +263,7 @@ class MyBotArmViaPointPortableEnv(MyBotArmViaPointEnv):
     """``MyBotArmViaPoint-v1``: the via-point tasks of ``MyBotArmViaPoint-v0`` with every IK of
     the chain (p0, via points, pN) ending at the posture nearest its seed along the self-motion
     (as ``MyBotArmReach-v1``, :class:`mybot_env.envs.mybot_reach.MyBotArmReachPortableEnv`), so
-    that a seed draws the same task and reference on every CPU. Spaces, reward, keywords and
-    reset options are v0's."""
+    that a drawn task's reference does not depend on the IK's round-off (whether the sampling
+    keeps a draw still can, as there). Spaces, reward, keywords and reset options are v0's."""
 
     nearest_to_seed: ClassVar[bool] = True
