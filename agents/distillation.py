@@ -54,6 +54,7 @@ from mybot.optimizers.mybot_presets import preset_provider
 from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot.optimizers.planning import plan
 from mybot_env.envs.reference_residual import DEFAULT_RESIDUAL_SCALE
+from mybot_env.registration import REACH_ENV_ID
 
 PLAN_BLOCK = 50
 """Training tasks per cached plan file."""
@@ -179,7 +180,7 @@ def load_or_plan(seeds: Sequence[int], cache: Path, workers: int = 1) -> list[Ex
         path = cache / f"plans-{block[0]:06d}-{len(block)}.npz"
         if path.is_file():
             with np.load(path) as stored:
-                env_id = str(stored["env_id"]) if "env_id" in stored else "MyBotArmReach-v0"
+                env_id = str(stored["env_id"]) if "env_id" in stored else REACH_ENV_ID
                 if env_id != TASK_FAMILY_ENV_ID:
                     raise ValueError(
                         f"{path} holds plans of {env_id}'s reaches, not of the task family "

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium.envs.registration import parse_env_id
 from torch import nn
 
 from mybot_env.envs.reference_residual import (
@@ -293,17 +294,18 @@ def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:
     return ResidualReachPolicy(network, record)
 
 
-def _env_name(env_id: str) -> str:
-    """The env id without its version: ``MyBotArmReach-v1`` -> ``MyBotArmReach``. Versions of
-    one env share their spaces (v1 of the reach env changes only which posture its IK ends at),
-    so members trained on either can be averaged."""
-    return env_id.rsplit("-v", 1)[0]
+def _env_name(env_id: str) -> tuple[str | None, str]:
+    """The env id's namespace and name, without its version (Gymnasium's own parse):
+    ``MyBotArmReach-v1`` -> ``MyBotArmReach``. Versions of one env share their spaces (v1 of
+    the reach env changes only which posture its IK ends at), so members trained on either can
+    be averaged."""
+    namespace, name, _ = parse_env_id(env_id)
+    return namespace, name
 
 
 def _env_version(env_id: str) -> int:
     """The version number of an env id (0 without one)."""
-    name, _, version = env_id.rpartition("-v")
-    return int(version) if name and version.isdigit() else 0
+    return parse_env_id(env_id)[2] or 0
 
 
 def named_policy(name: str) -> tuple[ResidualReachPolicy, dict[str, Any]]:

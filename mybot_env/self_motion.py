@@ -88,13 +88,13 @@ def nearest_on_self_motion(
     if q is None:
         q = start
     distance = float(np.linalg.norm(q - posture))
-    tangent = null_direction(kinematics.jacobian(q))
+    tangent: np.ndarray | None = None
     slope, previous = 1.0, None
     for iteration in range(max_iterations):
         # Orient the tangent like the last one (an SVD's sign is arbitrary), so that the
         # tangent component g of posture - q is one function along the curve.
         direction = null_direction(kinematics.jacobian(q))
-        tangent = direction if direction @ tangent >= 0.0 else -direction
+        tangent = direction if tangent is None or direction @ tangent >= 0.0 else -direction
         wanted = float(tangent @ (posture - q))
         if previous is not None and abs(previous[1]) > SECANT_STEP:
             # g's slope along the curve is 1 on a straight self-motion and less where it

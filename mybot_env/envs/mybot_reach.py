@@ -95,18 +95,23 @@ class MyBotArmReachEnv(MyBotArmEnv):
             start_pose = self._sample_pose(START_JOINT_BOX, np.zeros(self.model.nq))
         if target_pose is None:
             target_pose = self._sample_pose(TARGET_JOINT_BOX, initial_guess(template))
-        task = self.task_from_observation(template, np.concatenate([start_pose, target_pose]))
+        task = self.with_env_ik(replace(template, start_pose=start_pose, target_pose=target_pose))
         try:
             return compute_reference(self.model, task)
         except InverseKinematicsError as error:
             raise ValueError(f"reset options {sorted(options)}: {error}") from error
 
     @classmethod
+    def with_env_ik(cls, task: Task) -> Task:
+        """``task`` with this env's choice of IK: nearest to the seed where the class
+        (:attr:`nearest_to_seed`) or the task asks for it."""
+        return replace(task, ik_nearest_to_seed=cls.nearest_to_seed or task.ik_nearest_to_seed)
+
+    @classmethod
     def task_from_observation(cls, template: Task, task_observation: np.ndarray) -> Task:
         """The task that the observation names (see :class:`MyBotArmEnv`), with this env's
-        choice of IK (:attr:`nearest_to_seed`)."""
-        task = super().task_from_observation(template, task_observation)
-        return replace(task, ik_nearest_to_seed=cls.nearest_to_seed or task.ik_nearest_to_seed)
+        choice of IK (:meth:`with_env_ik`)."""
+        return cls.with_env_ik(super().task_from_observation(template, task_observation))
 
     @staticmethod
     def _pose_option(options: dict[str, Any], name: str) -> np.ndarray | None:
@@ -127,7 +132,7 @@ class MyBotArmReachEnv(MyBotArmEnv):
 
     def _sample_pose(self, joint_box: np.ndarray, ik_seed: np.ndarray) -> np.ndarray:
         """A pose of a drawn joint configuration that the reference's IK reaches from its seed."""
-        task = self.task
+        task = self.with_env_ik(self.task)
         for _ in range(MAX_SAMPLING_ATTEMPTS):
             q = self.np_random.uniform(joint_box[:, 0], joint_box[:, 1])
             hand_pitch = self.np_random.uniform(-HAND_PITCH_SPREAD, HAND_PITCH_SPREAD)
@@ -142,7 +147,7 @@ class MyBotArmReachEnv(MyBotArmEnv):
                     damping=task.ik_damping,
                     max_iterations=min(SAMPLING_IK_ITERATIONS, task.ik_max_iterations),
                     tolerance=task.ik_tolerance,
-                    nearest_to_seed=self.nearest_to_seed or task.ik_nearest_to_seed,
+                    nearest_to_seed=task.ik_nearest_to_seed,
                 )
             except InverseKinematicsError:
                 continue

@@ -156,11 +156,7 @@ class MyBotArmViaPointEnv(MyBotArmReachEnv):
             raise ValueError(
                 f"unknown reset option(s) {unknown}; MyBotArmViaPoint-v0 and v1 accept {_OPTIONS}"
             )
-        template = replace(
-            self.task,
-            via_points=(),
-            ik_nearest_to_seed=self.nearest_to_seed or self.task.ik_nearest_to_seed,
-        )
+        template = self.with_env_ik(replace(self.task, via_points=()))
         start_pose = self._pose_option(options, "start_pose")
         target_pose = self._pose_option(options, "target_pose")
         if start_pose is None:
