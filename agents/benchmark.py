@@ -208,7 +208,7 @@ def benchmark_policy(
         Where the tasks are scored (:mod:`mybot.agents.parallel`): a backend, or a number of
         local processes (1: this process).
     optimum : OptimumTable, optional
-        Instead of the stored one.
+        Instead of the stored one; it must hold ``split``.
     label : str, optional
         The policy's name in the JSON and the plot.
     store : path, optional
@@ -220,9 +220,14 @@ def benchmark_policy(
     Raises
     ------
     ValueError
-        If ``count`` exceeds the stored tasks, a task drawn now differs from the stored one, or
-        ``store`` holds the scores of another policy or split.
+        If ``count`` exceeds the stored tasks, ``optimum`` holds another split, a task drawn now
+        differs from the stored one, or ``store`` holds the scores of another policy or split.
     """
+    if optimum is not None and optimum.split != split:
+        raise ValueError(
+            f"the optimum table given holds the {optimum.split} split, not split={split!r}; pass "
+            f"split={optimum.split!r} or the {split} split's table"
+        )
     optimum = load_optimum(split) if optimum is None else optimum
     stored = [task.seed for task in optimum.tasks]
     if count is not None and not 1 <= count <= len(stored):

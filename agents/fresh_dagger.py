@@ -82,27 +82,55 @@ class FreshDaggerConfig:
         )
 
 
-def mpc_labelled_samples(
-    env: gym.Env, seed: int, learner: ResidualReachPolicy, expert: DDPExpert
-) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class Rollout:
+    """One episode of a learner on the residual env: the observations it visited, the DDP-MPC
+    expert's residual labels there (None for an unlabelled rollout), and its J and the
+    joint-range term of J (eq. 7, as the env's rewards sum them)."""
+
+    seed: int
+    observations: np.ndarray
+    labels: np.ndarray | None
+    cost: float
+    joint_range_cost: float
+
+
+def learner_rollout(
+    env: gym.Env,
+    seed: int,
+    learner: ResidualReachPolicy,
+    expert: DDPExpert | None = None,
+) -> Rollout:
     """One episode of reach ``seed`` driven by ``learner`` on the residual env
-    (:func:`~mybot.agents.distillation.residual_env`): its observations, and at each the residual
-    the MPC ``expert`` would apply there, u_MPC(x_i) - u*_i."""
+    (:func:`~mybot.agents.distillation.residual_env`), each observation labelled, when an MPC
+    ``expert`` is given, with the residual it would apply there: u_MPC(x_i) - u*_i."""
     observation, _ = env.reset(seed=seed)
     wrapper = env.unwrapped_residual  # type: ignore[attr-defined]
     observations, labels = [], []
+    cost = joint_range_cost = 0.0
     episode_start = True
     while True:
-        action, _ = expert.predict(
-            observation[:OBSERVATION_DIM], episode_start=np.array([episode_start])
-        )
-        episode_start = False
+        if expert is not None:
+            action, _ = expert.predict(
+                observation[:OBSERVATION_DIM], episode_start=np.array([episode_start])
+            )
+            episode_start = False
+            labels.append(action * expert.action_scale - wrapper.reference_torque_rate())
         observations.append(observation)
-        labels.append(action * expert.action_scale - wrapper.reference_torque_rate())
         residual = learner.residual(observation[None])[0]
-        observation, _, terminated, truncated, _ = env.step(residual / wrapper.residual_scale)
+        observation, reward, terminated, truncated, info = env.step(
+            residual / wrapper.residual_scale
+        )
+        cost -= float(reward)
+        joint_range_cost -= float(info["reward_joint_range"])
         if terminated or truncated:
-            return np.array(observations), np.array(labels)
+            return Rollout(
+                seed=seed,
+                observations=np.array(observations),
+                labels=np.array(labels) if expert is not None else None,
+                cost=cost,
+                joint_range_cost=joint_range_cost,
+            )
 
 
 def distilled_prior(prior: Path | str) -> tuple[ResidualReachPolicy, str]:
@@ -181,10 +209,9 @@ def fresh_dagger(
                 for k in block
                 for noise in config.fresh_noise_levels
             ]
-            new += [
-                mpc_labelled_samples(env, fresh[k].seed, policy, expert)
-                for k in tqdm(block, desc=f"fresh reaches, round {round_ + 1}", unit="task")
-            ]
+            for k in tqdm(block, desc=f"fresh reaches, round {round_ + 1}", unit="task"):
+                rollout = learner_rollout(env, fresh[k].seed, policy, expert)
+                new.append((rollout.observations, rollout.labels))
             observations = np.concatenate([observations, *(o for o, _ in new)])
             labels = np.concatenate([labels, *(y for _, y in new)])
             loss = fit(

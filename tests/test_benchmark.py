@@ -120,6 +120,8 @@ def test_ratios_are_costs_over_the_stored_optimum(stored):
     doubled = replace(stored, tasks=[replace(t, cost=2 * t.cost) for t in stored.tasks])
     halved = benchmark_policy(ZeroPolicy(), count=2, optimum=doubled, progress=False)
     np.testing.assert_allclose(halved.ratios, result.ratios / 2, rtol=1e-12)
+    with pytest.raises(ValueError, match="holds the test split, not split='validation'"):
+        benchmark_policy(ZeroPolicy(), "validation", count=2, optimum=doubled, progress=False)
 
 
 def test_the_ddp_expert_scores_the_optimum(portable):

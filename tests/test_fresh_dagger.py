@@ -13,7 +13,7 @@ from mybot.agents.fresh_dagger import (
     FreshDaggerConfig,
     distilled_prior,
     fresh_dagger,
-    mpc_labelled_samples,
+    learner_rollout,
 )
 from mybot.agents.residual_policy import (
     PolicyRecord,
@@ -46,17 +46,23 @@ def test_the_labels_are_the_mpc_experts_actions_on_the_learners_own_states(prior
     (plan,) = load_or_plan([seed], prior_dir / "plans")
     env = residual_env(learner.residual_scale)
     expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="mpc")
-    observations, labels = mpc_labelled_samples(env, seed, learner, expert)
+    rollout = learner_rollout(env, seed, learner, expert)
+    observations, labels = rollout.observations, rollout.labels
     assert observations.shape == (STEPS, 74) and labels.shape == (STEPS, 7)
     # the states are the learner's: its own actions replayed give the same episode
     replayed, _ = env.reset(seed=seed)
     wrapper = env.unwrapped_residual
-    references = []
+    references, rewards, range_rewards = [], [], []
     for step in range(STEPS):
         assert np.array_equal(replayed, observations[step])
         references.append(wrapper.reference_torque_rate())
         action = learner.residual(replayed[None])[0] / wrapper.residual_scale
-        replayed, *_ = env.step(action)
+        replayed, reward, _, _, info = env.step(action)
+        rewards.append(reward)
+        range_rewards.append(info["reward_joint_range"])
+    # its J and joint-range term are the replay's rewards summed, negated (eq. 7)
+    assert rollout.cost == pytest.approx(-sum(rewards), rel=1e-12)
+    assert rollout.joint_range_cost == pytest.approx(-sum(range_rewards), rel=1e-12, abs=0)
     env.close()
     expert.close()
     torque_rates = labels + np.array(references)

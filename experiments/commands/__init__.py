@@ -10,6 +10,7 @@ from mybot.experiments.commands import (
     evaluate,
     finetune,
     fresh_dagger,
+    hard_dagger,
     optimum,
     reference,
     reproduce,
@@ -23,5 +24,5 @@ from mybot.experiments.commands import (
 
 COMMANDS = [
     reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, fresh_dagger, ensemble, finetune, scratch, scaling, viapoint, tune,
+    distill, fresh_dagger, hard_dagger, ensemble, finetune, scratch, scaling, viapoint, tune,
 ]  # fmt: skip
