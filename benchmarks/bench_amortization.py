@@ -1,7 +1,7 @@
 """Time to the first action on a new reach, and compute per step: learned policy versus DDP.
 
-For each of ``--tasks`` new MyBotArmReach-v0 targets (validation seeds, never trained on), one
-episode per controller, timing every ``predict`` call:
+For each of ``--tasks`` new targets of the task family, MyBotArmReach-v1 (validation seeds,
+never trained on), one episode per controller, timing every ``predict`` call:
 
 - learned policy: its ``predict`` on one observation (``--policy DIR [DIR ...]`` loads
   ``mybot train`` runs or ``mybot distill`` / ``mybot ensemble`` policies, each acting on the

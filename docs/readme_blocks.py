@@ -40,6 +40,7 @@ TUNE_RESULTS = {
 less the study database."""
 TUNE_FILES = ("front.csv", "sweep.csv", "budgets.json", "tune.md")
 BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
+VALIDATION_RESULTS = ROOT / "docs" / "results" / "validation"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
 SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
 """The ``scaling.json`` of a finished ``mybot scaling`` run."""
@@ -130,13 +131,17 @@ def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     ]
     for path in sorted(directory.glob("*/benchmark.json")):
         result = json.loads(path.read_text())
-        lines.append(
-            f"| {result['policy']['label']} | {result['tasks_count']} | "
-            f"{result['mean_ratio']:.4f} | {result['median_ratio']:.4f} | "
-            f"{result['p90_ratio']:.4f} | {result['max_ratio']:.4f} | "
-            f"{100 * result['success_rate']:.0f} % |"
-        )
+        lines.append(f"{_summary_row(result)} {100 * result['success_rate']:.0f} % |")
     return "\n".join(lines) + "\n"
+
+
+def _summary_row(result: dict) -> str:
+    """A benchmark's label, task count and ratio statistics as the start of a table row."""
+    return (
+        f"| {result['policy']['label']} | {result['tasks_count']} | "
+        f"{result['mean_ratio']:.4f} | {result['median_ratio']:.4f} | "
+        f"{result['p90_ratio']:.4f} | {result['max_ratio']:.4f} |"
+    )
 
 
 def excess_table(directory: Path = BENCHMARK_RESULTS) -> str:
@@ -156,6 +161,23 @@ def excess_table(directory: Path = BENCHMARK_RESULTS) -> str:
         excess = result["excess_by_term"]
         cells = " | ".join(f"{excess[term]:+.4f}" for term in terms)
         lines.append(f"| {result['policy']['label']} | {result['mean_ratio'] - 1:.4f} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def validation_table(directory: Path = VALIDATION_RESULTS) -> str:
+    """A markdown table of the committed ``mybot benchmark --split validation`` outputs: the
+    runs a policy was chosen among, with the joint-range part of their excess."""
+    lines = [
+        "| policy (validation split) | tasks | mean ratio | median | p90 | max | success "
+        "(<= 1 cm) | joint-range excess |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for path in sorted(directory.glob("*/benchmark.json")):
+        result = json.loads(path.read_text())
+        lines.append(
+            f"{_summary_row(result)} {100 * result['success_rate']:.1f} % | "
+            f"{result['excess_by_term']['joint_range']:+.4f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -242,6 +264,7 @@ def update(
     blocks["compare"] = COMPARE_REPORT.read_text()
     blocks["benchmark:expert"] = benchmark_table()
     blocks["benchmark:excess"] = excess_table()
+    blocks["benchmark:validation"] = validation_table()
     blocks["amortization"] = amortization_table()
     for block, directory in TUNE_RESULTS.items():
         blocks[block] = (directory / "tune.md").read_text()

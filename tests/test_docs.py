@@ -192,6 +192,8 @@ def test_readme_benchmark_table_is_the_committed_benchmark_outputs():
     assert list(blocks.BENCHMARK_RESULTS.glob("*/benchmark.json")), "no committed benchmark"
     assert blocks.read_block(README_TEXT, "benchmark:expert") == blocks.benchmark_table()
     assert blocks.read_block(README_TEXT, "benchmark:excess") == blocks.excess_table()
+    assert list(blocks.VALIDATION_RESULTS.glob("*/benchmark.json")), "no committed validation"
+    assert blocks.read_block(README_TEXT, "benchmark:validation") == blocks.validation_table()
 
 
 def test_readme_amortization_table_is_the_committed_timing_run():

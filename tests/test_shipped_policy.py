@@ -16,6 +16,7 @@ from mybot.agents.policies import RunPolicy
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "experiments" / "policies" / "reach-best"
 COMMITTED = ROOT / "docs" / "results" / "benchmark" / "reach-best" / "benchmark.json"
+FINE_TUNED = ROOT / "experiments" / "policies" / "reach-finetuned"
 PORTABLE = (0, 2, 3)
 """Positions of test tasks to score again: three whose v0 reach moved with the CPU's round-off
 (its start IK stopped at another point of the self-motion, and the policies' ratios moved by up
@@ -49,7 +50,10 @@ def test_shipped_policy_acts_and_reproduces_its_committed_test_scores():
 def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
     readme = (ROOT / "README.md").read_text()
     scores = {}
-    names = ("reference", "reach-distilled", "reach-distilled-2000", "reach-ensemble", "reach-best")
+    names = (
+        "reference", "reach-distilled", "reach-distilled-2000", "reach-ensemble",
+        "reach-finetuned",
+    )  # fmt: skip
     for name in (*names, "reach-ppo-scratch"):
         result = json.loads((COMMITTED.parent.parent / name / "benchmark.json").read_text())
         scores[name] = result
@@ -60,9 +64,9 @@ def test_readme_fine_tuning_table_quotes_the_committed_benchmarks():
             f"{result['median_ratio']:.4f}",
             f"{100 * result['success_rate']:.0f} %",
         ]
-    prior, tuned = (scores[n]["mean_ratio"] - 1 for n in ("reach-distilled", "reach-best"))
+    prior, tuned = (scores[n]["mean_ratio"] - 1 for n in ("reach-distilled", "reach-finetuned"))
     assert f"by {100 * (1 - tuned / prior):.0f} % (from {prior:.3f} to {tuned:.3f})" in readme
-    assert json.loads((SHIPPED / "policy.json").read_text())["training"]["prior"] == (
+    assert json.loads((FINE_TUNED / "policy.json").read_text())["training"]["prior"] == (
         "experiments/policies/reach-distilled"
     )
 
@@ -81,13 +85,20 @@ def test_readme_scratch_baseline_quotes_its_committed_curve_and_run():
     )
     assert run["warm_start"] == "none" and run["total_timesteps"] == history[-1]["env_steps"]
     assert run["config_file"] == "experiments/configs/ppo-reach-scratch.yml"
-    tuned = json.loads((SHIPPED / "policy.json").read_text())["training"]
+    tuned = json.loads((FINE_TUNED / "policy.json").read_text())["training"]
     assert f"mean ratio of {tuned['validation_mean_ratio']:.3f}" in readme
     assert f"{tuned['env_steps']:,} RL steps" in readme
 
 
 @pytest.mark.parametrize(
-    "name", ["reach-ppo-scratch", "reach-distilled-2000", "reach-ensemble", "reach-ensemble-fresh"]
+    "name",
+    [
+        "reach-ppo-scratch",
+        "reach-distilled-2000",
+        "reach-ensemble",
+        "reach-ensemble-fresh",
+        "reach-finetuned",
+    ],  # fmt: skip
 )
 def test_shipped_baseline_reproduces_its_committed_test_scores(name):
     factory = RunPolicy(ROOT / "experiments" / "policies" / name)
@@ -134,3 +145,27 @@ def test_readme_fresh_ensemble_paragraph_quotes_its_committed_benchmarks():
         "experiments/policies/reach-ensemble:3",
     ]
     assert members[5]["training"]["prior_sha256"] == members[3]["member_sha256"]
+
+
+def test_the_best_policy_is_the_hard_reach_dagger_run_chosen_on_validation():
+    """``reach-best`` is the validation run with the lowest mean ratio, its test row meets the
+    target (mean ratio <= 1.10, every reach within 1 cm), and the README quotes both."""
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    validation = {
+        path.parent.name: json.loads(path.read_text())
+        for path in (ROOT / "docs" / "results" / "validation").glob("*/benchmark.json")
+    }
+    chosen = min(validation, key=lambda name: validation[name]["mean_ratio"])
+    assert chosen == "reach-best"
+    best = json.loads((SHIPPED / "policy.json").read_text())["training"]
+    assert best["method"].startswith("DAgger on the reaches where it meets a joint range")
+    assert best["prior"] == "experiments/policies/reach-ensemble-fresh"
+    assert best["config"]["anchor_tasks"] == 1500
+    run = json.loads((ROOT / "docs/results/validation/reach-best/benchmark.json").read_text())
+    assert run["policy"]["label"] == "experiments/policies/reach-best"
+    test = json.loads(COMMITTED.read_text())
+    assert test["mean_ratio"] <= 1.10 and test["success_rate"] == 1.0
+    assert (
+        f"mean {test['mean_ratio']:.4f}, median {test['median_ratio']:.4f}, p90 "
+        f"{test['p90_ratio']:.4f}" in readme
+    )
