@@ -254,7 +254,7 @@ def kept_optimum(
     Raises
     ------
     ValueError
-        If the kept table holds fewer than ``count`` tasks.
+        If the kept table holds another split's tasks, or fewer than ``count``.
     """
     path = Path(out) / f"optimum-{split}.json"
     if not path.is_file():
@@ -264,6 +264,11 @@ def kept_optimum(
         else:
             write_optimum(compute_optimum(split, count, workers), path)
     table = load_optimum(split, path)
+    if table.split != split:
+        raise ValueError(
+            f"{path} holds the optimum of the {table.split} split, not of {split}: give the "
+            f"{split} split's table, or remove the file to plan it"
+        )
     if len(table.tasks) < count:
         raise ValueError(
             f"{path} holds {len(table.tasks)} {split} tasks, fewer than --{split}-tasks {count}: "

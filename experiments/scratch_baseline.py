@@ -116,7 +116,7 @@ def scratch_learning_curve(
             raise SystemExit(f"training to {target} env steps stopped with exit code {code}")
         policy = RunPolicy(run)
         result = benchmark_policy(
-            policy, "validation", len(seeds), policy.env_kwargs(), workers,
+            policy, validation.split, len(seeds), policy.env_kwargs(), workers,
             optimum=validation, progress=False,
         )  # fmt: skip
         history.append({"env_steps": target, **result.summary()})

@@ -209,6 +209,8 @@ def test_a_kept_optimum_is_copied_once_and_refuses_too_few_tasks(stored, tmp_pat
     assert again.tasks == stored.tasks[:3]
     with pytest.raises(ValueError, match="fewer than --test-tasks 101"):
         kept_optimum(tmp_path, "test", 101, workers=1)
+    with pytest.raises(ValueError, match="holds the optimum of the test split, not of validation"):
+        kept_optimum(tmp_path / "other", "validation", 1, 1, source=stored_optimum_path("test"))
 
 
 def test_benchmark_against_a_table_planned_on_this_machine(tmp_path):

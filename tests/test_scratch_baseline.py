@@ -61,10 +61,10 @@ def test_the_command_rejects_bad_arguments(tmp_path):
         main(["scratch", "--out", str(tmp_path), "--validation-tasks", "0"])
     with pytest.raises(SystemExit, match="every"):
         main(["scratch", "--out", str(tmp_path), "--timesteps", "100", "--every", "200",
-              "--validation-optimum", str(_test_optimum_file())])  # fmt: skip
+              "--validation-optimum", str(_validation_optimum_file())])  # fmt: skip
 
 
-def _test_optimum_file():
+def _validation_optimum_file():
     from mybot.agents.optimum import stored_optimum_path
 
-    return stored_optimum_path("test")
+    return stored_optimum_path("validation")
