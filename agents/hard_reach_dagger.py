@@ -45,9 +45,11 @@ from mybot.agents.fresh_dagger import Rollout, learner_rollout
 from mybot.agents.parallel import map_units
 from mybot.agents.residual_policy import (
     PolicyRecord,
+    ResidualEnsemble,
     ResidualNetwork,
     ResidualReachPolicy,
     load_residual_policy,
+    network_residuals,
     weights_digest,
 )
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
@@ -147,7 +149,7 @@ def rollouts(
 def members(policy: ResidualReachPolicy) -> list[ResidualNetwork]:
     """The networks a fit changes: the ensemble's members, or the single network."""
     network = policy.network
-    return list(network.members) if hasattr(network, "members") else [network]
+    return list(network.members) if isinstance(network, ResidualEnsemble) else [network]
 
 
 def hard_reach_dagger(
@@ -164,10 +166,9 @@ def hard_reach_dagger(
     or when the policy meets no joint range on the screened reaches.
     """
     prior = load_residual_policy(prior_dir)
-    policy = ResidualReachPolicy(copy.deepcopy(prior.network), copy.deepcopy(prior.record))
     generator, rng = training_randomness(config.seed)
     seeds = config.screened_seeds()
-    screened = rollouts(policy, seeds, False, workers, "screening reaches")
+    screened = rollouts(prior, seeds, False, workers, "screening reaches")
     costs = np.array([rollout.joint_range_cost for rollout in screened])
     order = np.argsort(-costs, kind="stable")
     met = int(np.count_nonzero(costs > 0))
@@ -180,32 +181,37 @@ def hard_reach_dagger(
     others = order[len(hard) :]
     anchors = [screened[k] for k in rng.choice(others, config.anchor_tasks, replace=False)]
     anchor_states = np.concatenate([r.observations for r in anchors]) if anchors else None
-    anchor_labels = [own_residuals(network, anchor_states) for network in members(policy)]
+    # an anchor state's label: each member's own residual there, before any fitting
+    anchor_labels = [
+        None if anchor_states is None else network_residuals(network, anchor_states)
+        for network in members(prior)
+    ]
     record = PolicyRecord(
         env_id=TASK_FAMILY_ENV_ID,
         env_kwargs=dict(prior.record.env_kwargs),
         hidden=list(prior.record.hidden),
-        training=_training_record(prior_dir, prior, config, screened, hard),
+        training=_training_record(prior_dir, prior, config, screened, costs, hard),
         versions=package_versions(),
         members=prior.record.members,
     )
-    policy = ResidualReachPolicy(policy.network, record)
+    policy = ResidualReachPolicy(copy.deepcopy(prior.network), record)
     hard_states: list[np.ndarray] = []
     hard_labels: list[np.ndarray] = []
     for round_ in range(1, config.rounds + 1):
         visited = rollouts(policy, hard, True, workers, f"hard reaches, round {round_}")
         hard_states += [r.observations for r in visited]
         hard_labels += [r.labels for r in visited]
+        states = _stack(hard_states, anchor_states)
         losses = [
             fit(
                 network,
-                _stack(hard_states, anchor_states),
+                states,
                 _stack(hard_labels, anchor_labels[k]),
                 config.epochs,
                 config.learning_rate,
                 config.batch_size,
                 generator,
-            )  # fmt: skip
+            )
             for k, network in enumerate(members(policy))
         ]
         record.training["rounds"].append(
@@ -228,11 +234,12 @@ def _training_record(
     prior: ResidualReachPolicy,
     config: HardReachDaggerConfig,
     screened: list[Rollout],
+    costs: np.ndarray,
     hard: list[int],
 ) -> dict[str, Any]:
-    """The record's ``training``: the method, the prior, the screening and (for an ensemble)
-    one entry per member, so that ``DIR:K`` names member K."""
-    costs = np.array([rollout.joint_range_cost for rollout in screened])
+    """The record's ``training``: the method, the prior, the screening (its rollouts and their
+    joint-range ``costs``) and (for an ensemble) one entry per member, so that ``DIR:K`` names
+    member K."""
     training: dict[str, Any] = {
         "method": METHOD,
         "prior": str(prior_dir),
@@ -258,14 +265,6 @@ def _training_record(
             for k, member in enumerate(prior.record.training["members"])
         ]
     return training
-
-
-def own_residuals(network: ResidualNetwork, states: np.ndarray | None) -> np.ndarray | None:
-    """``network``'s residuals at the anchor ``states`` (None without anchors): their labels."""
-    if states is None:
-        return None
-    with th.no_grad():
-        return network(th.as_tensor(states, dtype=th.float64)).numpy()
 
 
 def _stack(parts: list[np.ndarray], anchor: np.ndarray | None) -> np.ndarray:

@@ -155,6 +155,15 @@ class PolicyRecord:
         return ResidualEnsemble(tuple(self.hidden), self.members, self.observation_dim)
 
 
+def network_residuals(
+    network: ResidualNetwork | ResidualEnsemble, observations: np.ndarray
+) -> np.ndarray:
+    """``network``'s residual torque rates (n, 7) in Nm/s of observations (n, observation_dim),
+    without gradients."""
+    with th.no_grad():
+        return network(th.as_tensor(observations, dtype=th.float64)).numpy()
+
+
 class ResidualReachPolicy:
     """A :class:`ResidualNetwork` with SB3's ``predict`` on the reference-residual env."""
 
@@ -165,8 +174,7 @@ class ResidualReachPolicy:
 
     def residual(self, observations: np.ndarray) -> np.ndarray:
         """Residual torque rates (n, 7) in Nm/s of observations (n, observation_dim)."""
-        with th.no_grad():
-            return self.network(th.as_tensor(observations, dtype=th.float64)).numpy()
+        return network_residuals(self.network, observations)
 
     def predict(
         self,

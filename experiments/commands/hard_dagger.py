@@ -2,12 +2,12 @@
 joint range.
 
 Rolls the policy (one, or an ensemble) out on ``--screen-tasks`` train reaches from train index
-``--first-task`` on, takes the ``--hard-tasks`` whose joint-range cost is largest, and in
-``--rounds`` rounds labels every state it visits there with the DDP-MPC expert's action and
-fits each member's MLP on these states and on ``--anchor-tasks`` other screened reaches, whose
-labels are the member's own actions (:mod:`mybot.agents.hard_reach_dagger`). Writes
-``OUT/policy.pt`` and ``OUT/policy.json`` after every round; ``mybot benchmark --policy OUT
---split validation`` scores it.
+``--first-task`` on, takes those where it paid a joint-range cost (at most ``--hard-tasks``,
+largest first), and in ``--rounds`` rounds labels every state it visits there with the DDP-MPC
+expert's action and fits each member's MLP on these states and on ``--anchor-tasks`` other
+screened reaches, whose labels are the member's own actions
+(:mod:`mybot.agents.hard_reach_dagger`). Writes ``OUT/policy.pt`` and ``OUT/policy.json`` after
+every round; ``mybot benchmark --policy OUT --split validation`` scores it.
 """
 
 from __future__ import annotations
