@@ -33,7 +33,7 @@ from mybot.agents.demonstrations import (
 )
 from mybot.agents.expert import DDPExpert, ExpertMode
 from mybot.agents.parallel import IN_FLIGHT_PER_SLOT, Backend, as_backend, run_units
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 
 MAX_EPISODES_PER_UNIT = 8
 """The most episodes one work unit rolls out (it builds the env and the expert once)."""

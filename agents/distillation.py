@@ -50,9 +50,9 @@ from mybot.agents.residual_policy import (
 )
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.optimizers.backward_pass import backward_pass, expand
-from mybot.optimizers.mybot_presets import preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
+from mybot.planning.presets import preset_provider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.envs.reference_residual import DEFAULT_RESIDUAL_SCALE
 from mybot_env.registration import REACH_ENV_ID
 

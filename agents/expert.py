@@ -1,6 +1,6 @@
 """The DDP expert (paper Sec. IV) as a policy with stable-baselines3's ``predict``.
 
-:class:`DDPExpert` plans with :class:`optimizers.mybot_problem.MyBotProblem` on a copy of the
+:class:`DDPExpert` plans with :class:`mybot.planning.problem.MyBotProblem` on a copy of the
 environment's own MuJoCo model and around the episode's own reference (Sec. III), so it
 minimizes exactly the J of eq. (7) that the environment's rewards sum to, under exactly the
 step of eqs. (15)-(16) that ``env.step`` takes. It reads everything it needs from the
@@ -73,12 +73,12 @@ from mybot.agents.expert_plans import (
     SolveRecord,
     reference_tail,  # noqa: F401  (re-exported)
 )
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.coarse_start import COARSE_FACTOR, check_coarse_factor
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import coarse_warm_start
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.coarse_start import COARSE_FACTOR, check_coarse_factor
+from mybot.planning.derivatives import DynamicsDerivativeProvider
+from mybot.planning.plan import coarse_warm_start
+from mybot.planning.problem import MyBotProblem
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
 from mybot_env.model import CONTROL_DIM
@@ -117,17 +117,17 @@ class DDPExpert:
         (``"stage"``, myopic); see the module docstring.
     options : DDPOptions, optional
         Solver settings of the nominal plans (default: ``DDPOptions()``, the robust iLQR of
-        :func:`optimizers.planning.plan`); MPC re-plans use them with
+        :func:`mybot.planning.plan.plan`); MPC re-plans use them with
         ``max_iterations=mpc_iterations``.
     provider : DynamicsDerivativeProvider, optional
-        Dynamics derivatives; an :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider`
+        Dynamics derivatives; an :class:`~mybot.planning.analytic_derivatives.AnalyticRK4Provider`
         on the expert's model by default (compiled analytic Jacobians, MuJoCo's finite
         differences of eq. 13 at joint-limit steps), fast enough for MPC at the control rate.
     env_kwargs : dict, optional
         Keywords of ``gym.make`` when ``env`` is an id.
     coarse_factor : int or None
         A nominal plan starts from its task's optimum on a grid this many times coarser, as
-        :func:`optimizers.planning.plan` does (:func:`~optimizers.planning.
+        :func:`mybot.planning.plan.plan` does (:func:`~mybot.planning.plan.
         coarse_warm_start`); ``None``, or ``options`` with a ``fixed_step`` (the paper's DDP),
         start from eq. (9)'s controls.
 
@@ -273,7 +273,7 @@ class DDPExpert:
 
         Solved from the reference's x*_0, with the coarse-grid optimum (``coarse_factor``) or
         the reference's controls (eq. 9) as the initial guess, exactly as
-        :func:`optimizers.planning.plan`, and cached.
+        :func:`mybot.planning.plan.plan`, and cached.
         """
         batch, single = observation_batch(observation, self._observation_dim)
         if not single:

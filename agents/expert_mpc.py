@@ -44,8 +44,8 @@ import mujoco
 import numpy as np
 
 from mybot.agents.expert_plans import NominalPlan, Plan, reference_tail
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.derivatives import DynamicsDerivativeProvider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.model import CONTROL_DIM
 
 WindowTerminal = Literal["value", "stage"]

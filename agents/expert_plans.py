@@ -6,7 +6,7 @@ tail i..N or an MPC window i..M, M < N, for a re-plan from step i. This module h
 such a plan is and what it needs, independent of the policy that uses it:
 
 * :func:`reference_tail` restricts a reference to steps start..stop, so that
-  :class:`~mybot.optimizers.mybot_problem.MyBotProblem` on it has the cost of eq. (7) on those
+  :class:`~mybot.planning.problem.MyBotProblem` on it has the cost of eq. (7) on those
   steps only (a window ending at M < N closes with eq. 7's terminal form at M);
 * :class:`Plan` holds a solver result's states X, torque rates U and feedback gains K under
   the absolute step indices of the episode, and applies them (eq. 14 at eps = 0);
@@ -24,8 +24,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mybot.optimizers.ddp import DDPResult, DDPStatus
-from mybot.optimizers.mybot_problem import MyBotProblem
 from mybot.optimizers.problem import QuadraticTerminalCost
+from mybot.planning.problem import MyBotProblem
 from mybot_env.reference import MinimumJerkPath, ReferenceTrajectory
 
 __all__ = ["NOT_CONVERGED", "CostToGo", "NominalPlan", "Plan", "SolveRecord", "reference_tail"]

@@ -26,7 +26,7 @@ from mybot.agents.evaluation import add_cost_terms
 from mybot.agents.parallel import Backend, run_units
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.agents.unit_store import ResultStore
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 
 OPTIMUM_FORMAT = "mybot-optimum"
 OPTIMUM_VERSION = 1
@@ -131,7 +131,7 @@ def optimum_of_task(
 ) -> TaskOptimum:
     """Plan the task that ``env.reset(seed=seed)`` draws and replay the plan through the env.
 
-    The plan is :func:`~optimizers.planning.plan`'s default, from the coarse-grid optimum,
+    The plan is :func:`~mybot.planning.plan.plan`'s default, from the coarse-grid optimum,
     unless the same solve from eq. (9)'s controls (``coarse_factor=None``) ends more than
     :data:`OTHER_OPTIMUM` cheaper. A local method's optimum depends on where it starts: the two
     agree to the stopping tolerance on nearly every reach (then the table holds the plan the DDP

@@ -16,9 +16,9 @@ import statistics
 import time
 
 from mybot.optimizers.ddp import DDPOptions, solve
-from mybot.optimizers.derivatives import FiniteDifferenceProvider
-from mybot.optimizers.mybot_presets import preset_options
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.derivatives import FiniteDifferenceProvider
+from mybot.planning.presets import preset_options
+from mybot.planning.problem import MyBotProblem
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

@@ -21,8 +21,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.derivatives import FiniteDifferenceProvider
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

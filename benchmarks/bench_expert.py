@@ -18,7 +18,7 @@ import time
 
 from mybot.agents.evaluation import evaluate_policy_cost
 from mybot.agents.expert import EXPERT_MODES, DDPExpert
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 
 ENV_ID = "mybot_env:MyBotArm-v0"
 

@@ -2,8 +2,8 @@
 
 One run solves the paper task (Task.paper(): N = 200, Ts = 0.01 s, eq. 17 weights) with the
 robust default iLQR (:class:`optimizers.ddp.DDPOptions`) from the reference's controls (eq. 9),
-with :class:`~optimizers.derivatives.FiniteDifferenceProvider` (batched MuJoCo rollouts,
-eq. 13) and with :class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled
+with :class:`~mybot.planning.derivatives.FiniteDifferenceProvider` (batched MuJoCo rollouts,
+eq. 13) and with :class:`~mybot.planning.analytic_derivatives.AnalyticRK4Provider` (compiled
 rigid-body derivatives through RK4, on all cores), alternating the two
 ``--repeats`` times so that both see the same machine load (with a pause before each solve:
 the rollout threads of the finite differences keep a core busy for a moment after their work
@@ -32,10 +32,10 @@ import statistics
 import time
 from dataclasses import dataclass
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

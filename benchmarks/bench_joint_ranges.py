@@ -47,7 +47,7 @@ from tqdm import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.optimizers.ddp import DDPResult
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import trajectory_cost
 from mybot_env.envs.mybot_arm import MyBotArmEnv

@@ -15,7 +15,7 @@ for every mode) of
   ``window_terminal``), for each of ``--window-terminals``,
 
 all MPC with one warm-started iteration per re-plan (``replan_every=1``, ``mpc_iterations=1``)
-and the analytic RK4 Jacobians (:class:`optimizers.analytic_derivatives.AnalyticRK4Provider`)
+and the analytic RK4 Jacobians (:class:`mybot.planning.analytic_derivatives.AnalyticRK4Provider`)
 with ``--on-limit`` (default ``finite_differences``, the expert's own default: the reset noise
 starts ELY, whose upper limit the paper's x_0 touches, past it, so the first few steps of the
 early re-plans have MuJoCo's limit constraint active, and those steps take MuJoCo's finite
@@ -52,7 +52,7 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert import WINDOW_TERMINALS, DDPExpert
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
 
 ENV_ID = "mybot_env:MyBotArm-v0"

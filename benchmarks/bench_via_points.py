@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.experiments.via_point_experiment import via_point_errors
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 from mybot_env.metrics import position_error_norms
 
 

@@ -20,8 +20,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mybot.optimizers.ddp import DDPOptions, DDPResult, IterationLog, solve
-from mybot.optimizers.mybot_presets import preset_options, preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.presets import preset_options, preset_provider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import Task

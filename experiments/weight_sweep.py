@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 from mybot.optimizers.ddp import DDPOptions, solve  # noqa: E402
-from mybot.optimizers.mybot_problem import MyBotProblem  # noqa: E402
+from mybot.planning.problem import MyBotProblem  # noqa: E402
 from mybot_env.metrics import TrajectoryMetrics, trajectory_metrics  # noqa: E402
 from mybot_env.reference import ReferenceTrajectory  # noqa: E402
 

@@ -32,8 +32,8 @@ import numpy as np
 
 from mybot.agents.parallel import Backend, TrialUnit, map_units, run_trial
 from mybot.optimizers.ddp import solve
-from mybot.optimizers.mybot_presets import preset_options
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.presets import preset_options
+from mybot.planning.problem import MyBotProblem
 from mybot_env.arm_parameters import JOINT_NAMES
 from mybot_env.metrics import trajectory_metrics
 from mybot_env.model import load_model

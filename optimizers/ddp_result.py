@@ -101,7 +101,7 @@ class DDPResult:
         Seconds spent in ``"derivatives"``, ``"backward"``, ``"forward"`` and ``"total"``.
     warm_start : DDPResult or None
         The solve a planner ran to make this one's initial controls (the coarse-grid solve of
-        :func:`optimizers.planning.plan`), whether or not they were taken; ``None`` where
+        :func:`mybot.planning.plan.plan`), whether or not they were taken; ``None`` where
         there was none. :func:`~optimizers.ddp.solve` itself never sets it.
     """
 

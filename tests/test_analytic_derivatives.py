@@ -11,8 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
-from mybot.optimizers.derivatives import FiniteDifferenceProvider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
+from mybot.planning.derivatives import FiniteDifferenceProvider
 from mybot_env.chain import serial_chain
 from mybot_env.dynamics import get_state, rollout, set_state, step
 from mybot_env.model import load_model, model_path

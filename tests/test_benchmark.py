@@ -89,7 +89,7 @@ def test_the_optimum_is_the_cheaper_of_both_starts():
     """On v0's seed 3098 the coarse-grid warm start settles in another local optimum, 4.1 % above
     the one the solve from eq. (9) finds: the table keeps the cheaper. (v0's reach, whose start
     IK takes 9 iterations, is the same on both CPU kinds we ran on.)"""
-    from mybot.optimizers.planning import plan
+    from mybot.planning.plan import plan
 
     env = gym.make(REACH_ENV_ID)
     env.reset(seed=3098)
@@ -184,7 +184,7 @@ def test_benchmark_command_writes_json_csv_and_plot_alike_on_one_and_two_workers
 def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
     """`mybot benchmark --reference`: J of each task is its reference's cost, the first entry of
     the DDP's cost history (eq. 9's controls reproduce the reference), over the stored J."""
-    from mybot.optimizers.planning import plan
+    from mybot.planning.plan import plan
 
     out = tmp_path / "reference"
     assert main(["benchmark", "--reference", "--count", "2", "--out", str(out)]) == 0

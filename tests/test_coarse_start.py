@@ -6,12 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import mybot.optimizers.planning as planning
-from mybot.optimizers.coarse_start import coarse_model, coarsened_reference, refined_plan
+import mybot.planning.plan as planning
 from mybot.optimizers.ddp import DDPOptions, solve
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import coarse_warm_start, plan
 from mybot.optimizers.problem import QuadraticTerminalCost
+from mybot.planning.coarse_start import coarse_model, coarsened_reference, refined_plan
+from mybot.planning.plan import coarse_warm_start, plan
+from mybot.planning.problem import MyBotProblem
 from mybot_env import dynamics
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
@@ -177,13 +177,3 @@ def test_bad_factors_and_windows_are_refused(slow_reach):
     window = MyBotProblem(slow_reach.model, slow_reach.reference, terminal_cost=terminal)
     with pytest.raises(ValueError, match="terminal cost"):
         coarse_warm_start(window, DDPOptions())
-
-
-def test_the_planning_names_keep_their_old_import_path_with_a_deprecation_warning():
-    import mybot.optimizers.mybot_problem as mybot_problem
-
-    for name in ("plan", "coarse_warm_start", "WarmStart"):
-        with pytest.warns(DeprecationWarning, match=f"moved to mybot.optimizers.planning.{name}"):
-            assert getattr(mybot_problem, name) is getattr(planning, name)
-    with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
-        mybot_problem.nothing  # noqa: B018

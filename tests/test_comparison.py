@@ -9,7 +9,7 @@ import yaml
 
 import mybot_env  # noqa: F401  (registers the env ids)
 from mybot.experiments.comparison import ComparisonPlan, run_comparison
-from mybot.optimizers.planning import plan as ddp_plan
+from mybot.planning.plan import plan as ddp_plan
 from mybot_env.cost import trajectory_cost
 
 TINY_PPO = {

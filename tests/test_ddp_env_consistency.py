@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 
 
 @pytest.fixture(scope="module")

@@ -16,8 +16,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.planning.problem import MyBotProblem
 from mybot_env import dynamics
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import trajectory_cost

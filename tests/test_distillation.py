@@ -28,9 +28,9 @@ from mybot.agents.residual_policy import (
 )
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.experiments.cli import main
-from mybot.optimizers.mybot_presets import preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
+from mybot.planning.presets import preset_provider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.envs.reference_residual import STATE_ERROR
 
 

@@ -9,8 +9,8 @@ import pytest
 from mybot.agents.evaluation import METRICS, evaluate_policy_cost
 from mybot.agents.expert import DDPExpert
 from mybot.experiments.cli import main
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
+from mybot.planning.problem import MyBotProblem
 from mybot_env.cost import trajectory_cost
 
 PAPER = "mybot_env:MyBotArm-v0"

@@ -7,8 +7,8 @@ import pytest
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert_mpc import MPCTrack, closed_loop_warm_start, tail_problem
 from mybot.agents.expert_plans import NominalPlan, Plan
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.planning import plan
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.plan import plan
 from mybot_env.model import load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task

@@ -10,8 +10,8 @@ import pytest
 from mybot.agents.expert import DDPExpert
 from mybot.optimizers import line_search as line_search_module
 from mybot.optimizers.line_search import try_step
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
+from mybot.planning.problem import MyBotProblem
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.joint_range_cost import ONSET, JointRangeBarrier, barrier_profile, joint_range_term

@@ -9,13 +9,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp import DDPOptions, DDPStatus, solve
-from mybot.optimizers.derivatives import FiniteDifferenceProvider
-from mybot.optimizers.mybot_presets import preset_options, preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
 from mybot.optimizers.problem import ClosedLoopRollout, QuadraticTerminalCost, TrajectoryProblem
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.derivatives import FiniteDifferenceProvider
+from mybot.planning.plan import plan
+from mybot.planning.presets import preset_options, preset_provider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.cost import trajectory_cost
 from mybot_env.dynamics import rollout
 from mybot_env.reference import compute_reference
@@ -97,7 +97,7 @@ def test_the_forward_pass_uses_the_declared_closed_loop_rollout(model, monkeypat
 def test_analytic_jacobians_reach_the_finite_difference_optimum(model, paper_reference):
     """The paper task with the default iLQR: AnalyticRK4Provider and FiniteDifferenceProvider
     converge to the same cost (relative 1e-6, the fast DDP's acceptance criterion)."""
-    analytic = pytest.importorskip("mybot.optimizers.analytic_derivatives")
+    analytic = pytest.importorskip("mybot.planning.analytic_derivatives")
     finite_differences = FiniteDifferenceProvider(model)
     costs = []
     for provider in (finite_differences, analytic.AnalyticRK4Provider(model)):

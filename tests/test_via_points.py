@@ -15,8 +15,8 @@ from mybot.agents.expert import DDPExpert
 from mybot.agents.expert_plans import reference_tail
 from mybot.experiments.cli import main
 from mybot.experiments.via_point_experiment import via_point_task
-from mybot.optimizers.mybot_problem import MyBotProblem
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
+from mybot.planning.problem import MyBotProblem
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.envs.mybot_via_point import VIA_OBSERVATION_DIM, MyBotArmViaPointEnv
 from mybot_env.kinematics import ArmKinematics

@@ -37,7 +37,7 @@ from mybot.experiments.weight_tuning import (
     weight_columns,
     weights_from_columns,
 )
-from mybot.optimizers.planning import plan
+from mybot.planning.plan import plan
 from mybot_env.task import CostWeights, Task
 
 SHORT_TASK = Task(target_pose=np.array([0.08, 0.1, -0.38, 0.0, 0.0, 0.0]), horizon=30)

@@ -1,6 +1,7 @@
 """Analytic Jacobians of the MyBot step x_{i+1} = F(x_i, u_i): compiled rigid-body derivatives.
 
-:class:`AnalyticRK4Provider` implements :class:`optimizers.derivatives.DynamicsDerivativeProvider`
+:class:`AnalyticRK4Provider` implements
+:class:`~mybot.planning.derivatives.DynamicsDerivativeProvider`
 without finite differences: it differentiates exactly the step of :func:`mybot_env.dynamics.step`,
 
     tau held over the step (eq. 15), (q, qdot) advanced by one classical RK4 step of
@@ -33,7 +34,7 @@ Where this differs from MuJoCo's step
   (the provider's stage states are MuJoCo's up to the first such stage, so no such step is
   missed): there the unconstrained arm's Jacobian may not be MuJoCo's. ``on_limit`` chooses
   what happens at those steps: by default (``"finite_differences"``) their derivatives come
-  from :class:`optimizers.derivatives.FiniteDifferenceProvider`, which differentiates MuJoCo's
+  from :class:`mybot.planning.derivatives.FiniteDifferenceProvider`, which differentiates MuJoCo's
   constrained step, so the provider gives MuJoCo's derivatives everywhere; or keep the
   unconstrained ones and warn (:class:`JointLimitWarning`), raise or ignore.
 - **A state on a limit.** Exactly on the boundary, or past it by round-off only (less than
@@ -74,7 +75,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from mybot.optimizers.derivatives import (
+from mybot.planning.derivatives import (
     FiniteDifferenceProvider,
     check_finite,
     check_trajectory,
@@ -115,7 +116,7 @@ class AnalyticRK4Provider:
         What to do at the steps of a trajectory where a joint leaves its range at an RK4 stage,
         so that MuJoCo's limit constraint is active and the unconstrained arm's derivatives may
         not be MuJoCo's: take MuJoCo's finite differences there (a
-        :class:`~optimizers.derivatives.FiniteDifferenceProvider` with its defaults, made on
+        :class:`~mybot.planning.derivatives.FiniteDifferenceProvider` with its defaults, made on
         first need; release its threads with :meth:`close`), or keep the unconstrained
         derivatives and warn with a :class:`JointLimitWarning`, raise ``ValueError``, or only
         record the steps in :attr:`last_limit_steps`.

@@ -6,10 +6,10 @@ is :class:`mybot_env.cost.TrackingCost` (eq. 7) around the reference of Sec. III
 cost of a control sequence is exactly minus the environment's return for it.
 
 Derivatives: the dynamics Jacobians (and, for full DDP, Hessians) come from a
-:class:`~optimizers.derivatives.DynamicsDerivativeProvider`: by default
-:class:`~optimizers.analytic_derivatives.AnalyticRK4Provider` (compiled analytic derivatives of
+:class:`~mybot.planning.derivatives.DynamicsDerivativeProvider`: by default
+:class:`~mybot.planning.analytic_derivatives.AnalyticRK4Provider` (compiled analytic derivatives of
 the RK4 step, MuJoCo's finite differences of eq. 13 at the steps where a joint limit acts), or
-:class:`~optimizers.derivatives.FiniteDifferenceProvider` (eq. 13 everywhere, the paper's way);
+:class:`~mybot.planning.derivatives.FiniteDifferenceProvider` (eq. 13 everywhere, the paper's way);
 the cost gradients are analytic, from
 :meth:`mybot_env.kinematics.ArmKinematics.trajectory_derivatives` and
 :meth:`mybot_env.cost.TrackingCost.derivatives`. The cost Hessian l_xx is that module's
@@ -30,7 +30,7 @@ cost-to-go beyond the window's end, as an MPC controller uses). It enters the pr
 derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
 never sees it.
 
-:func:`mybot.optimizers.planning.plan` builds the problem of a task and solves it.
+:func:`mybot.planning.plan.plan` builds the problem of a task and solves it.
 """
 
 from __future__ import annotations
@@ -41,9 +41,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.derivatives import DynamicsDerivativeProvider
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.joint_range_cost import ONSET
@@ -355,24 +355,3 @@ class MyBotProblem:
                 f"X is not finite, first at X{np.argwhere(~np.isfinite(X))[0].tolist()}"
             )
         return X, U
-
-
-_MOVED_TO_PLANNING = ("WarmStart", "coarse_warm_start", "plan")
-
-
-def __getattr__(name: str) -> object:
-    """The old home of :mod:`mybot.optimizers.planning`'s names: still importable, with a
-    ``DeprecationWarning`` that says where they live now."""
-    if name in _MOVED_TO_PLANNING:
-        import warnings
-
-        from mybot.optimizers import planning
-
-        warnings.warn(
-            f"mybot.optimizers.mybot_problem.{name} moved to mybot.optimizers.planning.{name}; "
-            "import it from there",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return getattr(planning, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

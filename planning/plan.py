@@ -1,9 +1,9 @@
 """Planning a task: the problem of its reference, solved from a warm start with a preset.
 
-:func:`plan` builds the :class:`~mybot.optimizers.mybot_problem.MyBotProblem` of a task and
-solves it with a preset of :mod:`optimizers.mybot_presets` (solver settings and derivative
+:func:`plan` builds the :class:`~mybot.planning.problem.MyBotProblem` of a task and
+solves it with a preset of :mod:`mybot.planning.presets` (solver settings and derivative
 provider); with the default preset it starts from the task's optimum on a coarser time grid
-(:func:`coarse_warm_start`, :mod:`optimizers.coarse_start`), the paper preset from eq. (9)'s
+(:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`), the paper preset from eq. (9)'s
 controls.
 """
 
@@ -15,18 +15,18 @@ from typing import Literal, NamedTuple
 import mujoco
 import numpy as np
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
-from mybot.optimizers.coarse_start import (
+from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
+from mybot.optimizers.ddp_options import control_bounds
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.coarse_start import (
     COARSE_FACTOR,
     COARSE_TOLERANCE,
     coarse_model,
     coarsened_reference,
     refined_plan,
 )
-from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.optimizers.ddp_options import control_bounds
-from mybot.optimizers.mybot_presets import Preset, preset_options, preset_provider
-from mybot.optimizers.mybot_problem import MyBotProblem
+from mybot.planning.presets import Preset, preset_options, preset_provider
+from mybot.planning.problem import MyBotProblem
 from mybot_env.model import CONTROL_DIM, load_model
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
@@ -44,9 +44,9 @@ def coarse_warm_start(
     problem: MyBotProblem, options: DDPOptions, factor: int | None = COARSE_FACTOR
 ) -> WarmStart:
     """Initial controls (N, 7) for solving ``problem`` (a whole task) from the optimum of
-    its task on the grid ``factor`` times coarser (:mod:`optimizers.coarse_start`): the
+    its task on the grid ``factor`` times coarser (:mod:`mybot.planning.coarse_start`): the
     controls of the fine closed-loop rollout that tracks the coarse plan with its own gains
-    (:func:`~optimizers.coarse_start.refined_plan`), with the coarse solve. Eq. (9)'s controls
+    (:func:`~mybot.planning.coarse_start.refined_plan`), with the coarse solve. Eq. (9)'s controls
     (without a coarse solve) for ``factor=None``, where that grid does not exist and for
     ``options`` with a ``fixed_step`` (the paper's DDP starts from eq. 9); eq. (9)'s controls
     (with the coarse solve) where the coarse plan's cost more on ``problem``.
@@ -99,7 +99,7 @@ def plan(
     task : Task, optional
         The motion to plan; :meth:`Task.paper` by default.
     preset : {"default", "paper"}
-        Solver settings and derivatives of :mod:`optimizers.mybot_presets`: ``"default"``, the
+        Solver settings and derivatives of :mod:`mybot.planning.presets`: ``"default"``, the
         robust iLQR on analytic derivatives; ``"paper"``, the paper's 10 full-DDP iterations at
         the fixed step eps = 0.7 on Table II's finite differences.
     method : {"ilqr", "ddp"}, optional
@@ -108,7 +108,7 @@ def plan(
         The arm; ``load_model(timestep=task.timestep)`` by default.
     coarse_factor : int or None
         With the ``"default"`` preset, the solver starts from the task's optimum on a grid
-        this many times coarser (:func:`coarse_warm_start`, :mod:`optimizers.coarse_start`)
+        this many times coarser (:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`)
         where that grid exists; ``None`` starts from eq. (9)'s controls, as the ``"paper"``
         preset always does.
     **options

@@ -2,7 +2,7 @@
 
 The DDP backward sweep (eqs. 10-12) needs F_x, F_u along the nominal trajectory and, for full
 DDP, the second derivatives F_xx, F_xu, F_uu. A :class:`DynamicsDerivativeProvider` supplies
-them, so that :class:`optimizers.mybot_problem.MyBotProblem` does not care how they are made;
+them, so that :class:`mybot.planning.problem.MyBotProblem` does not care how they are made;
 :class:`FiniteDifferenceProvider` is the paper's way (eq. 13), done fast.
 
 Structure of F exploited here

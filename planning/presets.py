@@ -11,7 +11,7 @@ derivatives come from (:func:`preset_provider`):
   line search, stopping tolerances) with ``method="ilqr"``, on the compiled analytic
   derivatives of :class:`AnalyticRK4Provider`.
 
-:func:`optimizers.planning.plan` builds the problem and solves it with a preset.
+:func:`mybot.planning.plan.plan` builds the problem and solves it with a preset.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from typing import Literal
 
 import mujoco
 
-from mybot.optimizers.analytic_derivatives import AnalyticRK4Provider
 from mybot.optimizers.ddp_options import DDPOptions
-from mybot.optimizers.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
 
 Preset = Literal["default", "paper"]
 PRESETS: tuple[Preset, ...] = ("default", "paper")
