@@ -1,0 +1,2 @@
+"""Studies run as scripts (``python -m mybot.experiments.studies.NAME``), outside the ``mybot``
+command."""
