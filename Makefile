@@ -9,7 +9,6 @@ COMPARE ?=
 TUNE ?=
 TUNE_FAMILY ?=
 SCALING ?=
-FINETUNE ?=
 SCRATCH ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
@@ -30,18 +29,17 @@ system-packages:
 reproduce: install
 	$(BIN)/mybot reproduce --out $(OUT)
 
-# The README's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
-# `mybot compare --out dir` too, TUNE=dir and TUNE_FAMILY=dir finished `mybot tune --out dir`
-# runs, SCALING, FINETUNE and SCRATCH finished `mybot scaling|finetune|scratch --out dir` runs
-# (training and tuning take minutes, so they are not rerun here).
+# docs/results.md's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
+# compare study (`python -m mybot.experiments.studies.compare --out dir`) too, TUNE=dir and
+# TUNE_FAMILY=dir finished `mybot tune --out dir` runs, SCALING and SCRATCH finished scaling and
+# scratch studies (training and tuning take minutes, so they are not rerun here).
 docs: install
 	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
-	$(BIN)/mybot sweep --out $(DOCS_RESULTS)/sweep
+	$(BIN)/python -m mybot.experiments.studies.w3_sweep --out $(DOCS_RESULTS)/sweep
 	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
-	$(BIN)/python docs/readme_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
+	$(BIN)/python docs/results_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
 		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY)) \
-		$(if $(SCALING),--scaling $(SCALING)) $(if $(FINETUNE),--finetune $(FINETUNE)) \
-		$(if $(SCRATCH),--scratch $(SCRATCH))
+		$(if $(SCALING),--scaling $(SCALING)) $(if $(SCRATCH),--scratch $(SCRATCH))
 
 test: install system-packages
 	$(BIN)/pytest

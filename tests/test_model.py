@@ -1,4 +1,4 @@
-"""The MJCF model against Table I, the README's frame conventions and the paper's state."""
+"""The MJCF model against Table I, the frame conventions of docs/model.md and the paper's state."""
 
 import mujoco
 import numpy as np

@@ -1,4 +1,5 @@
-"""The README's code examples run as written, and the make targets it names exist."""
+"""The README is a user guide: short, its code examples run as written from the repository root,
+and the make targets it names exist."""
 
 import re
 from pathlib import Path
@@ -7,14 +8,21 @@ import pytest
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 EXAMPLES = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+MAX_LINES = 350
+"""The README's length limit: results and the research log live in docs/results.md."""
 
 
 def test_readme_has_examples():
     assert len(EXAMPLES) >= 2
 
 
+def test_readme_is_a_short_guide():
+    assert len(README.read_text().splitlines()) <= MAX_LINES
+
+
 @pytest.mark.parametrize("code", EXAMPLES, ids=[f"example{i}" for i in range(len(EXAMPLES))])
-def test_readme_example_runs(code):
+def test_readme_example_runs(code, monkeypatch):
+    monkeypatch.chdir(README.parent)  # the examples name the shipped files from a clone's root
     exec(compile(code, str(README), "exec"), {"__name__": "readme_example"})
 
 

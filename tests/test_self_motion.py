@@ -149,7 +149,7 @@ def reset_digest(env_id: str, seeds, **environment: str) -> np.ndarray:
 )
 def test_v1_draws_the_same_tasks_with_other_blas_kernels(env_id, seeds):
     """Other matrix kernels (other round-off, as on another CPU) leave every v1 task as it is:
-    poses and reference to 1e-9. (Via-point seed 0 is the README's task; on v0 it drew three
+    poses and reference to 1e-9. (Via-point seed 0 is docs/results.md's task; on v0 it drew three
     via points on one CPU and two on another.)"""
     default = reset_digest(env_id, seeds)
     other = reset_digest(env_id, seeds, OPENBLAS_CORETYPE="Nehalem")

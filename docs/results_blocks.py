@@ -1,23 +1,23 @@
-"""The README's generated parts: blocks between marker comments, filled from command outputs.
+"""The generated parts of docs/results.md: blocks between marker comments, filled from outputs.
 
 A block is the text between ``<!-- NAME -->`` and ``<!-- /NAME -->`` on lines of their own.
-``make docs`` runs ``mybot reproduce``, ``mybot sweep`` and ``mybot viapoint`` into
+``make docs`` runs ``mybot reproduce``, the W3 sweep study and ``mybot viapoint`` into
 ``results/docs`` and then this script, which copies the figures into ``docs/figures``, the
-comparison report of a finished ``mybot compare`` (if ``--compare`` names one) into
+comparison report of a finished comparison study (if ``--compare`` names one) into
 ``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
 ``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, the curve of a
-finished ``mybot scaling`` (``--scaling``) into ``docs/results/scaling``, the learning curve of a
-``mybot finetune`` run (``--finetune``) into ``docs/figures``, the curve of a finished ``mybot
-scratch`` (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, draws the ratio
-distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and rewrites
-every block of ``README.md`` from them, the benchmark table from the committed ``mybot
-benchmark`` outputs under ``docs/results/benchmark``. ``tests/test_docs.py`` checks that the
-blocks equal a rerun (the paper task and the sweep are fast) or the committed reports
-(training and tuning take minutes, so the tests do not retrain or retune).
+finished scaling study (``--scaling``) into ``docs/results/scaling``, the curve of a finished
+from-scratch study (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, draws the
+ratio distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and
+rewrites every block of ``docs/results.md`` from them, the benchmark tables from the committed
+``mybot benchmark`` outputs under ``docs/results/benchmark`` and ``docs/results/validation``.
+``tests/test_docs.py`` checks that the blocks equal a rerun (the paper task and the sweep are
+fast) or the committed reports (training and tuning take minutes, so the tests do not retrain
+or retune).
 
-Usage: ``python docs/readme_blocks.py [--results results/docs] [--compare results/compare]
-[--tune results/tune] [--tune-family results/tune-family]
-[--scaling results/scaling] [--finetune results/finetune] [--scratch results/scratch]``.
+Usage: ``python docs/results_blocks.py [--results results/docs] [--compare results/compare]
+[--tune results/tune] [--tune-family results/tune-family] [--scaling results/scaling]
+[--scratch results/scratch]``.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import shutil
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-README = ROOT / "README.md"
+RESULTS = ROOT / "docs" / "results.md"
 FIGURES = ROOT / "docs" / "figures"
 COMPARE_REPORT = ROOT / "docs" / "results" / "compare" / "comparison.md"
 TUNE_RESULTS = {
@@ -40,12 +40,13 @@ TUNE_RESULTS = {
 less the study database."""
 TUNE_FILES = ("front.csv", "sweep.csv", "budgets.json", "tune.md")
 BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
-VALIDATION_RESULTS = ROOT / "docs" / "results" / "validation"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
+VALIDATION_RESULTS = ROOT / "docs" / "results" / "validation"
+"""Likewise on the validation split (``--split validation``)."""
 SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
-"""The ``scaling.json`` of a finished ``mybot scaling`` run."""
+"""The ``scaling.json`` of a finished scaling study (``mybot.experiments.studies.scaling``)."""
 SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
-"""The ``curve.json`` of a finished ``mybot scratch`` run."""
+"""The ``curve.json`` of a finished from-scratch study (``mybot.experiments.studies.scratch``)."""
 AMORTIZATION_RESULTS = ROOT / "docs" / "results" / "amortization" / "amortization.json"
 """The ``--out`` of ``benchmarks/bench_amortization.py``: time to the first action, per step."""
 RATIO_FIGURE = FIGURES / "reach_ratios.png"
@@ -62,10 +63,18 @@ FIGURE_SOURCES = {
     "learning_curves.png": "compare",
     "tune.png": "tune",
     "scaling.png": "scaling",
-    "finetune_curve.png": "finetune",
     "scratch_curve.png": "scratch",
 }
-"""Each figure the README shows, and the ``mybot`` command whose output folder holds it."""
+"""Each figure docs/results.md shows, and the run (RUNS) whose output folder holds it."""
+
+RUNS = {
+    "compare": "python -m mybot.experiments.studies.compare",
+    "scaling": "python -m mybot.experiments.studies.scaling",
+    "scratch": "python -m mybot.experiments.studies.scratch",
+    "tune": "mybot tune",
+    "tune:family": "mybot tune --family",
+}
+"""The command that writes each optional input's folder (``--out DIR``)."""
 
 METRICS_PARAGRAPHS = ("reproduce:metrics", "reproduce:summary", "reproduce:timing")
 """The blank-line separated paragraphs of ``metrics.md``, in order, and their blocks."""
@@ -109,7 +118,7 @@ def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
 
 
 def scaling_table(path: Path = SCALING_RESULTS) -> str:
-    """A markdown table of a ``mybot scaling`` curve (test ratio against training reaches)."""
+    """A markdown table of a scaling study's curve (test ratio against training reaches)."""
     rows = [
         "| expert episodes (training reaches) | mean ratio | median | p90 | success (<= 1 cm) |",
         "|---|---|---|---|---|",
@@ -147,7 +156,7 @@ def _summary_row(result: dict) -> str:
 def excess_table(directory: Path = BENCHMARK_RESULTS) -> str:
     """A markdown table of where each committed policy's mean ratio exceeds 1, by term of J
     (``excess_by_term`` of its ``benchmark.json``), but the DDP expert's."""
-    from mybot.agents.evaluation import COST_TERMS
+    from mybot.agents.learning.rollout import COST_TERMS
 
     terms = [term for term in COST_TERMS if term != "via_point"]  # reaches have no via points
     lines = [
@@ -219,11 +228,10 @@ def update(
     tune: Path | None = None,
     family: Path | None = None,
     scaling: Path | None = None,
-    finetune: Path | None = None,
     scratch: Path | None = None,
 ) -> None:
-    """Copy figures and the comparison and tuning reports into docs/, then rewrite the
-    README's blocks."""
+    """Copy figures and the comparison and tuning reports into docs/, then rewrite the blocks
+    of docs/results.md."""
     sources = {
         "reproduce": results / "reproduce",
         "sweep": results / "sweep",
@@ -238,7 +246,7 @@ def update(
         if run is None:
             continue
         if not (run / report.name).exists():
-            raise SystemExit(f"{run} has no {report.name}: run mybot {command} --out {run}")
+            raise SystemExit(f"{run} has no {report.name}: run {RUNS[command]} --out {run}")
         sources[command] = run
         report.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(run / report.name, report)
@@ -246,18 +254,16 @@ def update(
         if run is None:
             continue
         if not (run / "tune.md").exists():
-            raise SystemExit(f"{run} has no tune.md: run mybot tune --out {run}")
+            raise SystemExit(f"{run} has no tune.md: run {RUNS[block]} --out {run}")
         sources[block] = run
         TUNE_RESULTS[block].mkdir(parents=True, exist_ok=True)
         for name in TUNE_FILES:
             shutil.copyfile(run / name, TUNE_RESULTS[block] / name)
-    if finetune is not None:
-        sources["finetune"] = finetune
     for figure, command in FIGURE_SOURCES.items():
         if command in sources:
             shutil.copyfile(sources[command] / figure, FIGURES / figure)
     ratio_figure()
-    text = README.read_text()
+    text = RESULTS.read_text()
     blocks = metrics_paragraphs((sources["reproduce"] / "metrics.md").read_text())
     blocks["sweep"] = (sources["sweep"] / "sweep.md").read_text()
     blocks["viapoint"] = (sources["viapoint"] / "viapoint.md").read_text()
@@ -271,7 +277,7 @@ def update(
     blocks["scaling"] = scaling_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
-    README.write_text(text)
+    RESULTS.write_text(text)
 
 
 def main() -> None:
@@ -281,14 +287,10 @@ def main() -> None:
     parser.add_argument("--tune", type=Path, default=None)
     parser.add_argument("--tune-family", type=Path, default=None)
     parser.add_argument("--scaling", type=Path, default=None)
-    parser.add_argument("--finetune", type=Path, default=None)
     parser.add_argument("--scratch", type=Path, default=None)
     args = parser.parse_args()
-    update(
-        args.results, args.compare, args.tune, args.tune_family, args.scaling, args.finetune,
-        args.scratch,
-    )  # fmt: skip
-    print(f"updated {README} and {FIGURES}")
+    update(args.results, args.compare, args.tune, args.tune_family, args.scaling, args.scratch)
+    print(f"updated {RESULTS} and {FIGURES}")
 
 
 if __name__ == "__main__":
