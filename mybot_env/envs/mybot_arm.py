@@ -9,6 +9,7 @@ arguments live in :mod:`mybot_env.envs.arguments`, its pickling in :mod:`mybot_e
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -35,6 +36,7 @@ from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's pu
     validated_state_part,
     validated_torque_rate,
 )
+from mybot_env.envs.perturbed_plant import PerturbedPlant, PlantParameters, PlantPerturbation
 from mybot_env.envs.pickling import EpisodePickle
 from mybot_env.envs.step_kernels import (
     BoundStepKernels,
@@ -125,7 +127,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     - ``position_error``: |position of x_{i+1} - p*_{i+1}| in m (reset's info gives it for x_0:
       together the curve of the paper's Fig. 4);
     - ``torque_change``: |tau_{i+1} - tau_i| = Ts |u_i| in Nm (Euclidean norm);
-    - ``torque_rate``: the applied u_i (7,) in Nm/s; ``action_clipped``: whether it was clipped;
+    - ``torque_rate``: the u_i (7,) in Nm/s of the clipped action, the one the reward scores
+      (and, without ``plant``, the one applied); ``action_clipped``: whether it was clipped;
     - ``diverged``: see Episode End.
 
     ## Starting State
@@ -165,6 +168,8 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     | torque_rate_weight | float, (7,) or None  | task's (eq.17) | diagonal of W3                 |
     | action_scale       | float or (7,)        | 64.0           | Nm/s of a unit action          |
     | reset_noise_scale  | float                | 0.0            | q, qdot noise at reset         |
+    | plant              | PlantPerturbation,   | None           | a perturbed plant (see below)  |
+    |                    | dict or None         |                |                                |
     | render_mode        | str or None          | None           | one of metadata's render_modes |
     | width, height      | int                  | 480, 480       | render size in pixels          |
     | camera_name        | str or None          | "side"         | MJCF camera ("side", "front")  |
@@ -175,7 +180,18 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     ``reference`` (:class:`ReferenceTrajectory` of the task, on this model), ``cost``
     (:class:`TrackingCost`), ``kinematics`` (:class:`ArmKinematics` on this model), ``state``
     (the current x, (21,)), ``step_index`` (i of the current state), ``action_scale`` (7,),
-    :meth:`torque_rate_from_action` and :meth:`action_from_torque_rate`.
+    :meth:`torque_rate_from_action` and :meth:`action_from_torque_rate`; ``plant_model`` (the
+    model that steps ``data``: ``model`` itself without ``plant``) and ``plant_parameters``.
+
+    ## Perturbed plant
+
+    ``plant=PlantPerturbation(...)`` (:mod:`mybot_env.envs.perturbed_plant`, which specifies it)
+    steps a perturbed copy of the model, drawn at each reset from the reset seed: link masses,
+    inertias and CoMs, joint damping and Coulomb friction, an actuation delay and torque-rate
+    and observation noise. The reference, the cost and the observation stay the nominal
+    model's; the start torque holds the perturbed arm at rest. Reset's ``info`` reports the
+    drawn parameters, each step's ``info`` the applied torque rate (``applied_torque_rate``),
+    and ``torque_change`` is then that of the applied one. Without ``plant`` nothing changes.
 
     ## Rendering
 
@@ -205,6 +221,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         torque_rate_weight: ArrayLike | None = None,
         action_scale: ArrayLike = DEFAULT_ACTION_SCALE,
         reset_noise_scale: float = 0.0,
+        plant: PlantPerturbation | Mapping[str, Any] | None = None,
         render_mode: str | None = None,
         width: int = DEFAULT_SIZE,
         height: int = DEFAULT_SIZE,
@@ -220,6 +237,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             torque_rate_weight=torque_rate_weight,
             action_scale=action_scale,
             reset_noise_scale=reset_noise_scale,
+            plant=plant,
             render_mode=render_mode,
             width=width,
             height=height,
@@ -230,6 +248,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         )
         self.action_scale = validated_action_scale(action_scale)
         self.reset_noise_scale = validated_noise_scale(reset_noise_scale)
+        self._plant = None if plant is None else PerturbedPlant(PlantPerturbation.of(plant))
         prepare_rendering(render_mode, self.metadata["render_modes"])
 
         self._timestep = task.timestep  # read by _initialize_simulation (MujocoEnv) and step
@@ -317,6 +336,18 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         return replace(template, start_pose=start, target_pose=target)
 
     @property
+    def plant_model(self) -> mujoco.MjModel:
+        """The model that steps ``data``: the episode's perturbed copy of ``model`` with
+        ``plant``, else (and before the first reset) ``model`` itself."""
+        plant = self._plant
+        return self.model if plant is None or plant.model is None else plant.model
+
+    @property
+    def plant_parameters(self) -> PlantParameters | None:
+        """The episode's drawn plant parameters (None without ``plant`` or before a reset)."""
+        return None if self._plant is None else self._plant.parameters
+
+    @property
     def state(self) -> np.ndarray:
         """The current state x = [q, qdot, tau] (21,), a copy."""
         return get_state(self.data)
@@ -369,15 +400,21 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             initial_state[:nq] + noise[:nq], JOINT_RANGES[:, 0], JOINT_RANGES[:, 1]
         )
         initial_state[nq : 2 * nq] += noise[nq:]
+        plant = self._plant
+        if plant is not None:  # the true arm, held at rest at x*_0 by its own gravity torque
+            plant.reset(self.model, seed, self.np_random_seed)
+            initial_state[2 * nq :] = plant.start_torque(self.reference)
         mujoco.mj_resetData(self.model, self.data)  # as mybot_env.dynamics.rollout does
         set_state(self.data, initial_state)
         self.step_index = 0
         self._needs_reset = False
         self._forward()
-        position_error = self._update_observation()
+        info = {"position_error": self._update_observation()}
         if self.render_mode == "human":
             self.render()
-        return self._obs.copy(), {"position_error": position_error}
+        if plant is None:
+            return self._obs.copy(), info
+        return plant.observed(self._obs), info | plant.parameters.info()
 
     def _episode_reference(self, options: dict[str, Any]) -> ReferenceTrajectory:
         """The reference of the next episode: the paper task's, fixed."""
@@ -392,9 +429,11 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         if self._needs_reset:
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
         torque_rate, clipped = validated_torque_rate(action, self.action_scale)
+        plant = self._plant
+        applied = torque_rate if plant is None else plant.applied_torque_rate(torque_rate)
         i = self.step_index
         joint_range = joint_range_term(self._obs[:7], *self._joint_range_args)  # l_i's, at x_i
-        step(self.model, self.data, torque_rate, self._timestep)  # eqs. (15)-(16)
+        step(self.plant_model, self.data, applied, self._timestep)  # eqs. (15)-(16)
         # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
         diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
         if diverged:  # l_i at x_i, whose errors to the reference the last observation holds
@@ -422,15 +461,17 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             "reward_joint_range": -joint_range,
             "reward_via_point": -via,
             "position_error": float(position_error),
-            "torque_change": self.task.timestep * math.hypot(*torque_rate.tolist()),
+            "torque_change": self.task.timestep * math.hypot(*applied.tolist()),
             "torque_rate": torque_rate,
             "action_clipped": clipped,
             "diverged": diverged,
         }
+        if plant is not None:
+            info["applied_torque_rate"] = applied
         if self.render_mode == "human":
             self.render()
         return (
-            self._obs.copy(),
+            self._obs.copy() if plant is None else plant.observed(self._obs),
             -(pose + velocity + torque + joint_range + via),
             diverged,
             truncated,
@@ -447,7 +488,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         mujoco.mj_kinematics(self.model, self.data)
 
     def _forward(self) -> None:
-        """MuJoCo's whole forward pass of a newly set state (``mj_forward``).
+        """MuJoCo's whole forward pass of a newly set state (``mj_forward`` on the plant).
 
         Everything a renderer or an observer reads (camera and light poses, sites, geoms,
         accelerations, sensors) then belongs to this state, so ``render()`` right after
@@ -455,7 +496,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         :func:`mybot_env.dynamics.rollout` starts from a reset ``MjData``: the first step from
         this state is then bit-identical to the DDP's rollout of it.
         """
-        mujoco.mj_forward(self.model, self.data)
+        mujoco.mj_forward(self.plant_model, self.data)
         self.data.qacc_warmstart[:] = 0.0
 
     def _update_observation(self) -> float:

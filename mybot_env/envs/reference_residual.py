@@ -17,9 +17,10 @@ reference's own feedforward:
 | 67-73 | u*_i, the reference's torque rate at step i      | Nm/s              |
 
 Both are functions of (p0, pN, i) and the state, which the env already observes, so the
-observation stays Markov. With ``joint_range_observation=True`` it also observes how far each
-joint lies from the task's joint-range thresholds (:mod:`mybot_env.joint_range_cost`), where
-the cost's barrier starts:
+observation stays Markov; they are taken from the observed state obs[0:21], so a perturbed
+plant's observation noise (:mod:`mybot_env.envs.perturbed_plant`) reaches them too. With
+``joint_range_observation=True`` it also observes how far each joint lies from the task's
+joint-range thresholds (:mod:`mybot_env.joint_range_cost`), where the cost's barrier starts:
 
 | Num   | Observation                                     | Unit              |
 |-------|-------------------------------------------------|-------------------|
@@ -48,7 +49,7 @@ from numpy.typing import ArrayLike
 from mybot_env.envs.arguments import OBSERVATION_DIM
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.envs.mybot_reach import MyBotArmReachEnv, MyBotArmReachPortableEnv
-from mybot_env.model import CONTROL_DIM
+from mybot_env.model import CONTROL_DIM, STATE_DIM
 
 DEFAULT_RESIDUAL_SCALE = 8.0
 """Nm/s of a unit residual action: above the largest gap between the DDP optimum's and the
@@ -153,10 +154,11 @@ class ReferenceResidual(gym.Wrapper):
         appended."""
         arm = self.arm
         i = min(arm.step_index, arm.cost.horizon)
-        parts = [observation, arm.state - arm.reference.states[i], self.reference_torque_rate()]
+        state = observation[:STATE_DIM]  # the observed x_i
+        parts = [observation, state - arm.reference.states[i], self.reference_torque_rate()]
         if self.joint_range_observation:
             # the task's thresholds are drawn at reset, so they are read each step
-            q, barrier = arm.state[:CONTROL_DIM], arm.cost.joint_range
+            q, barrier = state[:CONTROL_DIM], arm.cost.joint_range
             parts += [q - barrier.lower, barrier.upper - q]
         return np.concatenate(parts)
 
