@@ -7,7 +7,6 @@ policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
 from __future__ import annotations
 
 import hashlib
-import json
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -23,40 +22,32 @@ ARM_JOINTS = len(JOINT_NAMES)
 
 
 class RunPolicy:
-    """The policy of a run directory: a ``mybot train`` run (model, VecNormalize, run.json) or a
-    ``mybot distill`` policy (policy.pt, policy.json).
+    """The policy of a policy directory, the one format of every learned policy: ``model.zip``,
+    ``run.json`` and, on normalized observations, ``vecnormalize.pkl`` (what ``mybot train``
+    and :func:`mybot.agents.learning.policy.save_policy` write).
 
     The factory carries those files' contents, so a worker that does not see ``run_dir`` (a
     node of a Ray cluster) builds the policy from a temporary copy.
 
-    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds neither.
+    Raises ``ValueError`` (from :meth:`RunRecord.read`) if ``run_dir`` holds no run.json, or
+    one that is not a run record, and if it holds no model.zip.
     """
 
     def __init__(self, run_dir: Path | str) -> None:
-        from mybot.agents.residual_policy import (
-            POLICY_RECORD,
-            POLICY_WEIGHTS,
-            PolicyRecord,
-            is_residual_policy_dir,
+        from mybot.agents.training.artifacts import (  # SB3 only when needed
+            MODEL_FILE,
+            POLICY_LAYOUT,
+            RUN_FILE,
+            VECNORMALIZE_FILE,
+            RunRecord,
         )
 
         self.run_dir = Path(run_dir)
-        self.distilled = is_residual_policy_dir(self.run_dir)
-        if self.distilled:
-            content = json.loads((self.run_dir / POLICY_RECORD).read_text())
-            self.kwargs = dict(PolicyRecord(**content).env_kwargs)
-            self.files = read_files(self.run_dir, (POLICY_RECORD, POLICY_WEIGHTS))
-        else:
-            from mybot.agents.training.artifacts import (  # SB3 only when needed
-                MODEL_FILE,
-                RUN_FILE,
-                VECNORMALIZE_FILE,
-                RunRecord,
-            )
-
-            record = RunRecord.read(self.run_dir)
-            self.kwargs = dict(record.hyperparameters.get("env_kwargs") or {})
-            self.files = read_files(self.run_dir, (RUN_FILE, MODEL_FILE, VECNORMALIZE_FILE))
+        record = RunRecord.read(self.run_dir)
+        if not (self.run_dir / MODEL_FILE).is_file():
+            raise ValueError(f"{self.run_dir} has no {MODEL_FILE} ({POLICY_LAYOUT})")
+        self.kwargs = dict(record.env_kwargs)
+        self.files = read_files(self.run_dir, (RUN_FILE, MODEL_FILE, VECNORMALIZE_FILE))
 
     def env_kwargs(self) -> dict[str, Any]:
         """The ``gym.make`` keywords the policy was trained with."""
@@ -71,14 +62,10 @@ class RunPolicy:
         return hasher.hexdigest()
 
     def __call__(self) -> tuple[Any, None]:
+        from mybot.agents.training import load_trained
+
         with tempfile.TemporaryDirectory(prefix="mybot-run-") as copy:
             directory = write_files(self.files, copy)
-            if self.distilled:
-                from mybot.agents.residual_policy import load_residual_policy
-
-                return load_residual_policy(directory), None
-            from mybot.agents.training import load_trained
-
             return load_trained(directory, device="cpu"), None
 
 

@@ -36,99 +36,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium.envs.registration import parse_env_id
-from torch import nn
 
-from mybot_env.envs.reference_residual import (
-    RESIDUAL_OBSERVATION_DIM,
-    STATE_ERROR,
-    residual_observation_dim,
-)
-from mybot_env.model import CONTROL_DIM
+from mybot.agents.learning.policy import ResidualEnsemble, ResidualNetwork, network_residuals
+from mybot_env.envs.reference_residual import residual_observation_dim
 
 POLICY_WEIGHTS = "policy.pt"
 POLICY_RECORD = "policy.json"
-STATE_DIM = STATE_ERROR.stop - STATE_ERROR.start
-
-
-class ResidualNetwork(nn.Module):
-    """r(o) = K (x - x*) + s * MLP((o - m) / d) in Nm/s (module docstring), of observations of
-    size ``observation_dim`` (:func:`mybot_env.envs.reference_residual.residual_observation_dim`).
-    """
-
-    def __init__(
-        self, hidden: tuple[int, ...] = (256, 256), observation_dim: int = RESIDUAL_OBSERVATION_DIM
-    ) -> None:
-        super().__init__()
-        layers: list[nn.Module] = []
-        width = observation_dim
-        for size in hidden:
-            layers += [nn.Linear(width, size), nn.SiLU()]
-            width = size
-        layers.append(nn.Linear(width, CONTROL_DIM))
-        self.mlp = nn.Sequential(*layers)
-        self.register_buffer("feedback", th.zeros(CONTROL_DIM, STATE_DIM, dtype=th.float64))
-        self.register_buffer("observation_mean", th.zeros(observation_dim))
-        self.register_buffer("observation_std", th.ones(observation_dim))
-        self.register_buffer("label_std", th.ones(CONTROL_DIM))
-
-    def set_statistics(
-        self,
-        feedback: np.ndarray,
-        observations: np.ndarray,
-        labels: np.ndarray,
-    ) -> None:
-        """Fix K and the normalization from training data (before fitting the MLP)."""
-        self.feedback.copy_(th.as_tensor(feedback, dtype=th.float64))
-        self.observation_mean.copy_(th.as_tensor(observations.mean(0), dtype=th.float32))
-        self.observation_std.copy_(th.as_tensor(observations.std(0) + 1e-8, dtype=th.float32))
-        residual = labels - self.linear_part(observations)
-        self.label_std.copy_(th.as_tensor(residual.std(0) + 1e-8, dtype=th.float32))
-
-    @property
-    def observation_dim(self) -> int:
-        """The size of the observations it takes (that of its normalization statistics)."""
-        return self.observation_mean.numel()
-
-    def linear_part(self, observations: np.ndarray) -> np.ndarray:
-        """K (x - x*) of observations (n, observation_dim), in float64."""
-        return observations[:, STATE_ERROR] @ self.feedback.numpy().T
-
-    def normalized_mlp(self, observations: th.Tensor) -> th.Tensor:
-        """The MLP's output in units of the label spread (what the loss compares)."""
-        return self.mlp((observations - self.observation_mean) / self.observation_std)
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        """Residual torque rates (n, 7) in Nm/s of raw observations (n, observation_dim),
-        float64."""
-        linear = observations.double()[:, STATE_ERROR] @ self.feedback.T
-        return linear + (self.normalized_mlp(observations.float()) * self.label_std).double()
-
-
-class ResidualEnsemble(nn.Module):
-    """The mean residual of ``members`` :class:`ResidualNetwork` networks of one architecture, each
-    with its own gain, statistics and MLP (module docstring)."""
-
-    def __init__(
-        self,
-        hidden: tuple[int, ...],
-        members: int,
-        observation_dim: int = RESIDUAL_OBSERVATION_DIM,
-    ) -> None:
-        super().__init__()
-        if members < 2:
-            raise ValueError(f"an ensemble needs at least 2 members, got {members}")
-        self.members = nn.ModuleList(
-            ResidualNetwork(hidden, observation_dim) for _ in range(members)
-        )
-
-    @property
-    def observation_dim(self) -> int:
-        """The size of the observations its members take."""
-        return self.members[0].observation_dim
-
-    def forward(self, observations: th.Tensor) -> th.Tensor:
-        """The members' mean residual torque rates (n, 7) in Nm/s, float64."""
-        return th.stack([member(observations) for member in self.members]).mean(0)
 
 
 @dataclass
@@ -153,15 +66,6 @@ class PolicyRecord:
         if self.members == 1:
             return ResidualNetwork(tuple(self.hidden), self.observation_dim)
         return ResidualEnsemble(tuple(self.hidden), self.members, self.observation_dim)
-
-
-def network_residuals(
-    network: ResidualNetwork | ResidualEnsemble, observations: np.ndarray
-) -> np.ndarray:
-    """``network``'s residual torque rates (n, 7) in Nm/s of observations (n, observation_dim),
-    without gradients."""
-    with th.no_grad():
-        return network(th.as_tensor(observations, dtype=th.float64)).numpy()
 
 
 class ResidualReachPolicy:
@@ -244,12 +148,6 @@ def load_residual_policy(directory: Path | str) -> ResidualReachPolicy:
     except (TypeError, ValueError, json.JSONDecodeError, RuntimeError) as error:
         raise ValueError(f"{directory}: not a loadable residual reach policy: {error}") from error
     return ResidualReachPolicy(network, record)
-
-
-def mean_feedback_gain(gains: list[np.ndarray], window: slice = slice(20, 150)) -> np.ndarray:
-    """K: the DDP feedback gains K_i (each (N, 7, 21)) averaged over tasks and the steps of
-    ``window``, away from the start and from the terminal cost's end-game gains."""
-    return np.mean([np.asarray(k)[window].mean(0) for k in gains], axis=0)
 
 
 def ensemble_policy(members: Sequence[Path | str]) -> ResidualReachPolicy:

@@ -1,4 +1,4 @@
-"""The learning curve of a ``mybot finetune`` run: validation ratio against env steps."""
+"""The learning curve of a run scored as it learns: validation ratio against env steps."""
 
 from __future__ import annotations
 

@@ -1,8 +1,14 @@
 """What a training run leaves on disk: the layout, its run record and its checkpoints.
 
+It is also the one format of every learned policy the project ships, whether ``mybot train``
+wrote it or another learner (:func:`mybot.agents.learning.policy.save_policy`): a policy
+directory holds ``model.zip`` and ``run.json``, and ``vecnormalize.pkl`` for a policy on
+normalized observations (a residual policy normalizes inside and has none).
+
 ::
 
-    OUT/run.json              the RunRecord: settings, hyperparameters, warm start, status, costs
+    OUT/run.json              the RunRecord: env, settings, hyperparameters, warm start, status,
+                              costs, built_by (command, commit, seeds, versions)
     OUT/model.zip             the final agent (SB3's zip: parameters + hyperparameters)
     OUT/vecnormalize.pkl      its VecNormalize statistics (when normalize is on)
     OUT/checkpoint/           the latest checkpoint: model.zip, vecnormalize.pkl,
@@ -18,7 +24,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shlex
 import shutil
+import subprocess
+import sys
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
@@ -34,6 +44,12 @@ CHECKPOINT_FILE = "checkpoint.json"
 TENSORBOARD_DIR = "tb"
 EVALUATION_DIR = "eval"
 
+POLICY_LAYOUT = (
+    f"a policy directory holds {MODEL_FILE} (an SB3 model), {RUN_FILE} (its run record) and, "
+    f"for a policy on normalized observations, {VECNORMALIZE_FILE}"
+)
+"""What a policy directory must hold, for error messages."""
+
 Status = Literal["warm start", "training", "interrupted", "finished"]
 
 
@@ -46,7 +62,10 @@ class RunRecord:
     from "warm start" to "training" to "finished" ("interrupted" after Ctrl-C).
     ``behaviour_cloning`` and ``replay_seeding`` hold the warm start's results,
     ``costs`` the mean deterministic episode J after the warm start ("warm_start") and at the
-    end ("final"), ``wall_time_s`` the seconds spent in training calls (summed over resumes).
+    end ("final"), ``wall_time_s`` the seconds spent in training calls (summed over resumes),
+    ``env_kwargs`` the ``gym.make(env_id, **env_kwargs)`` keywords the policy acts with,
+    ``init`` the policy directory the run started from (``--init``), ``built_by`` what built it
+    (:func:`built_by`).
     """
 
     algo: str
@@ -67,6 +86,9 @@ class RunRecord:
     behaviour_cloning: dict[str, Any] | None = None
     replay_seeding: dict[str, Any] | None = None
     wall_time_s: float = 0.0
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    init: str | None = None
+    built_by: dict[str, Any] = field(default_factory=dict)
 
     def write(self, out: Path) -> None:
         """Write ``OUT/run.json`` atomically."""
@@ -83,21 +105,26 @@ class RunRecord:
         """
         path = Path(out) / RUN_FILE
         if not path.is_file():
-            raise ValueError(f"{out} holds no training run ({RUN_FILE} is missing)")
+            raise ValueError(
+                f"{out} holds no training run or policy ({RUN_FILE} is missing; {POLICY_LAYOUT})"
+            )
         try:
             content = json.loads(path.read_text())
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path} is not valid JSON: {error}") from error
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            raise ValueError(f"{path} is not valid JSON ({POLICY_LAYOUT}): {error}") from error
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(content) - names) if isinstance(content, dict) else []
         if not isinstance(content, dict) or unknown:
             raise ValueError(
-                f"{path} is not a run record of this version (unexpected keys {unknown})"
+                f"{path} is not a run record of this version (unexpected keys {unknown}; "
+                f"{POLICY_LAYOUT})"
             )
         try:
             return cls(**content)
         except TypeError as error:
-            raise ValueError(f"{path} is not a complete run record: {error}") from error
+            raise ValueError(
+                f"{path} is not a complete run record ({POLICY_LAYOUT}): {error}"
+            ) from error
 
 
 def save_checkpoint(model: BaseAlgorithm, directory: Path) -> None:
@@ -142,3 +169,65 @@ def write_json(path: Path, content: dict[str, Any]) -> None:
     staging = path.with_name(path.name + ".tmp")
     staging.write_text(json.dumps(content, indent=2, default=str) + "\n")
     os.replace(staging, path)
+
+
+def built_by(
+    command: str | None = None, seeds: list[int] | None = None, **details: Any
+) -> dict[str, Any]:
+    """A run record's ``built_by``: ``command`` (this process's command line when None),
+    ``commit`` (the project's git commit, None outside a checkout), ``seeds``, ``versions``
+    (installed packages) and any ``details`` (how the policy was built), every absolute path
+    in them made portable (:func:`portable`)."""
+    from mybot.agents.collection import package_versions
+
+    return portable(
+        {
+            "command": command if command is not None else shlex.join(_command_line()),
+            "commit": details.pop("commit", None) or git_commit(),
+            "seeds": list(seeds or []),
+            "versions": details.pop("versions", None) or package_versions(),
+            **details,
+        }
+    )
+
+
+def git_commit() -> str | None:
+    """The commit of the git checkout this package runs from, or None (an installed copy)."""
+    try:
+        result = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return result.stdout.strip() or None
+
+
+_ABSOLUTE = re.compile(r"(?<![\w.~:/])/[^\s:'\"]+")
+
+
+def portable(value: Any, root: Path | None = None) -> Any:
+    """``value`` (JSON-like) with every absolute path in its strings replaced: by the path
+    relative to ``root`` (the working directory) when inside it, else by its last component
+    (the run's name), so a record names no path of one machine."""
+    root = (root or Path.cwd()).resolve()
+    if isinstance(value, dict):
+        return {key: portable(item, root) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [portable(item, root) for item in value]
+    if not isinstance(value, str):
+        return value
+
+    def relative(match: re.Match[str]) -> str:
+        path = Path(match.group(0))
+        return path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
+
+    return _ABSOLUTE.sub(relative, value)
+
+
+def _command_line() -> list[str]:
+    """``sys.argv`` with the program named by its file name (``mybot``, ``pytest``)."""
+    return [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv and sys.argv[0] else []

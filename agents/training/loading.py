@@ -9,6 +9,8 @@ Only load files you trust: the zip and .pkl files are unpickled (:mod:`.artifact
 
 from __future__ import annotations
 
+import pickle
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,7 @@ import mybot_env  # noqa: F401  (registers the env ids)
 from mybot.agents.algorithms import algorithm_class
 from mybot.agents.training.artifacts import (
     MODEL_FILE,
+    POLICY_LAYOUT,
     RUN_FILE,
     VECNORMALIZE_FILE,
     RunRecord,
@@ -70,15 +73,16 @@ def load_trained(out: Path, checkpoint: bool = False, device: str = "auto") -> T
     Raises
     ------
     ValueError
-        If ``out`` holds no run, or (without ``checkpoint``) the run has not finished.
+        If ``out`` holds no run, or (without ``checkpoint``) the run has not finished, or its
+        run.json or model.zip is corrupted.
     """
     out = Path(out)
     run = RunRecord.read(out)
     directory = latest_checkpoint(out) if checkpoint else out
     if not (directory / MODEL_FILE).is_file():
         raise ValueError(
-            f"{out} has no final {MODEL_FILE} (run status: {run.status!r}); load its "
-            "latest checkpoint with load_trained(out, checkpoint=True) or resume it"
+            f"{out} has no final {MODEL_FILE} (run status: {run.status!r}; {POLICY_LAYOUT}); "
+            "load its latest checkpoint with load_trained(out, checkpoint=True) or resume it"
         )
     hyper = validate_hyperparameters(run.algo, run.hyperparameters, str(out / RUN_FILE))
     statistics = directory / VECNORMALIZE_FILE
@@ -112,7 +116,8 @@ def load_agent(
     Raises
     ------
     ValueError
-        For an unknown algorithm or a missing model or statistics file.
+        For an unknown algorithm, a missing model or statistics file, or a model file SB3
+        cannot load.
     """
     cls = algorithm_class(algo)
     model = Path(model)
@@ -123,7 +128,23 @@ def load_agent(
         vecnormalize = path.parent / VECNORMALIZE_FILE
     elif vecnormalize is not None and not Path(vecnormalize).is_file():
         raise ValueError(f"VecNormalize statistics {vecnormalize} is not a file")
-    agent = TrainedAgent(cls.load(path, device=device), None, model_path=path)
+    try:
+        loaded = cls.load(path, device=device)
+    except (
+        OSError,
+        EOFError,
+        KeyError,
+        RuntimeError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        zipfile.BadZipFile,
+        pickle.UnpicklingError,
+    ) as error:
+        raise ValueError(
+            f"{path} is not a loadable SB3 {cls.__name__} model ({POLICY_LAYOUT}): {error}"
+        ) from error
+    agent = TrainedAgent(loaded, None, model_path=path)
     if vecnormalize is not None:
         venv = make_vec_env(env_id, n_envs=1, env_kwargs=env_kwargs or {})
         agent.vec_normalize = VecNormalize.load(str(vecnormalize), venv)

@@ -6,6 +6,13 @@ hyperparameters (:mod:`.hyperparameters`), applies the warm start (:mod:`.warm_s
 the cost of the warm-started agent, then trains with the callbacks of :mod:`.callbacks`, writing
 what :mod:`.artifacts` lays out.
 
+A run may start from a policy directory instead (``init``, ``mybot train --algo ppo --init
+DIR``): the agent takes that policy's class, architecture and weights (a residual network
+included, :class:`mybot.agents.learning.policy.ResidualPolicy`), acts in its env with its
+keywords and continues with PPO and the hyperparameters' settings; ``log_std_init`` of the
+hyperparameters' ``policy_kwargs``, when given, resets the exploration std, and their other
+policy keywords are not used.
+
 Checkpoints and interruption
 ----------------------------
 The checkpoint is rewritten (atomically, as a whole directory) after the warm start, every
@@ -29,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -48,7 +56,9 @@ from mybot.agents.training.artifacts import (
     TENSORBOARD_DIR,
     VECNORMALIZE_FILE,
     RunRecord,
+    built_by,
     latest_checkpoint,
+    portable,
     save_checkpoint,
 )
 from mybot.agents.training.callbacks import (
@@ -63,6 +73,7 @@ from mybot.agents.training.hyperparameters import (
     canonical_env_id,
     validate_hyperparameters,
 )
+from mybot.agents.training.loading import TrainedAgent, load_trained
 from mybot.agents.training.warm_start import (
     apply_warm_start,
     check_warm_start,
@@ -107,6 +118,8 @@ class TrainingConfig:
         Show a tqdm progress bar.
     config_file : Path, optional
         Where the hyperparameters came from, recorded in run.json.
+    init : Path, optional
+        A PPO policy directory to start from (module docstring); ``env_id`` must be its env.
     """
 
     algo: str
@@ -123,6 +136,7 @@ class TrainingConfig:
     eval_episodes: int = 5
     progress: bool = True
     config_file: Path | None = None
+    init: Path | None = None
 
 
 @dataclass
@@ -169,7 +183,8 @@ def train(config: TrainingConfig, callbacks: Sequence[BaseCallback] = ()) -> Tra
         For an unknown algorithm or warm start, invalid hyperparameters, a missing target
         (no ``total_timesteps`` nor ``n_timesteps``), a warm start without demonstrations (or
         demonstrations without a warm start), replay seeding with PPO, demonstrations of
-        another env, or an ``out`` that already holds a run.
+        another env, an ``out`` that already holds a run, or an ``init`` that is not a PPO
+        policy directory of ``env_id`` (or comes with a warm start or another algorithm).
     """
     start = time.perf_counter()
     source = str(config.config_file or "hyperparameters")
@@ -195,6 +210,10 @@ def train(config: TrainingConfig, callbacks: Sequence[BaseCallback] = ()) -> Tra
             f"{out} already holds a run ({RUN_FILE}): continue it with --resume or choose "
             "another --out"
         )
+    init = None
+    if config.init is not None:
+        init = _load_init(config)
+        hyper = replace(hyper, env_kwargs=dict(init.run.env_kwargs))
     demos = None
     if config.demos is not None:
         demos = load_compatible_demonstrations(config.demos, config.env_id, hyper.env_kwargs)
@@ -202,7 +221,10 @@ def train(config: TrainingConfig, callbacks: Sequence[BaseCallback] = ()) -> Tra
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(config.env_id, hyper, config.seed)
     vec_normalize = env if isinstance(env, VecNormalize) else None
-    model = _build_model(config.algo, hyper, env, config.seed, out, source)
+    if init is None:
+        model = _build_model(config.algo, hyper, env, config.seed, out, source)
+    else:
+        model = _init_model(init, hyper, env, vec_normalize, config, out)
     run = RunRecord(
         algo=config.algo,
         env_id=config.env_id,
@@ -211,11 +233,17 @@ def train(config: TrainingConfig, callbacks: Sequence[BaseCallback] = ()) -> Tra
         warm_start=config.warm_start,
         demos=str(config.demos) if config.demos else None,
         config_file=str(config.config_file) if config.config_file else None,
-        hyperparameters=dict(config.hyperparameters),
+        hyperparameters={  # with --init, the init policy's env keywords
+            **config.hyperparameters,
+            **({"env_kwargs": dict(hyper.env_kwargs)} if init is not None else {}),
+        },
         checkpoint_freq=config.checkpoint_freq,
         eval_freq=config.eval_freq,
         eval_episodes=config.eval_episodes,
         versions={name: version(name) for name in ("stable_baselines3", "torch", "gymnasium")},
+        env_kwargs=dict(hyper.env_kwargs),
+        init=portable(str(config.init)) if config.init is not None else None,
+        built_by=built_by(seeds=[config.seed]),
     )
     run.write(out)
 
@@ -389,6 +417,71 @@ def _learn(
     run.wall_time_s += time.perf_counter() - start
     run.write(out)
     return result
+
+
+def _load_init(config: TrainingConfig) -> TrainedAgent:
+    """The policy of ``config.init``, checked against the run's algorithm, warm start and env."""
+    if config.algo != "ppo":
+        raise ValueError(
+            f"--init starts PPO from a policy directory; {config.algo} cannot start from one: "
+            "use --algo ppo"
+        )
+    if config.warm_start != "none":
+        raise ValueError("--init already gives the starting policy: drop --warm-start")
+    init = load_trained(Path(config.init), device="cpu")
+    if init.run.algo != "ppo":
+        raise ValueError(f"--init {config.init} holds a {init.run.algo} policy, not a PPO one")
+    if canonical_env_id(init.run.env_id) != canonical_env_id(config.env_id):
+        raise ValueError(
+            f"--init {config.init} acts in {init.run.env_id}, training is on {config.env_id}: "
+            f"pass --env {canonical_env_id(init.run.env_id)} (or leave --env out)"
+        )
+    return init
+
+
+def _init_model(
+    init: TrainedAgent,
+    hyper: Hyperparameters,
+    env: VecEnv,
+    vec_normalize: VecNormalize | None,
+    config: TrainingConfig,
+    out: Path,
+) -> BaseAlgorithm:
+    """A PPO agent with ``init``'s policy (class, keywords, weights, observation statistics)
+    and the hyperparameters' other settings (module docstring)."""
+    normalized = vec_normalize is not None and vec_normalize.norm_obs
+    statistics = init.vec_normalize is not None and init.vec_normalize.norm_obs
+    if normalized != statistics:
+        raise ValueError(
+            f"--init {config.init} acts on "
+            + ("normalized" if statistics else "raw")
+            + " observations: set normalize's norm_obs to "
+            + ("true" if statistics else "false")
+            + " in the hyperparameters"
+        )
+    if normalized:
+        vec_normalize.obs_rms = copy.deepcopy(init.vec_normalize.obs_rms)
+    kwargs = copy.deepcopy(hyper.algorithm_kwargs)
+    wanted = kwargs.pop("policy_kwargs", {})
+    policy_kwargs = dict(init.model.policy_kwargs)
+    if "log_std_init" in wanted:
+        policy_kwargs["log_std_init"] = wanted["log_std_init"]
+    try:
+        model = algorithm_class("ppo")(
+            type(init.model.policy),
+            env,
+            seed=config.seed,
+            tensorboard_log=str(out / TENSORBOARD_DIR),
+            policy_kwargs=policy_kwargs,
+            **kwargs,
+        )
+    except (TypeError, ValueError, AssertionError) as error:
+        raise ValueError(f"invalid PPO hyperparameters for --init: {error}") from error
+    model.policy.load_state_dict(init.model.policy.state_dict())
+    if "log_std_init" in wanted:
+        with th.no_grad():
+            model.policy.log_std.fill_(float(wanted["log_std_init"]))
+    return model
 
 
 def _build_model(

@@ -3,6 +3,8 @@
 Writes OUT/model.zip, OUT/vecnormalize.pkl (SB3 pickles: load only your own runs), OUT/run.json,
 OUT/checkpoint/ and TensorBoard logs in OUT/tb (see :mod:`mybot.agents.training`). Ctrl-C saves a
 checkpoint; the same command with ``--resume`` continues it to the same --timesteps target.
+``--algo ppo --init DIR`` starts from the policy in DIR (any shipped policy, e.g.
+experiments/policies/reach-best) and fine-tunes it with PPO on its env and env keywords.
 """
 
 from __future__ import annotations
@@ -30,8 +32,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--algo", choices=ALGORITHM_NAMES, required=True)
     parser.add_argument(
         "--env",
-        default=DEFAULT_ENV,
-        help="env id, bare (MyBotArm-v0) or with its module (default: %(default)s)",
+        default=None,
+        help=f"env id, bare (MyBotArm-v0) or with its module (default: the --init policy's, "
+        f"else {DEFAULT_ENV})",
+    )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        help="policy directory (model.zip, run.json) to start from and fine-tune (--algo ppo)",
     )
     parser.add_argument(
         "--timesteps", type=int, default=None, help="total agent steps (default: the config's)"
@@ -65,6 +74,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
+def init_env(init: Path | None) -> str | None:
+    """The env id of the ``--init`` policy's run.json (None without ``--init``)."""
+    if init is None:
+        return None
+    from mybot.agents.training import RunRecord
+
+    return RunRecord.read(init).env_id
+
+
 def default_out(args: argparse.Namespace) -> Path:
     """results/train/ALGO-ENV-WARMSTART-seedS."""
     env = args.env.split(":")[-1]  # the bare id
@@ -74,8 +92,9 @@ def default_out(args: argparse.Namespace) -> Path:
 def run(args: argparse.Namespace) -> int:
     from mybot.agents.training import TrainingConfig, load_hyperparameters, resume_training, train
 
-    out = args.out or default_out(args)
     try:
+        args.env = args.env or init_env(args.init) or DEFAULT_ENV
+        out = args.out or default_out(args)
         if args.resume:
             result = resume_training(
                 out,
@@ -104,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
                     eval_episodes=args.eval_episodes,
                     progress=not args.no_progress,
                     config_file=config_file,
+                    init=args.init,
                 )
             )
     except ValueError as error:
