@@ -65,7 +65,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from mybot.agents.demonstrations import Demonstrations
-from mybot.agents.evaluation import Policy
+from mybot.agents.learning.rollout import Policy
 
 BCLoss = Literal["log_prob", "mse"]
 BC_LOSSES: tuple[str, ...] = ("log_prob", "mse")

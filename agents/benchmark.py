@@ -7,7 +7,7 @@ optimum of that task (:mod:`mybot.agents.optimum`), so no planning happens while
 - ``ratio`` = J_policy / J_DDP (1 is optimal; the DDP expert itself scores about 1),
 - ``success``: the final end-effector position error is at most :data:`SUCCESS_RADIUS`,
 - ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's,
-- ``cost_terms``: each term of J (:data:`~mybot.agents.evaluation.COST_TERMS`), beside the
+- ``cost_terms``: each term of J (:data:`~mybot.agents.learning.rollout.COST_TERMS`), beside the
   optimum's.
 
 The summary is the mean, median and 90th percentile of the ratios and the success rate, and
@@ -35,7 +35,8 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.agents.evaluation import COST_TERMS, Policy, evaluate_policy_cost
+from mybot.agents.evaluation import evaluate_policy_cost
+from mybot.agents.learning.rollout import COST_TERMS, Policy
 from mybot.agents.optimum import OptimumTable, load_optimum
 from mybot.agents.parallel import Backend, as_backend, run_units
 from mybot.agents.unit_store import ResultStore

@@ -24,7 +24,6 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.demonstrations import (
-    EPISODE_ARRAYS,
     DemonstrationWriter,
     Episode,
     episode_files,
@@ -32,6 +31,7 @@ from mybot.agents.demonstrations import (
     read_metadata,
 )
 from mybot.agents.expert import DDPExpert, ExpertMode
+from mybot.agents.learning.rollout import rollout
 from mybot.agents.parallel import IN_FLIGHT_PER_SLOT, Backend, as_backend, run_units
 from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 
@@ -226,26 +226,20 @@ def _check_existing(directory: Path, metadata: dict[str, Any]) -> set[int]:
 
 
 def _episode(env: gym.Env, expert: DDPExpert, seed: int) -> Episode:
-    observation, _ = env.reset(seed=seed)
-    first_observation = observation
-    columns: dict[str, list] = {name: [] for name in EPISODE_ARRAYS}
-    done, episode_start = False, True
-    while not done:
-        action, _ = expert.predict(observation, episode_start=np.array([episode_start]))
-        next_observation, reward, terminated, truncated, _ = env.step(action)
-        transition = {
-            "observations": observation,
-            "actions": action,
-            "rewards": reward,
-            "next_observations": next_observation,
-            "terminated": terminated,
-            "truncated": truncated,
-        }
-        for name, values in columns.items():
-            values.append(transition[name])
-        observation, episode_start, done = next_observation, False, terminated or truncated
-    arrays = {name: np.array(values) for name, values in columns.items()}
-    status = expert.nominal_plan(first_observation).status  # cached: no second solve
+    """The expert's episode from reset ``seed`` (a :func:`~mybot.agents.learning.rollout.
+    rollout`) as transitions, with the DDP status of its nominal plan."""
+    played = rollout(env, seed, expert)
+    terminated, truncated = np.zeros((2, played.steps), dtype=bool)
+    terminated[-1], truncated[-1] = played.terminated, played.truncated
+    status = expert.nominal_plan(played.observations[0]).status  # cached: no second solve
     return Episode(
-        **arrays, seed=seed, cost=-float(arrays["rewards"].sum()), solver_status=str(status)
+        observations=played.visited,
+        actions=played.actions,
+        rewards=played.rewards,
+        next_observations=played.observations[1:],
+        terminated=terminated,
+        truncated=truncated,
+        seed=seed,
+        cost=-float(played.rewards.sum()),
+        solver_status=str(status),
     )

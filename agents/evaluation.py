@@ -5,50 +5,31 @@ anything with ``predict(obs, state, episode_start, deterministic) -> (actions, s
 through the env for given reset seeds and measures per episode
 
 - the cost J of eq. (7) (minus the return; the DDP's optimum is the number to beat),
-- its torque-rate term Ts/2 sum_i u_i' W3 u_i (one of :data:`COST_TERMS`, below),
+- its torque-rate term Ts/2 sum_i u_i' W3 u_i (one of
+  :data:`~mybot.agents.learning.rollout.COST_TERMS`),
 - the total torque change sum_i sum_j |tau_{i+1,j} - tau_{i,j}| = Ts sum_i |u_i|_1 in N m
   (from the applied, clipped torque rates ``info["torque_rate"]``),
 - the final end-effector position error |p_N - p*_N| in m (``info["position_error"]``),
-- each term of J on its own (:data:`COST_TERMS`, from the step's ``info["reward_<term>"]``):
-  where a policy's cost lies, beside the optimum's.
+- each term of J on its own (from the step's ``info["reward_<term>"]``): where a policy's cost
+  lies, beside the optimum's.
+
+Each episode is one :func:`~mybot.agents.learning.rollout.rollout` of the policy.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot_env.cost import CostTerms
-
-COST_TERMS: tuple[str, ...] = tuple(term.name for term in fields(CostTerms))
-"""The terms of J (eq. 7 and the joint-range and via-point terms), which sum to it; the env
-reports each step's as ``info["reward_<term>"]``, minus it."""
+from mybot.agents.learning.rollout import COST_TERMS, Policy, Rollout, rollout
 
 METRICS: tuple[str, ...] = ("cost", "torque_rate_cost", "torque_change", "final_position_error")
 """The per-episode metrics of :class:`EvaluationResult`, in table order."""
-
-
-def add_cost_terms(totals: dict[str, float], info: dict[str, Any]) -> None:
-    """Add one step's terms of J (from its ``info``) to ``totals`` (keyed by :data:`COST_TERMS`)."""
-    for term in COST_TERMS:
-        totals[term] = totals.get(term, 0.0) - info[f"reward_{term}"]
-
-
-class Policy(Protocol):
-    """Anything with stable-baselines3's ``predict``."""
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -160,54 +141,35 @@ def evaluate_policy_cost(
     env_kwargs = dict(env_kwargs or {})
     env = gym.make(env_id, **env_kwargs)
     timestep = env.unwrapped.task.timestep
-    records = []
     try:
-        for seed in seeds.tolist():
-            records.append(
-                _episode(env, policy, seed, timestep, normalize_observation, deterministic)
+        episodes = [
+            rollout(
+                env,
+                seed,
+                policy,
+                normalize_observation=normalize_observation,
+                deterministic=deterministic,
             )
+            for seed in seeds.tolist()
+        ]
     finally:
         env.close()
+    records = [_metrics(episode, timestep) for episode in episodes]
     episode_terms = [record.pop("cost_terms") for record in records]
     terms = {term: np.array([totals[term] for totals in episode_terms]) for term in COST_TERMS}
     columns = {name: np.array([record[name] for record in records]) for name in records[0]}
     return EvaluationResult(env_id, env_kwargs, seeds, **columns, cost_terms=terms)
 
 
-def _episode(
-    env: gym.Env,
-    policy: Policy,
-    seed: int,
-    timestep: float,
-    normalize_observation: Callable[[np.ndarray], np.ndarray] | None,
-    deterministic: bool,
-) -> dict[str, Any]:
-    observation, _ = env.reset(seed=seed)
-    state, episode_start = None, True
-    total_reward = torque_rate_l1 = 0.0
-    terms: dict[str, float] = {}
-    steps, done = 0, False
-    while not done:
-        policy_input = (
-            observation if normalize_observation is None else normalize_observation(observation)
-        )
-        action, state = policy.predict(
-            policy_input,
-            state=state,
-            episode_start=np.array([episode_start]),
-            deterministic=deterministic,
-        )
-        observation, reward, terminated, truncated, info = env.step(np.asarray(action).reshape(-1))
-        total_reward += reward
-        torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
-        add_cost_terms(terms, info)
-        steps, episode_start, done = steps + 1, False, terminated or truncated
+def _metrics(episode: Rollout, timestep: float) -> dict[str, Any]:
+    """One episode's row of :class:`EvaluationResult`."""
+    terms = episode.cost_terms
     return {
-        "cost": -total_reward,
+        "cost": episode.cost,
         "torque_rate_cost": terms["torque_rate"],
-        "torque_change": timestep * torque_rate_l1,
-        "final_position_error": info["position_error"],
-        "steps": steps,
-        "diverged": bool(info["diverged"]),
+        "torque_change": timestep * episode.torque_rate_l1,
+        "final_position_error": episode.final_position_error,
+        "steps": episode.steps,
+        "diverged": episode.diverged,
         "cost_terms": terms,
     }

@@ -22,7 +22,7 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
-from mybot.agents.evaluation import add_cost_terms
+from mybot.agents.learning.rollout import rollout
 from mybot.agents.parallel import Backend, run_units
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.agents.unit_store import ResultStore
@@ -41,7 +41,7 @@ class TaskOptimum:
     ``cost`` is J (eq. 7, minus the replay's return), ``torque_change`` Ts sum_i |u_i|_1 in
     N m, ``final_position_error`` |p_N - p*_N| in m, ``status`` the solver's
     :class:`~mybot.optimizers.ddp.DDPStatus` value, ``cost_terms`` each term of J
-    (:data:`~mybot.agents.evaluation.COST_TERMS`; empty in a table written before they were
+    (:data:`~mybot.agents.learning.rollout.COST_TERMS`; empty in a table written before they were
     recorded).
     """
 
@@ -146,26 +146,42 @@ def optimum_of_task(
         from_reference = plan(task=unwrapped.task, model=unwrapped.model, coarse_factor=None)
         if from_reference.cost < (1.0 - OTHER_OPTIMUM) * result.cost:
             result = from_reference
-        total_reward = torque_rate_l1 = 0.0
-        terms: dict[str, float] = {}
-        for torque_rate in result.U:
-            _, reward, _, _, info = env.step(unwrapped.action_from_torque_rate(torque_rate))
-            total_reward += reward
-            torque_rate_l1 += float(np.abs(info["torque_rate"]).sum())
-            add_cost_terms(terms, info)
+        replay = rollout(env, seed, PlanReplay(unwrapped.action_from_torque_rate(result.U)))
         return TaskOptimum(
             seed=seed,
-            cost=-total_reward,
-            torque_change=unwrapped.task.timestep * torque_rate_l1,
-            final_position_error=float(info["position_error"]),
+            cost=replay.cost,
+            torque_change=unwrapped.task.timestep * replay.torque_rate_l1,
+            final_position_error=replay.final_position_error,
             status=str(result.status.value),
             iterations=int(result.iterations),
             start_pose=unwrapped.task.start_pose.tolist(),
             target_pose=unwrapped.task.target_pose.tolist(),
-            cost_terms=terms,
+            cost_terms=replay.cost_terms,
         )
     finally:
         env.close()
+
+
+class PlanReplay:
+    """A plan's actions (N, 7) in order, one per ``predict`` (SB3's signature), from the
+    first again on an episode's first step."""
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = actions
+        self.step = 0
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        if episode_start is not None and bool(np.asarray(episode_start).reshape(-1)[0]):
+            self.step = 0
+        action = self.actions[self.step]
+        self.step += 1
+        return action, state
 
 
 def compute_optimum(
