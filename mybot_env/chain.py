@@ -45,6 +45,8 @@ class ChainInertia(NamedTuple):
     """(n, 3, 3) rotational inertia about the centre of mass, in the body frame."""
     armature: np.ndarray
     """(n,) rotor inertia added to the diagonal of M (eq. 6)."""
+    damping: np.ndarray
+    """(n,) joint damping d: the generalized force -d_j qdot_j, explicit under RK4."""
     gravity: np.ndarray
     """(3,) gravitational acceleration in the world frame."""
 
@@ -99,7 +101,8 @@ def serial_chain(model: mujoco.MjModel, user: str = "the arm's kinematics") -> S
     """The :class:`SerialChain` of ``model`` after the one structure check of this project.
 
     Reads ``qpos0``, ``body_pos``/``body_quat``, ``jnt_axis``, ``body_mass``, ``body_ipos``,
-    ``body_inertia`` rotated by ``body_iquat``, ``dof_armature`` and ``opt.gravity``.
+    ``body_inertia`` rotated by ``body_iquat``, ``dof_armature``, ``dof_damping`` (zero where
+    ``mjDSBL_DAMPER`` is set) and ``opt.gravity``.
 
     Raises
     ------
@@ -115,6 +118,7 @@ def serial_chain(model: mujoco.MjModel, user: str = "the arm's kinematics") -> S
         )
     n = model.nbody - 1
     bodies = slice(1, n + 1)
+    damper_disabled = bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_DAMPER)
     inertia = np.empty((n, 3, 3))
     for b in range(n):
         principal = _rotation(model.body_iquat[b + 1])
@@ -132,6 +136,7 @@ def serial_chain(model: mujoco.MjModel, user: str = "the arm's kinematics") -> S
             com=np.array(model.body_ipos[bodies], dtype=float),
             inertia=inertia,
             armature=np.array(model.dof_armature, dtype=float),
+            damping=np.array(model.dof_damping, dtype=float) * (not damper_disabled),
             gravity=np.array(model.opt.gravity, dtype=float),
         ),
     )

@@ -3,9 +3,11 @@
 The MyBot arm (Table I) is a chain of 7 hinges (:mod:`mybot_env.chain`). For such a chain this
 module evaluates, in compiled loops (numba), at a state (q, qdot) under joint torques tau,
 
-    qdd = M(q)^-1 (tau - C(q, qdot))                                                   (eq. 6)
+    qdd = M(q)^-1 (tau - C(q, qdot) - D qdot)                                          (eq. 6)
 
-and its exact derivatives d qdd / dq, d qdd / dqdot and d qdd / dtau = M^-1.
+and its exact derivatives d qdd / dq, d qdd / dqdot and d qdd / dtau = M^-1. D = diag(d) is
+MuJoCo's joint damping (``dof_damping``; zero on the nominal arm), a passive force that MuJoCo's
+RK4 integrates explicitly, as here; it adds D to d ID / dqdot.
 :mod:`mybot_env.rk4` pushes them through the step's RK4 (eq. 15). The world frames come from
 the chain's one forward-kinematics kernel, :func:`mybot_env.frames.body_frames`.
 
@@ -182,11 +184,12 @@ def forward_dynamics_into(
     qdd: np.ndarray,
     jacobian: np.ndarray,
 ) -> bool:
-    """qdd = M^-1 (tau - C) (eq. 6) into ``qdd`` (n,) and, if ``derivatives``,
+    """qdd = M^-1 (tau - C - D qdot) (eq. 6) into ``qdd`` (n,) and, if ``derivatives``,
     G = [d qdd/dq, d qdd/dqdot, M^-1] into ``jacobian`` (n, 3n) (module docstring), with
     ``workspace`` from :func:`allocate_workspace`. Returns False, with NaN in the outputs,
     where M is not positive definite (inertias that are not physical)."""
     mass, armature, gravity = chain.inertia.mass, chain.inertia.armature, chain.inertia.gravity
+    damping = chain.inertia.damping
     V, first, rotational = workspace.V, workspace.first, workspace.rotational
     composite_mass, matrices = workspace.composite_mass, workspace.matrices
     n = q.shape[0]
@@ -240,14 +243,14 @@ def forward_dynamics_into(
         for r in range(6):
             V[TOTAL + i, r] = V[FORCE + i, r] + (0.0 if last else V[TOTAL + i + 1, r])
             V[w, r] = 0.0
-        qdd[i] = tau[i] - _pair(V, S + i, TOTAL + i)  # tau - C, solved below
+        qdd[i] = tau[i] - _pair(V, S + i, TOTAL + i) - damping[i] * qdot[i]  # tau - C - D qdot
         _inertia_add(composite_mass[i], first, rotational, n + i, V, S + i, 1.0, w)
         for j in range(i + 1):  # M_ij = S_j . (I^C_i S_i), j <= i
             M[i, j] = _pair(V, S + j, w)
             M[j, i] = M[i, j]
         M[i, i] += armature[i]
 
-    # Cholesky M = L L^T and qdd = M^-1 (tau - C).
+    # Cholesky M = L L^T and qdd = M^-1 (tau - C - D qdot).
     if not cholesky_factor(M, 0.0, L):
         qdd[:] = np.nan
         jacobian[:] = np.nan
@@ -309,6 +312,7 @@ def forward_dynamics_into(
         for i in range(j):
             dtau_dq[i, j] = _pair(V, S + i, rq)
             dtau_dv[i, j] = _pair(V, S + i, rv)
+        dtau_dv[j, j] += damping[j]  # the damping force -d_j qdot_j
 
     # M^-1 by the Cholesky factor (its rows solve M x = e_c, M^-1 being symmetric), then
     # G = [-M^-1 dtau/dq, -M^-1 dtau/dqdot, M^-1].

@@ -105,14 +105,14 @@ def _rk4_parallel(chain, states, h, bounds, derivatives, out, chunks):
     are unpacked here and rebuilt inside it."""
     count = states.shape[0]
     qpos0, body_pos, body_quat, axis = chain.geometry
-    mass, com, inertia, armature, gravity = chain.inertia
+    mass, com, inertia, armature, damping, gravity = chain.inertia
     lower, upper = bounds
     reached, jacobian, outside = out
     for chunk in numba.prange(chunks):
         _rk4_range(
             SerialChain(
                 ChainGeometry(qpos0, body_pos, body_quat, axis),
-                ChainInertia(mass, com, inertia, armature, gravity),
+                ChainInertia(mass, com, inertia, armature, damping, gravity),
             ),
             states,
             h,

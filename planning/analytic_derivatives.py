@@ -15,12 +15,14 @@ equations). The tau rows are exact,
 d tau_{i+1}/dx = [0, 0, I] and F_u = [[0], [Ts I]] (the (q, qdot) rows do not depend on u).
 
 The arm's parameters are read from the ``mujoco.MjModel`` given to the constructor (body
-frames, joint axes, masses, centres of mass, inertia tensors, armature, gravity), so the
-provider differentiates the very model that MuJoCo steps, timestep and in-memory edits
-included. The constructor then checks the compiled forward dynamics against MuJoCo's ``qacc``
-at a few states inside the joint ranges and refuses a model whose forward dynamics differ (a
-feature modelled only by MuJoCo: joint damping, springs, friction loss, actuator gear or bias,
-gravity compensation, fluid forces, ...). Rebuild the provider after changing the model's
+frames, joint axes, masses, centres of mass, inertia tensors, armature, joint damping,
+gravity), so the provider differentiates the very model that MuJoCo steps, timestep and
+in-memory edits included. The constructor then checks the compiled forward dynamics against
+MuJoCo's ``qacc`` at a few states inside the joint ranges (:func:`unmodelled_dynamics`) and
+refuses a model whose forward dynamics differ (a feature modelled only by MuJoCo: friction
+loss, which MuJoCo solves as a constraint, springs, actuator gear or bias, gravity
+compensation, fluid forces, ...); :func:`mybot.planning.presets.default_provider` then gives
+MuJoCo's finite differences instead. Rebuild the provider after changing the model's
 parameters. Pinocchio's ``computeABADerivatives`` is the independent check of the rigid-body
 derivatives in tests/test_analytic_derivatives.py (they agree to about 1e-14 relative).
 
@@ -68,6 +70,7 @@ one).
 
 from __future__ import annotations
 
+import copy
 import os
 import warnings
 from typing import Literal
@@ -176,7 +179,12 @@ class AnalyticRK4Provider:
         self._upper = np.where(limited, upper, np.inf)
         self.last_limit_steps = np.empty(0, dtype=int)
         self._finite_differences: FiniteDifferenceProvider | None = None
-        _check_forward_dynamics(model, self.chain, self._lower, self._upper)
+        problem = unmodelled_dynamics(model)
+        if problem is not None:
+            raise ValueError(
+                f"{problem}; mybot.planning.presets.default_provider(model) gives the provider "
+                "that fits a model"
+            )
 
     def jacobians(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """F_x (N, 21, 21) and F_u (N, 21, 7) at (x_i, u_i), i < N, exactly (module docstring).
@@ -321,13 +329,13 @@ def _steps_of(
 
 
 def _chain_model(model: mujoco.MjModel) -> SerialChain:
-    """The arm's :class:`SerialChain`, after checking the x = [qpos, qvel, act] layout and RK4.
+    """The arm's :class:`SerialChain`, after checking the x = [qpos, qvel, act] layout.
 
     Raises
     ------
     ValueError
         If the model is not a serial chain of 7 bodies with one hinge each, with nq = nv = na =
-        nu = 7, or does not use the RK4 integrator.
+        nu = 7.
     """
     layout = (model.nq, model.nv, model.na, model.nu, model.njnt, model.nbody - 1)
     if layout != (NV,) * 6:
@@ -337,34 +345,47 @@ def _chain_model(model: mujoco.MjModel) -> SerialChain:
             f"nv={model.nv}, na={model.na}, nu={model.nu}, njnt={model.njnt} and "
             f"{model.nbody - 1} bodies"
         )
-    if model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
-        raise ValueError(
-            "AnalyticRK4Provider differentiates MuJoCo's RK4 step; the model's integrator is "
-            f"{mujoco.mjtIntegrator(model.opt.integrator).name}"
-        )
     return serial_chain(model, "AnalyticRK4Provider")
 
 
-def _check_forward_dynamics(
-    model: mujoco.MjModel, chain: SerialChain, lower: np.ndarray, upper: np.ndarray
-) -> None:
-    """Raise ``ValueError`` unless the compiled qdd equals MuJoCo's qacc (act = tau) at a few
-    states."""
+def unmodelled_dynamics(model: mujoco.MjModel) -> str | None:
+    """Why the compiled step is not ``model``'s (:class:`AnalyticRK4Provider` refuses it), or
+    None where it is: the integrator is not RK4, or the compiled forward dynamics differ from
+    MuJoCo's ``qacc`` (act = tau, joint limits off) at a few states, for a feature that only
+    MuJoCo models (friction loss, springs, actuator gear or bias, gravity compensation, fluid
+    forces, ...).
+
+    Raises
+    ------
+    ValueError
+        If the model does not have the arm's layout (a serial chain of 7 hinges with
+        x = [qpos, qvel, act]), which no provider of the step can differentiate.
+    """
+    chain = _chain_model(model)
+    if model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
+        return (
+            "AnalyticRK4Provider differentiates MuJoCo's RK4 step; the model's integrator is "
+            f"{mujoco.mjtIntegrator(model.opt.integrator).name}"
+        )
+    free = copy.copy(model)  # the joint-limit constraint is left out, as at the stages inside
+    free.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_LIMIT
     rng = np.random.default_rng(0)
-    data = mujoco.MjData(model)
-    low = np.where(np.isfinite(lower), lower, -np.pi)
-    high = np.where(np.isfinite(upper), upper, np.pi)
+    data = mujoco.MjData(free)
+    limited = model.jnt_limited.astype(bool)
+    low = np.where(limited, model.jnt_range[:, 0], -np.pi)
+    high = np.where(limited, model.jnt_range[:, 1], np.pi)
     for _ in range(3):
         q = low + (high - low) * rng.uniform(0.1, 0.9, NV)
         qdot, tau = rng.normal(size=NV), rng.normal(size=NV)
         data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = q, qdot, tau, 0.0
-        mujoco.mj_forward(model, data)
+        mujoco.mj_forward(free, data)
         acceleration, _ = forward_dynamics(chain, q, qdot, tau)
         error = np.max(np.abs(acceleration - data.qacc)) / max(1.0, np.max(np.abs(data.qacc)))
         if not error < 1e-8:
-            raise ValueError(
-                f"the compiled forward dynamics differ from MuJoCo's by {error:.1e} (relative) at "
-                f"q={q.tolist()}: the model has a feature AnalyticRK4Provider does not model "
-                "(joint damping, springs, friction loss, actuator gear or bias, gravity "
-                "compensation, fluid forces, ...); use FiniteDifferenceProvider"
+            return (
+                f"the compiled forward dynamics differ from MuJoCo's by {error:.1e} (relative) "
+                f"at q={q.tolist()}: the model has a feature AnalyticRK4Provider does not model "
+                "(friction loss, springs, actuator gear or bias, gravity compensation, fluid "
+                "forces, ...)"
             )
+    return None

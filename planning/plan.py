@@ -17,7 +17,6 @@ import numpy as np
 
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.ddp_options import control_bounds
-from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 from mybot.planning.coarse_start import (
     COARSE_FACTOR,
     COARSE_TOLERANCE,
@@ -25,10 +24,10 @@ from mybot.planning.coarse_start import (
     coarsened_reference,
     refined_plan,
 )
-from mybot.planning.presets import Preset, preset_options, preset_provider
+from mybot.planning.presets import Preset, default_provider, preset_options, preset_provider
 from mybot.planning.problem import MyBotProblem
 from mybot_env.model import CONTROL_DIM, load_model
-from mybot_env.reference import compute_reference
+from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import Task
 
 
@@ -54,9 +53,10 @@ def coarse_warm_start(
     Raises ``ValueError`` for a ``factor`` that is neither ``None`` nor an integer >= 2, and
     for a problem with a terminal cost that would be solved on a coarse grid.
 
-    The coarse solve runs from the coarse eq.-(9) controls on the analytic derivatives with
-    ``options``, but stops once its expected reduction is below :data:`COARSE_TOLERANCE` of J
-    (where ``options`` asks for less): the fine solve replaces the last digits anyway."""
+    The coarse solve runs from the coarse eq.-(9) controls on :func:`default_provider`'s
+    derivatives of the coarse model with ``options``, but stops once its expected reduction is
+    below :data:`COARSE_TOLERANCE` of J (where ``options`` asks for less): the fine solve
+    replaces the last digits anyway."""
     reference = problem.reference
     coarse_reference = None if factor is None else coarsened_reference(reference, factor)
     if coarse_reference is None or options.fixed_step is not None:
@@ -67,7 +67,12 @@ def coarse_warm_start(
             "horizon window) has none on the coarse grid: warm-start it from its own plan"
         )
     model = coarse_model(problem.model, factor)
-    coarse = MyBotProblem(model, coarse_reference, provider=AnalyticRK4Provider(model))
+    coarse = MyBotProblem(
+        model,
+        coarse_reference,
+        provider=default_provider(model),
+        initial_state=problem.initial_state,
+    )
     coarse_options = dataclasses.replace(
         options,
         tol_expected_reduction=max(options.tol_expected_reduction, COARSE_TOLERANCE),
@@ -79,8 +84,11 @@ def coarse_warm_start(
         *refined_plan(result.X, result.U, result.K, factor),
         *control_bounds(options, CONTROL_DIM),
     )
-    if problem.cost(states, controls) >= problem.cost(reference.states, reference.actions):
-        controls = problem.initial_controls()
+    start = problem.initial_controls()
+    if problem.cost(states, controls) >= problem.cost(
+        problem.rollout(problem.initial_state, start), start
+    ):
+        controls = start
     return WarmStart(controls, result)
 
 
@@ -90,6 +98,8 @@ def plan(
     method: Literal["ilqr", "ddp"] | None = None,
     model: mujoco.MjModel | None = None,
     coarse_factor: int | None = COARSE_FACTOR,
+    reference: ReferenceTrajectory | None = None,
+    initial_state: np.ndarray | None = None,
     **options: object,
 ) -> DDPResult:
     """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV).
@@ -97,7 +107,7 @@ def plan(
     Parameters
     ----------
     task : Task, optional
-        The motion to plan; :meth:`Task.paper` by default.
+        The motion to plan; ``reference``'s task, or :meth:`Task.paper`, by default.
     preset : {"default", "paper"}
         Solver settings and derivatives of :mod:`mybot.planning.presets`: ``"default"``, the
         robust iLQR on analytic derivatives; ``"paper"``, the paper's 10 full-DDP iterations at
@@ -105,12 +115,23 @@ def plan(
     method : {"ilqr", "ddp"}, optional
         Overrides the preset's method.
     model : mujoco.MjModel, optional
-        The arm; ``load_model(timestep=task.timestep)`` by default.
+        The arm that steps; ``load_model(timestep=task.timestep)`` by default. A perturbed
+        plant (``env.unwrapped.plant_model``, :mod:`mybot_env.envs.perturbed_plant`) is planned
+        on its own dynamics: with analytic derivatives where they model it (scaled masses,
+        inertias, centres of mass, joint damping), MuJoCo's finite differences where they do
+        not (friction loss; :func:`~mybot.planning.presets.default_provider`).
     coarse_factor : int or None
         With the ``"default"`` preset, the solver starts from the task's optimum on a grid
         this many times coarser (:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`)
         where that grid exists; ``None`` starts from eq. (9)'s controls, as the ``"paper"``
         preset always does.
+    reference : ReferenceTrajectory, optional
+        ``task``'s reference, which the cost tracks and whose eq. (9) controls start the
+        solve; ``compute_reference(model, task)`` by default. A perturbed env's reward tracks the
+        nominal model's (``env.unwrapped.reference``), not the plant's.
+    initial_state : array_like, shape (21,), optional
+        x_0; the reference's x*_0 by default. A perturbed env starts at x*_0 with the plant's
+        holding torque (``env.unwrapped.state`` after reset).
     **options
         Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
 
@@ -123,13 +144,17 @@ def plan(
     Raises
     ------
     ValueError
-        For an unknown preset or invalid options.
+        For an unknown preset, invalid options, a reference whose horizon or Ts is not
+        ``model``'s and ``task``'s, or an ``initial_state`` that is not 21 finite numbers.
     """
-    task = Task.paper() if task is None else task
+    if task is None:
+        task = Task.paper() if reference is None else reference.task
     model = load_model(timestep=task.timestep) if model is None else model
     settings = preset_options(preset, method, **options)
+    if reference is None:
+        reference = compute_reference(model, task)
     problem = MyBotProblem(
-        model, compute_reference(model, task), provider=preset_provider(model, preset)
+        model, reference, provider=preset_provider(model, preset), initial_state=initial_state
     )
     warm = coarse_warm_start(problem, settings, coarse_factor if preset == "default" else None)
     result = solve(problem, problem.initial_state, warm.controls, settings)

@@ -8,8 +8,10 @@ derivatives come from (:func:`preset_provider`):
   backward pass or a non-finite trial), on Table II's central finite differences (eq. 13,
   alpha = 1e-5), so that it is the paper's DDP in every part;
 - ``"default"``: the generic solver's defaults (:class:`DDPOptions`: regularization schedule,
-  line search, stopping tolerances) with ``method="ilqr"``, on the compiled analytic
-  derivatives of :class:`AnalyticRK4Provider`.
+  line search, stopping tolerances) with ``method="ilqr"``, on :func:`default_provider`'s
+  derivatives: the compiled analytic ones of :class:`AnalyticRK4Provider` where they are the
+  model's step (the nominal arm, and a plant with scaled masses, inertias, centres of mass or
+  joint damping), MuJoCo's finite differences where they are not (friction loss).
 
 :func:`mybot.planning.plan.plan` builds the problem and solves it with a preset.
 """
@@ -21,7 +23,7 @@ from typing import Literal
 import mujoco
 
 from mybot.optimizers.ddp_options import DDPOptions
-from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.analytic_derivatives import AnalyticRK4Provider, unmodelled_dynamics
 from mybot.planning.derivatives import DynamicsDerivativeProvider, FiniteDifferenceProvider
 
 Preset = Literal["default", "paper"]
@@ -55,9 +57,29 @@ def preset_options(
     return DDPOptions(**({"method": method or "ilqr"} | overrides))
 
 
+def default_provider(model: mujoco.MjModel) -> DynamicsDerivativeProvider:
+    """The dynamics derivatives that fit ``model``: :class:`AnalyticRK4Provider` where its
+    compiled step is the model's (:func:`unmodelled_dynamics` finds nothing), else
+    :class:`FiniteDifferenceProvider` (eq. 13 on MuJoCo's own step).
+
+    Friction loss is the case in point: MuJoCo solves it as a constraint at every RK4 stage,
+    non-smooth in qdot, so the compiled dynamics do not model it; central differences of
+    MuJoCo's step differentiate the plant the solver's rollouts step, where a smoothed friction
+    in the compiled dynamics would differentiate another one.
+
+    Raises
+    ------
+    ValueError
+        If the model does not have the arm's layout.
+    """
+    if unmodelled_dynamics(model) is None:
+        return AnalyticRK4Provider(model)
+    return FiniteDifferenceProvider(model)
+
+
 def preset_provider(model: mujoco.MjModel, preset: Preset) -> DynamicsDerivativeProvider:
     """The dynamics derivatives of ``preset``: :class:`FiniteDifferenceProvider` (Table II's
-    eq. 13) for ``"paper"``, :class:`AnalyticRK4Provider` for ``"default"``.
+    eq. 13) for ``"paper"``, :func:`default_provider` for ``"default"``.
 
     Raises
     ------
@@ -65,4 +87,4 @@ def preset_provider(model: mujoco.MjModel, preset: Preset) -> DynamicsDerivative
         For an unknown preset.
     """
     _check(preset)
-    return FiniteDifferenceProvider(model) if preset == "paper" else AnalyticRK4Provider(model)
+    return FiniteDifferenceProvider(model) if preset == "paper" else default_provider(model)

@@ -8,8 +8,10 @@ cost of a control sequence is exactly minus the environment's return for it.
 Derivatives: the dynamics Jacobians (and, for full DDP, Hessians) come from a
 :class:`~mybot.planning.derivatives.DynamicsDerivativeProvider`: by default
 :class:`~mybot.planning.analytic_derivatives.AnalyticRK4Provider` (compiled analytic derivatives of
-the RK4 step, MuJoCo's finite differences of eq. 13 at the steps where a joint limit acts), or
-:class:`~mybot.planning.derivatives.FiniteDifferenceProvider` (eq. 13 everywhere, the paper's way);
+the RK4 step, MuJoCo's finite differences of eq. 13 at the steps where a joint limit acts) where
+it models the arm, or
+:class:`~mybot.planning.derivatives.FiniteDifferenceProvider` (eq. 13 everywhere, the paper's way,
+and the default for a plant with friction loss: :func:`mybot.planning.presets.default_provider`);
 the cost gradients are analytic, from
 :meth:`mybot_env.kinematics.ArmKinematics.trajectory_derivatives` and
 :meth:`mybot_env.cost.TrackingCost.derivatives`. The cost Hessian l_xx is that module's
@@ -42,8 +44,8 @@ import mujoco
 import numpy as np
 
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
-from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 from mybot.planning.derivatives import DynamicsDerivativeProvider
+from mybot.planning.presets import default_provider
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
 from mybot_env.joint_range_cost import ONSET
@@ -80,12 +82,17 @@ class MyBotProblem:
     weights : CostWeights, optional
         W1, W2, W3 of eq. (7); the reference task's (eq. 17 for the paper task) by default.
     provider : DynamicsDerivativeProvider, optional
-        Source of the dynamics derivatives; an :class:`AnalyticRK4Provider` on ``model`` by
-        default (a :class:`FiniteDifferenceProvider` gives Table II's finite differences).
+        Source of the dynamics derivatives; :func:`~mybot.planning.presets.default_provider`'s
+        for ``model`` by default (an :class:`AnalyticRK4Provider` where its compiled step is
+        the model's); a :class:`FiniteDifferenceProvider` gives Table II's finite differences.
     terminal_cost : QuadraticTerminalCost, optional
         A quadratic term V(x_N) added to l_N (see the module docstring): to :meth:`cost` and to
         l_x, l_xx of step N in :meth:`derivatives` (and :meth:`cost_hessian`). ``None``
         (default): J is eq. (7) alone.
+    initial_state : array_like, shape (21,), optional
+        The fixed x_0; the reference's x*_0 by default. A perturbed plant starts elsewhere: the
+        env holds the true arm at x*_0's posture with its own gravity torque, while the cost
+        tracks the nominal reference.
 
     Attributes
     ----------
@@ -108,6 +115,7 @@ class MyBotProblem:
         weights: CostWeights | None = None,
         provider: DynamicsDerivativeProvider | None = None,
         terminal_cost: QuadraticTerminalCost | None = None,
+        initial_state: np.ndarray | None = None,
     ) -> None:
         if not np.isclose(model.opt.timestep, reference.task.timestep, rtol=0, atol=1e-15):
             raise ValueError(
@@ -134,7 +142,7 @@ class MyBotProblem:
             raise TypeError(
                 f"provider must have jacobians(X, U) and second_order(X, U), got {provider!r}"
             )
-        self.provider = provider if provider is not None else AnalyticRK4Provider(model)
+        self.provider = provider if provider is not None else default_provider(model)
         if terminal_cost is not None and not (
             isinstance(terminal_cost, QuadraticTerminalCost)
             and terminal_cost.state_dim == STATE_DIM
@@ -149,13 +157,21 @@ class MyBotProblem:
                 f"{described}"
             )
         self.terminal_cost = terminal_cost
+        start = reference.states[0] if initial_state is None else initial_state
+        start = np.array(start, dtype=float)
+        if start.shape != (STATE_DIM,) or not np.all(np.isfinite(start)):
+            raise ValueError(
+                f"initial_state must be {STATE_DIM} finite numbers [q, qdot, tau], got shape "
+                f"{start.shape}"
+            )
+        self._initial_state = start
         self.derivative_times: list[DerivativeTimes] = []
         self._data = mujoco.MjData(model)
 
     @property
     def initial_state(self) -> np.ndarray:
-        """x_0 = x*_0 of eq. (9), shape (21,)."""
-        return self.reference.states[0].copy()
+        """x_0, shape (21,): x*_0 of eq. (9) unless the constructor was given another."""
+        return self._initial_state.copy()
 
     def initial_controls(self) -> np.ndarray:
         """u_i = (tau*_{i+1} - tau*_i) / Ts of eq. (9), shape (N, 7): they reproduce x*."""

@@ -11,7 +11,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from mybot.planning.analytic_derivatives import AnalyticRK4Provider, JointLimitWarning
+from mybot.planning.analytic_derivatives import (
+    AnalyticRK4Provider,
+    JointLimitWarning,
+    unmodelled_dynamics,
+)
 from mybot.planning.derivatives import FiniteDifferenceProvider
 from mybot_env.chain import serial_chain
 from mybot_env.dynamics import get_state, rollout, set_state, step
@@ -326,11 +330,55 @@ def test_limit_steps_take_mujocos_finite_differences(model, paper_reference):
     assert relative_errors(fx[others], expected_fx[others]).max() < 1e-8
 
 
+def damped_arm(model: mujoco.MjModel) -> mujoco.MjModel:
+    """A copy of the arm with a different joint damping d_j (Nm s/rad) on each joint."""
+    damped = load_model(model.opt.timestep)
+    damped.dof_damping[:] = [0.8, 0.6, 0.5, 0.4, 0.2, 0.1, 0.05]
+    return damped
+
+
+def test_damped_forward_dynamics_and_step_equal_mujocos(model, random_trajectory):
+    """Joint damping -d qdot in the compiled dynamics: MuJoCo's qacc, and under RK4 (where
+    MuJoCo's damping is explicit, a passive force at each stage) MuJoCo's step."""
+    damped = damped_arm(model)
+    chain, data = serial_chain(damped), mujoco.MjData(damped)
+    rng = np.random.default_rng(3)
+    low, high = damped.jnt_range[:, 0], damped.jnt_range[:, 1]
+    for _ in range(10):
+        q = low + (high - low) * rng.uniform(0.05, 0.95, damped.nv)
+        qdot, tau = rng.normal(0.0, 1.0, damped.nv), rng.normal(0.0, 2.0, damped.nv)
+        data.qpos[:], data.qvel[:], data.act[:], data.ctrl[:] = q, qdot, tau, 0.0
+        mujoco.mj_forward(damped, data)
+        acceleration, _ = forward_dynamics(chain, q, qdot, tau)
+        assert np.abs(acceleration - data.qacc).max() / max(1.0, np.abs(data.qacc).max()) < 1e-10
+    X = rollout(damped, random_trajectory[0][0], random_trajectory[1])
+    provider = AnalyticRK4Provider(damped)
+    reached = provider.step(X[:-1], random_trajectory[1])
+    assert provider.last_limit_steps.size == 0
+    assert np.abs(reached - X[1:]).max() < 1e-10
+    assert np.abs(X - rollout(model, X[0], random_trajectory[1])).max() > 1e-2  # damping acts
+
+
+def test_damped_jacobians_match_finite_differences(model, random_trajectory):
+    damped = damped_arm(model)
+    U = random_trajectory[1]
+    X = rollout(damped, random_trajectory[0][0], U)
+    fx, fu = AnalyticRK4Provider(damped).jacobians(X, U)
+    finite = FiniteDifferenceProvider(damped, threads=0)
+    expected_fx, expected_fu = finite.jacobians(X, U)
+    finite.close()
+    assert relative_errors(fx, expected_fx).max() < 1e-8
+    np.testing.assert_allclose(fu, expected_fu, rtol=0, atol=1e-10)
+    undamped = AnalyticRK4Provider(model).jacobians(X, U)[0]
+    assert relative_errors(undamped, expected_fx).max() > 1e-4  # the damping terms matter
+
+
 def test_rejects_what_it_does_not_model():
-    damped = load_model()
-    damped.dof_damping[:] = 0.1
-    with pytest.raises(ValueError, match="forward dynamics differ"):
-        AnalyticRK4Provider(damped)
+    rough = load_model()
+    rough.dof_frictionloss[:] = 0.1
+    assert "forward dynamics differ" in unmodelled_dynamics(rough)
+    with pytest.raises(ValueError, match="friction loss"):
+        AnalyticRK4Provider(rough)
     euler = load_model()
     euler.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     with pytest.raises(ValueError, match="RK4"):
