@@ -74,10 +74,10 @@ from mybot.agents.expert_plans import (
     reference_tail,  # noqa: F401  (re-exported)
 )
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
-from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 from mybot.planning.coarse_start import COARSE_FACTOR, check_coarse_factor
 from mybot.planning.derivatives import DynamicsDerivativeProvider
 from mybot.planning.plan import coarse_warm_start
+from mybot.planning.presets import default_provider
 from mybot.planning.problem import MyBotProblem
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.inverse_kinematics import InverseKinematicsError
@@ -120,9 +120,10 @@ class DDPExpert:
         :func:`mybot.planning.plan.plan`); MPC re-plans use them with
         ``max_iterations=mpc_iterations``.
     provider : DynamicsDerivativeProvider, optional
-        Dynamics derivatives; an :class:`~mybot.planning.analytic_derivatives.AnalyticRK4Provider`
-        on the expert's model by default (compiled analytic Jacobians, MuJoCo's finite
-        differences of eq. 13 at joint-limit steps), fast enough for MPC at the control rate.
+        Dynamics derivatives; by default those that fit the expert's model
+        (:func:`~mybot.planning.presets.default_provider`: compiled analytic Jacobians, fast
+        enough for MPC at the control rate, or finite differences of MuJoCo's step where the
+        compiled dynamics do not describe the model).
     env_kwargs : dict, optional
         Keywords of ``gym.make`` when ``env`` is an id.
     coarse_factor : int or None
@@ -193,7 +194,7 @@ class DDPExpert:
         self.horizon = self.task.horizon
         self.action_scale = unwrapped.action_scale.copy()
         self._owns_provider = provider is None
-        self.provider = provider if provider is not None else AnalyticRK4Provider(self.model)
+        self.provider = provider if provider is not None else default_provider(self.model)
         self.solves: list[SolveRecord] = []
         self.clipped_actions = 0
         self._env_type = type(unwrapped)  # how observations name tasks
