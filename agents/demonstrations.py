@@ -30,8 +30,8 @@ Because every episode is its own file, replaced atomically (written to a tempora
 renamed), a collection that is interrupted keeps every finished episode and never leaves a
 half-written one. Files are read with ``allow_pickle=False``: a data file never executes code.
 
-:func:`load_demonstrations` also reads a Minari dataset written by ``mybot demos --format
-minari`` (see :mod:`agents.minari_dataset`) into the same :class:`Demonstrations`.
+:func:`load_demonstrations` also reads a Minari dataset written by the demonstrations study
+with ``--format minari`` (see :mod:`agents.minari_dataset`) into the same :class:`Demonstrations`.
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ def read_metadata(directory: Path) -> dict[str, Any]:
     if not path.is_file():
         raise DemonstrationFormatError(
             f"{directory} is not a demonstration set: {METADATA_FILE} is missing "
-            "(create one with `mybot demos --out DIR`)"
+            "(create one with `python -m mybot.experiments.studies.demonstrations --out DIR`)"
         )
     try:
         metadata = json.loads(path.read_text())
@@ -224,8 +224,8 @@ def iter_episodes(directory: Path) -> Iterator[Episode]:
 def load_demonstrations(directory: Path) -> Demonstrations:
     """Load a whole set: a directory of this format, or a Minari dataset directory.
 
-    A Minari dataset (``ROOT/<dataset id>``, holding ``data/``, as ``mybot demos --format
-    minari --out ROOT`` writes it) is read by :func:`agents.minari_dataset.
+    A Minari dataset (``ROOT/<dataset id>``, holding ``data/``, as the demonstrations study
+    with ``--format minari --out ROOT`` writes it) is read by :func:`agents.minari_dataset.
     load_minari_demonstrations`, which needs the ``minari`` extra. Raises
     :class:`DemonstrationFormatError` on any format problem.
     """

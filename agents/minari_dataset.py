@@ -1,8 +1,8 @@
 """Expert demonstrations as a local Minari dataset (Farama's format for offline RL data).
 
 A Minari dataset lives at ``ROOT/<dataset id>/data`` (``main_data.hdf5`` and ``metadata.json``),
-where ROOT is what Minari calls ``MINARI_DATASETS_PATH``. ``mybot demos --format minari --out
-ROOT`` makes ``--out`` that root, so afterwards::
+where ROOT is what Minari calls ``MINARI_DATASETS_PATH``. The demonstrations study with
+``--format minari --out ROOT`` makes ``--out`` that root, so afterwards::
 
     MINARI_DATASETS_PATH=ROOT python -c "import minari; minari.load_dataset('mybot/reach/ddp-v0')"
 
@@ -214,8 +214,8 @@ def load_minari_demonstrations(path: Path | str) -> Demonstrations:
     raw = dataset.storage.metadata
     if METADATA_KEY not in raw:
         raise DemonstrationFormatError(
-            f"the Minari dataset {dataset.id} at {path} was not written by `mybot demos "
-            f"--format minari` (its metadata has no {METADATA_KEY!r} key)"
+            f"the Minari dataset {dataset.id} at {path} was not written by the demonstrations "
+            f"study's --format minari (its metadata has no {METADATA_KEY!r} key)"
         )
     metadata = {**raw[METADATA_KEY], "minari_dataset_id": dataset.id}
     infos = dataset.storage.get_episode_metadata(dataset.episode_indices)

@@ -1,15 +1,15 @@
-"""Scale-out of ``mybot demos``: 1 local worker, 2 local workers, a 2-node Ray cluster.
+"""Scale-out of the demonstrations study: 1 local worker, 2 local workers, a 2-node Ray cluster.
 
 Starts a throwaway Ray cluster of two one-CPU nodes on 127.0.0.1
 (:class:`mybot.agents.local_cluster.LocalRayCluster`) and runs, interleaved, the same
-``mybot demos --env mybot_env:MyBotArmReach-v0`` command with ``--workers 1``, ``--workers 2``
-and ``--cluster ADDRESS``, each at two sizes (``--small`` and ``--episodes`` episodes, fresh
-output directories), ``--rounds`` times. Prints each command's fastest wall time, the
-marginal throughput (episodes per second between the two sizes; the fixed start-up cost is
-what remains), and the ratios to one local worker. Then the per-unit costs: one episode
-rolled out in this process, one episode file written by the driver, and the round trip of an
-empty unit and of one carrying an episode's bytes back, on the local pool and on the Ray
-cluster (per slot: wall time x slots / units). Last, the wall time these give for
+``python -m mybot.experiments.studies.demonstrations --env mybot_env:MyBotArmReach-v0`` command
+with ``--workers 1``, ``--workers 2`` and ``--cluster ADDRESS``, each at two sizes (``--small`` and
+``--episodes`` episodes, fresh output directories), ``--rounds`` times. Prints each command's
+fastest wall time, the marginal throughput (episodes per second between the two sizes; the
+fixed start-up cost is what remains), and the ratios to one local worker. Then the per-unit
+costs: one episode rolled out in this process, one episode file written by the driver, and the
+round trip of an empty unit and of one carrying an episode's bytes back, on the local pool and
+on the Ray cluster (per slot: wall time x slots / units). Last, the wall time these give for
 ``--target`` reach episodes on ``--nodes`` nodes of ``--cores`` cores.
 
 Run from the repository root: ``python benchmarks/bench_cluster.py [--episodes 72 --rounds 2]``.
@@ -43,7 +43,7 @@ def empty_unit(size: int) -> np.ndarray:
 
 
 def demos_wall(backend: list[str], episodes: int, out: Path) -> float:
-    command = [sys.executable, "-m", "mybot.experiments.cli", "demos", "--out", str(out)]
+    command = [sys.executable, "-m", "mybot.experiments.studies.demonstrations", "--out", str(out)]
     command += ["--env", REACH, "--episodes", str(episodes), "--no-progress", *backend]
     start = time.perf_counter()
     subprocess.run(command, check=True, capture_output=True)
@@ -99,7 +99,7 @@ def main() -> None:
         for name, backend in (("local pool of 2", pool), ("Ray, 2 nodes", ray)):
             trips[name] = [round_trip(backend, size) for size in (0, episode_bytes)]
 
-    print(f"mybot demos on {REACH}, {args.small} and {args.episodes} episodes per command")
+    print(f"demonstrations study on {REACH}, {args.small} and {args.episodes} episodes per command")
     print(f"{'backend':<22} {'wall small s':>12} {'wall large s':>12} {'episodes/s':>10} "
           f"{'ratio':>6} {'fixed s':>8}")  # fmt: skip
     base = None

@@ -1,4 +1,9 @@
-"""The ``mybot`` command line: one subcommand per module of ``experiments.commands``."""
+"""The ``mybot`` command line: one subcommand per module of ``experiments.commands``.
+
+A user error inside a subcommand ends it with the one line ``mybot VERB: error: MESSAGE`` and
+exit status 2 (:mod:`mybot.experiments.command_line`), a verb whose optional dependencies are
+missing with the extra that installs them.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ from collections.abc import Sequence
 # Offscreen rendering needs its OpenGL backend chosen before mujoco is first imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+from mybot.experiments.command_line import run_command  # noqa: E402
 from mybot.experiments.commands import COMMANDS  # noqa: E402
 
 
@@ -25,13 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``mybot`` console script."""
+    """Entry point of the ``mybot`` console script (raises SystemExit(2) for a user error)."""
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.run(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_command(f"mybot {args.command}", args.run, args)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ METRIC_COLUMNS = (
     "status",
     "max_final_position_error_m",
 )
-"""The columns of ``sweep.csv`` (``mybot sweep``) and the largest error over the tasks."""
+"""The columns of ``sweep.csv`` (the W3 sweep study's) and the largest error over the tasks."""
 WEIGHT_COLUMNS = tuple(group.name for group in WEIGHT_GROUPS)
 FRONT_COLUMNS = (*METRIC_COLUMNS, *WEIGHT_COLUMNS, "study", "trial")
 SWEEP_COLUMNS = ("w3_scale", *METRIC_COLUMNS, *WEIGHT_COLUMNS)

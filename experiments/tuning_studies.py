@@ -26,7 +26,6 @@ trials; the batch size (not the workers) sets them.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 import warnings
@@ -46,6 +45,7 @@ from mybot.agents.parallel import Backend, TrialUnit, as_backend, run_units
 from mybot.experiments.weight_sweep import DEFAULT_SCALES
 from mybot.experiments.weight_tuning import (
     LOG10_FACTOR_RANGE,
+    TRIAL_BATCH,
     WEIGHT_GROUPS,
     WeightScore,
     budget_objective,
@@ -60,9 +60,6 @@ from mybot_env.task import CostWeights, Task
 HEARTBEAT_INTERVAL_S = 10
 HEARTBEAT_GRACE_S = 60
 """A running trial whose process sent no heartbeat for this long is failed and retried."""
-TRIAL_BATCH = 4 + int(3 * math.log(len(WEIGHT_GROUPS)))
-"""Trials asked at once by a batched run (by default): CMA-ES's population for the groups'
-dimension (11), so that a batch after the first is one CMA-ES generation."""
 
 
 def suggest_factors(trial: optuna.Trial) -> dict[str, float]:
@@ -386,7 +383,7 @@ def tune(
     the same trials on any backend); without one, one at a time in this process
     (:func:`run_study`).
 
-    The front study starts from the W3 scales of ``mybot sweep`` (enqueued); a budget's
+    The front study starts from the W3 scales of the W3 sweep study (enqueued); a budget's
     CMA-ES starts from (evaluates first and centres its search on) the point of ``sweep``
     (rows of :func:`w3_sweep`) that saves the most torque change within the budget, or from
     eq. (17) without one.

@@ -6,7 +6,7 @@ of cost-weighting matrices" and that it "can be further minimized by optimizing 
 cost-weighting matrices in evolutionary algorithm". The diagonals of W1, W2 and W3 are searched
 in log space: a point is one log10 factor per :data:`WEIGHT_GROUPS` entry on eq. (17)'s value
 (:func:`factors_to_weights`). A trial, :func:`score_weights`, plans every task with the robust
-iLQR (as ``mybot sweep`` does) and scores the plans by the paper's two figures of merit, the
+iLQR (as the W3 sweep study does) and scores the plans by the paper's two figures of merit, the
 total torque change (as a reduction against each task's reference) and the final position
 error; it is a plain function of (weights, tasks) -> :class:`WeightScore`, which runs as a unit
 of :mod:`mybot.agents.parallel` on a local pool or a Ray cluster (:func:`trial_outcome`).
@@ -63,6 +63,9 @@ WEIGHT_GROUPS: tuple[WeightGroup, ...] = (
 LOG10_FACTOR_RANGE = (-2.0, 2.0)
 """Bounds of every log10 factor on eq. (17)'s value (1/100 to 100 times; ratios between
 groups span 10^4 either way)."""
+TRIAL_BATCH = 4 + int(3 * math.log(len(WEIGHT_GROUPS)))
+"""Trials a batched search asks at once (by default): CMA-ES's population for the groups'
+dimension (11), so that a batch after the first is one CMA-ES generation."""
 BUDGET_PENALTY = 100.0
 """Percentage points :func:`budget_objective` adds per budget-width of excess final error."""
 
@@ -114,7 +117,7 @@ def w3_scale_factors(scale: float) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class TaskScore:
-    """One task's converged plan, measured as ``mybot sweep`` measures it (Sec. V-B)."""
+    """One task's converged plan, measured as the W3 sweep study measures it (Sec. V-B)."""
 
     torque_change_reduction_pct: float
     final_position_error_m: float
@@ -227,7 +230,7 @@ def budget_objective(score: WeightScore, budget: float) -> float:
 
 
 SWEEP_SCALES = tuple(float(s) for s in np.round(np.logspace(-1.0, 2.0, 13), 4))
-"""W3 factors of the baseline front (W3 alone scaled, as ``mybot sweep`` does, on a finer
+"""W3 factors of the baseline front (W3 alone scaled, as the W3 sweep study does, on a finer
 grid: 0.1 to 100, four per decade)."""
 
 

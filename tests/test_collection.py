@@ -10,7 +10,7 @@ from mybot.agents import collection
 from mybot.agents.collection import collect_demonstrations
 from mybot.agents.demonstrations import iter_episodes, load_demonstrations
 from mybot.agents.expert import DDPExpert
-from mybot.experiments.cli import main
+from mybot.experiments.studies.demonstrations import main as demos
 
 PAPER = "mybot_env:MyBotArm-v0"
 NOISY = {"reset_noise_scale": 0.01}
@@ -95,8 +95,8 @@ def test_package_versions_leave_out_missing_packages(monkeypatch):
     assert list(collection.package_versions()) == ["numpy"]
 
 
-def test_demos_command_writes_the_paper_and_reach_sets(tmp_path, capsys):
-    assert main(["demos", "--out", str(tmp_path), "--paper-and-random", "2", "--no-progress"]) == 0
+def test_demos_study_writes_the_paper_and_reach_sets(tmp_path, capsys):
+    assert demos(["--out", str(tmp_path), "--paper-and-random", "2", "--no-progress"]) == 0
     paper, reach = load_demonstrations(tmp_path / "paper"), load_demonstrations(tmp_path / "reach")
     assert paper.episodes == 1 and reach.episodes == 2
     assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v1"
@@ -105,12 +105,12 @@ def test_demos_command_writes_the_paper_and_reach_sets(tmp_path, capsys):
     assert "2 episodes of mybot_env:MyBotArmReach-v1" in capsys.readouterr().out
 
 
-def test_demos_command_with_one_env(tmp_path):
+def test_demos_study_with_one_env(tmp_path):
     kwargs = json.dumps(NOISY)
-    argv = ["demos", "--out", str(tmp_path), "--env", PAPER, "--episodes", "1", "--seed", "3"]
-    assert main([*argv, "--mode", "open_loop", "--env-kwargs", kwargs, "--no-progress"]) == 0
+    argv = ["--out", str(tmp_path), "--env", PAPER, "--episodes", "1", "--seed", "3"]
+    assert demos([*argv, "--mode", "open_loop", "--env-kwargs", kwargs, "--no-progress"]) == 0
     demonstrations = load_demonstrations(tmp_path)
     assert demonstrations.episode_seeds.tolist() == [3]
     assert demonstrations.metadata["expert"]["mode"] == "open_loop"
     with pytest.raises(SystemExit, match="--episodes goes with --env"):
-        main(["demos", "--out", str(tmp_path / "x"), "--episodes", "2"])
+        demos(["--out", str(tmp_path / "x"), "--episodes", "2"])

@@ -1,4 +1,4 @@
-"""``mybot compare`` machinery at a budget of seconds: rows, gaps, files and resumption."""
+"""The compare study's machinery at a budget of seconds: rows, gaps, files and resumption."""
 
 import csv
 import json
@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 import mybot_env  # noqa: F401  (registers the env ids)
-from mybot.experiments.comparison import ComparisonPlan, run_comparison
+from mybot.experiments.studies.comparison import ComparisonPlan, run_comparison
 from mybot.planning.plan import plan as ddp_plan
 from mybot_env.cost import trajectory_cost
 

@@ -2,7 +2,8 @@
 
 The model loads from any working directory; with the install read-only, numba caches the
 compiled kernels in the user's cache folder, or, where that is read-only too, in the folder
-:mod:`mybot_env.numba_cache` picks, and importing never fails.
+:mod:`mybot_env.numba_cache` picks, and importing never fails. Installed without extras in a
+clean virtual environment, the core verbs run and a verb that needs an extra names it.
 """
 
 import os
@@ -15,30 +16,38 @@ from pathlib import Path
 import pytest
 
 REPOSITORY = Path(__file__).resolve().parent.parent
+PIP = [sys.executable, "-m", "pip", "--quiet"]
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory) -> Path:
-    """The wheel built from a copy of the repository, installed with pip's --target."""
-    tmp_path = tmp_path_factory.mktemp("install")
+def wheel(tmp_path_factory) -> Path:
+    """The wheel built from a copy of the repository (the copy removed: nothing may come from
+    the source tree)."""
+    tmp_path = tmp_path_factory.mktemp("wheel")
     source = tmp_path / "source"
     shutil.copytree(
         REPOSITORY,
         source,
         ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "results", "runs"),
     )
-    wheels, target = tmp_path / "wheels", tmp_path / "site"
-    pip = [sys.executable, "-m", "pip", "--quiet"]
+    wheels = tmp_path / "wheels"
     subprocess.run(
-        [*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", wheels, source], check=True
+        [*PIP, "wheel", "--no-deps", "--no-build-isolation", "-w", wheels, source], check=True
     )
-    (wheel,) = wheels.glob("mybot_arm-*.whl")
-    with zipfile.ZipFile(wheel) as archive:
+    (built,) = wheels.glob("mybot_arm-*.whl")
+    with zipfile.ZipFile(built) as archive:
         top_level = {name.split("/")[0] for name in archive.namelist()}
     # Only the gym id prefix and the project namespace: no generic `agents` or `optimizers`.
     assert top_level - {"mybot_arm-0.1.0.dist-info"} == {"mybot", "mybot_env"}
-    subprocess.run([*pip, "install", "--no-deps", "--target", target, wheel], check=True)
-    shutil.rmtree(source)  # nothing may come from the source tree
+    shutil.rmtree(source)
+    return built
+
+
+@pytest.fixture(scope="module")
+def installed(wheel, tmp_path_factory) -> Path:
+    """The wheel installed with pip's --target, without its dependencies."""
+    target = tmp_path_factory.mktemp("install") / "site"
+    subprocess.run([*PIP, "install", "--no-deps", "--target", target, wheel], check=True)
     return target
 
 
@@ -125,3 +134,34 @@ def test_a_read_only_install_with_a_read_only_home_still_imports(installed, tmp_
     env["TMPDIR"] = str(scratch)
     fallback = Path(run_read_only([installed, home], env, tmp_path))
     assert fallback.parent == scratch and any(fallback.rglob("kinematics.*.nbi"))
+
+
+@pytest.mark.slow
+def test_a_base_install_runs_the_core_verbs_and_names_a_missing_extra(wheel, tmp_path):
+    """What CI checks: the wheel and its dependencies, no extras, in a clean virtual
+    environment (pip's cache and index as configured, the pinned constraints)."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", venv], check=True)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    bin_ = venv / "bin"
+    install = [bin_ / "python", "-m", "pip", "--quiet", "install"]
+    subprocess.run(
+        [*install, "-c", REPOSITORY / "constraints.txt", wheel], env=env, check=True,
+        capture_output=True,
+    )  # fmt: skip
+
+    def run(*command: str | Path) -> subprocess.CompletedProcess:
+        return subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
+
+    for verb in ("reference", "ddp"):
+        completed = run(bin_ / "mybot", verb, "--out", tmp_path / verb)
+        assert completed.returncode == 0, completed.stderr
+    assert (tmp_path / "ddp" / "metrics.json").is_file()
+    probe = 'import gymnasium as gym, mybot_env; print(gym.make("MyBotArm-v0").spec.id)'
+    assert run(bin_ / "python", "-c", probe).stdout == "MyBotArm-v0\n"
+    for extra, verb in (("tune", ["tune", "--trials", "1"]), ("rl", ["train", "--algo", "ppo"])):
+        completed = run(bin_ / "mybot", *verb, "--out", tmp_path / extra)
+        assert completed.returncode == 2
+        assert completed.stderr == (
+            f"mybot {verb[0]}: error: needs the [{extra}] extra: pip install 'mybot-arm[{extra}]'\n"
+        )

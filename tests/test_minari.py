@@ -31,7 +31,7 @@ from mybot.agents.minari_dataset import (
     write_minari_dataset,
 )
 from mybot.agents.replay_seeding import seed_replay_buffer
-from mybot.experiments.cli import main
+from mybot.experiments.studies.demonstrations import main as demos
 
 torch.set_num_threads(1)
 PAPER = "mybot_env:MyBotArm-v0"
@@ -146,12 +146,12 @@ def test_a_failed_rebuild_keeps_the_previous_dataset(npz_set, root, monkeypatch)
         write_minari_dataset(npz_set, root, DATASET_ID, replace=False)
 
 
-def test_demos_command_writes_minari_datasets_and_a_rerun_extends(tmp_path, monkeypatch, capsys):
+def test_demos_study_writes_minari_datasets_and_a_rerun_extends(tmp_path, monkeypatch, capsys):
     _offline(monkeypatch)
     monkeypatch.chdir(tmp_path)  # a relative --out
-    argv = ["demos", "--out", "sets", "--format", "minari", "--paper-and-random", "1"]
+    argv = ["--out", "sets", "--format", "minari", "--paper-and-random", "1"]
     argv += ["--env-kwargs", json.dumps({"horizon": 5}), "--no-progress"]
-    assert main(argv) == 0
+    assert demos(argv) == 0
     assert "MINARI_DATASETS_PATH=sets" in capsys.readouterr().out
     with datasets_path("sets"):
         assert set(minari.list_local_datasets()) == {"mybot/paper/ddp-v0", "mybot/reach/ddp-v1"}
@@ -162,23 +162,23 @@ def test_demos_command_writes_minari_datasets_and_a_rerun_extends(tmp_path, monk
     # The npz store keeps the episodes; the same command again adds none, a larger count
     # extends the store and rebuilds the dataset.
     assert load_demonstrations(tmp_path / "sets/npz/mybot/reach/ddp-v1").episodes == 1
-    assert main(argv) == 0
+    assert demos(argv) == 0
     assert load_demonstrations("sets/mybot/reach/ddp-v1").episodes == 1
     argv[argv.index("--paper-and-random") + 1] = "2"
-    assert main(argv) == 0
+    assert demos(argv) == 0
     reach = load_demonstrations("sets/mybot/reach/ddp-v1")
     np.testing.assert_array_equal(reach.episode_seeds, [0, 1])
     assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v1"
 
 
-def test_demos_command_checks_the_dataset_id(tmp_path):
+def test_demos_study_checks_the_dataset_id(tmp_path):
     with pytest.raises(SystemExit, match="--dataset-id goes with"):
-        main(["demos", "--out", str(tmp_path), "--dataset-id", "a/b-v0"])
-    argv = ["demos", "--out", str(tmp_path), "--format", "minari", "--env", PAPER]
+        demos(["--out", str(tmp_path), "--dataset-id", "a/b-v0"])
+    argv = ["--out", str(tmp_path), "--format", "minari", "--env", PAPER]
     with pytest.raises(SystemExit, match="--dataset-id: Malformed dataset ID"):
-        main([*argv, "--dataset-id", "no version/"])
+        demos([*argv, "--dataset-id", "no version/"])
     with pytest.raises(SystemExit, match="no dataset id is defined for 'CartPole-v1'"):
-        main([*argv[:-1], "CartPole-v1"])
+        demos([*argv[:-1], "CartPole-v1"])
     assert not list(tmp_path.iterdir())  # refused before collecting anything
 
 
@@ -219,5 +219,5 @@ def test_unchained_episodes_and_foreign_datasets_are_refused(npz_set, tmp_path):
         with warnings.catch_warnings():  # Minari warns of the missing author, etc.
             warnings.simplefilter("ignore")
             minari.create_dataset_from_buffers("other/set-v0", [buffer], env=gym.make(PAPER))
-    with pytest.raises(DemonstrationFormatError, match="not written by `mybot demos"):
+    with pytest.raises(DemonstrationFormatError, match="not written by the demonstrations study"):
         load_demonstrations(tmp_path / "foreign" / "other/set-v0")

@@ -44,8 +44,8 @@ def test_a_failing_unit_raises_its_own_error(workers):
 def test_bad_worker_counts_are_refused():
     with pytest.raises(ValueError, match="workers must be a positive integer"):
         LocalPool(0)
-    with pytest.raises(SystemExit, match="--workers must be at least 1"):
-        main(["demos", "--out", "unused", "--workers", "0"])
+    with pytest.raises(SystemExit, match="mybot benchmark: error: --workers must be at least 1"):
+        main(["benchmark", "--expert", "open_loop", "--workers", "0"])
 
 
 def test_trials_are_functions_of_weights_and_tasks():
@@ -125,8 +125,8 @@ def test_cluster_without_ray_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
     with pytest.raises(ImportError, match=r"pip install mybot-arm\[cluster\]"):
         make_backend(cluster="auto")
-    with pytest.raises(SystemExit, match=r"--cluster: .*pip install mybot-arm\[cluster\]"):
-        main(["demos", "--out", "unused", "--cluster", "auto"])
+    with pytest.raises(SystemExit, match=r"needs the \[cluster\] extra: pip install 'mybot"):
+        main(["benchmark", "--expert", "open_loop", "--cluster", "auto"])
 
 
 def test_the_package_imports_without_ray():
@@ -156,7 +156,7 @@ def test_a_training_on_a_node_without_the_drivers_files_comes_back_whole(tmp_pat
     import yaml
 
     from mybot.agents.training import RunRecord, load_trained
-    from mybot.experiments.comparison import ComparisonPlan, run_comparison
+    from mybot.experiments.studies.comparison import ComparisonPlan, run_comparison
 
     entry = {"policy": "MlpPolicy", "n_envs": 1, "normalize": False, "n_steps": 32}
     entry |= {"batch_size": 32, "n_epochs": 1, "policy_kwargs": {"net_arch": [16]}}

@@ -1,4 +1,5 @@
-"""The commands on a real two-node Ray cluster on 127.0.0.1, started and stopped here.
+"""The commands and the demonstrations study on a real two-node Ray cluster on 127.0.0.1,
+started and stopped here.
 
 The cluster's nodes have one CPU each. A worker process killed while it rolls out an episode
 is retried by Ray; a driver killed mid-run leaves whole episode files only, and the same
@@ -46,7 +47,7 @@ def reference(tmp_path_factory):
 
 
 def demos_on(cluster: LocalRayCluster, out) -> list[str]:
-    command = [sys.executable, "-m", "mybot.experiments.cli", "demos", "--out", str(out)]
+    command = [sys.executable, "-m", "mybot.experiments.studies.demonstrations", "--out", str(out)]
     return command + ["--env", REACH, "--episodes", str(EPISODES), "--cluster", cluster.address]
 
 

@@ -11,7 +11,8 @@ from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.optimum import load_optimum
 from mybot.agents.policies import RunPolicy
 from mybot.experiments.cli import main
-from mybot.experiments.scratch_baseline import (
+from mybot.experiments.studies.scratch import main as scratch
+from mybot.experiments.studies.scratch_baseline import (
     CURVE_JSON,
     RUN_FOLDER,
     chunk_targets,
@@ -56,12 +57,12 @@ def test_a_chunked_run_scores_its_policy_on_held_out_tasks_and_resumes(tmp_path)
     assert json.loads((tmp_path / CURVE_JSON).read_text())["history"] == history
 
 
-def test_the_command_rejects_bad_arguments(tmp_path):
+def test_the_study_rejects_bad_arguments(tmp_path):
     with pytest.raises(SystemExit, match="validation-tasks"):
-        main(["scratch", "--out", str(tmp_path), "--validation-tasks", "0"])
+        scratch(["--out", str(tmp_path), "--validation-tasks", "0"])
     with pytest.raises(SystemExit, match="every"):
-        main(["scratch", "--out", str(tmp_path), "--timesteps", "100", "--every", "200",
-              "--validation-optimum", str(_validation_optimum_file())])  # fmt: skip
+        scratch(["--out", str(tmp_path), "--timesteps", "100", "--every", "200",
+                 "--validation-optimum", str(_validation_optimum_file())])  # fmt: skip
 
 
 def _validation_optimum_file():

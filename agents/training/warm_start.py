@@ -54,7 +54,7 @@ def check_warm_start(warm_start: str, algo: str, demos: Path | None) -> None:
     if warm_start != "none" and demos is None:
         raise ValueError(
             f"warm start {warm_start!r} needs demonstrations: pass --demos DIR (collect "
-            "them with `mybot demos`)"
+            "them with `python -m mybot.experiments.studies.demonstrations`)"
         )
     if seeds_replay_buffer(warm_start) and algo not in OFF_POLICY_ALGORITHMS:
         raise ValueError(
@@ -88,7 +88,7 @@ def load_compatible_demonstrations(
     if not directory.is_dir():
         raise ValueError(
             f"demonstration directory {directory} does not exist: collect demonstrations with "
-            f"`mybot demos --env {env_id} --out {directory}`"
+            f"`python -m mybot.experiments.studies.demonstrations --env {env_id} --out {directory}`"
         )
     demos = load_demonstrations(directory)
     recorded = str(demos.metadata.get("env_id"))

@@ -1,28 +1,23 @@
-"""Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``."""
+"""Subcommands of ``mybot``; each module has ``add_parser(subparsers)`` setting ``run``.
+
+A module imports only the standard library and light project modules at its top, so that
+``mybot --help`` and the core verbs work without the optional extras; what needs an extra
+(:data:`mybot.experiments.command_line.EXTRAS`) is imported inside its ``run``.
+"""
 
 from mybot.experiments.commands import (
     benchmark,
-    compare,
     ddp,
-    demos,
-    distill,
-    ensemble,
     evaluate,
-    finetune,
-    fresh_dagger,
-    hard_dagger,
+    learn,
     optimum,
     reference,
     reproduce,
-    scaling,
-    scratch,
-    sweep,
     train,
     tune,
     viapoint,
 )
 
 COMMANDS = [
-    reference, ddp, reproduce, sweep, demos, evaluate, train, compare, optimum, benchmark,
-    distill, fresh_dagger, hard_dagger, ensemble, finetune, scratch, scaling, viapoint, tune,
+    reference, ddp, reproduce, optimum, viapoint, benchmark, evaluate, train, tune, learn,
 ]  # fmt: skip

@@ -31,11 +31,8 @@ def add_backend_arguments(parser: argparse.ArgumentParser, workers: int | None =
 
 
 def backend_from_arguments(args: argparse.Namespace) -> Backend:
-    """The backend of ``args``; exits with a message for ``--workers`` < 1 or a ``--cluster``
-    without Ray installed."""
+    """The backend of ``args``; a ValueError for ``--workers`` < 1, an ImportError for a
+    ``--cluster`` without Ray installed (the cluster extra)."""
     if args.workers < 1:
-        raise SystemExit(f"--workers must be at least 1, got {args.workers}")
-    try:
-        return make_backend(args.workers, args.cluster)
-    except ImportError as error:
-        raise SystemExit(f"--cluster: {error}") from error
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    return make_backend(args.workers, args.cluster)

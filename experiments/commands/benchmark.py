@@ -63,11 +63,11 @@ def run(args: argparse.Namespace) -> int:
     if args.optimum is not None:
         try:
             optimum = load_optimum(args.split, args.optimum)
-        except FileNotFoundError as error:
-            raise SystemExit(f"mybot benchmark: {error}") from error
+        except ValueError as error:  # not JSON, or not an optimum table: say which file
+            raise ValueError(f"--optimum {args.optimum}: {error}") from error
         if optimum.split != args.split:
-            raise SystemExit(
-                f"mybot benchmark: {args.optimum} holds the {optimum.split} split, not "
+            raise ValueError(
+                f"{args.optimum} holds the {optimum.split} split, not "
                 f"--split {args.split}; pass --split {optimum.split} or another table"
             )
     if args.policy is not None:

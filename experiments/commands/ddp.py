@@ -37,7 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.max_iterations is not None and args.max_iterations < 1:
-        raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
+        raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     task = Task.paper()
     model = load_model(timestep=task.timestep)
     compile_seconds = warm_up(model, task, presets=(args.preset,))

@@ -119,7 +119,7 @@ def timing_line(runs: dict[str, PresetRun], warm_up_seconds: float) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.max_iterations is not None and args.max_iterations < 1:
-        raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
+        raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     steps = tqdm(total=4 if args.no_render else 5, desc="reproduce", unit="step")

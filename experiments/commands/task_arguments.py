@@ -19,6 +19,6 @@ def add_task_arguments(parser: argparse.ArgumentParser, out_help: str) -> None:
 
 
 def check_task_arguments(args: argparse.Namespace) -> None:
-    """Exit with a message for a ``--count`` below 1."""
+    """A ValueError for a ``--count`` below 1."""
     if args.count is not None and args.count < 1:
-        raise SystemExit(f"--count must be at least 1, got {args.count}")
+        raise ValueError(f"--count must be at least 1, got {args.count}")

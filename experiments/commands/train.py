@@ -92,42 +92,39 @@ def default_out(args: argparse.Namespace) -> Path:
 def run(args: argparse.Namespace) -> int:
     from mybot.agents.training import TrainingConfig, load_hyperparameters, resume_training, train
 
-    try:
-        args.env = args.env or init_env(args.init) or DEFAULT_ENV
-        out = args.out or default_out(args)
-        if args.resume:
-            result = resume_training(
-                out,
-                args.timesteps,
-                progress=not args.no_progress,
+    args.env = args.env or init_env(args.init) or DEFAULT_ENV
+    out = args.out or default_out(args)
+    if args.resume:
+        result = resume_training(
+            out,
+            args.timesteps,
+            progress=not args.no_progress,
+            algo=args.algo,
+            env_id=args.env,
+        )
+    else:
+        config_file = args.config or Path(str(files("mybot.experiments") / "configs")) / (
+            f"{args.algo}.yml"
+        )
+        result = train(
+            TrainingConfig(
                 algo=args.algo,
                 env_id=args.env,
+                out=out,
+                hyperparameters=load_hyperparameters(config_file, args.algo, args.env),
+                total_timesteps=args.timesteps,
+                seed=args.seed,
+                warm_start=args.warm_start,
+                demos=args.demos,
+                dagger_iterations=args.dagger_iterations,
+                checkpoint_freq=args.checkpoint_freq,
+                eval_freq=args.eval_freq,
+                eval_episodes=args.eval_episodes,
+                progress=not args.no_progress,
+                config_file=config_file,
+                init=args.init,
             )
-        else:
-            config_file = args.config or Path(str(files("mybot.experiments") / "configs")) / (
-                f"{args.algo}.yml"
-            )
-            result = train(
-                TrainingConfig(
-                    algo=args.algo,
-                    env_id=args.env,
-                    out=out,
-                    hyperparameters=load_hyperparameters(config_file, args.algo, args.env),
-                    total_timesteps=args.timesteps,
-                    seed=args.seed,
-                    warm_start=args.warm_start,
-                    demos=args.demos,
-                    dagger_iterations=args.dagger_iterations,
-                    checkpoint_freq=args.checkpoint_freq,
-                    eval_freq=args.eval_freq,
-                    eval_episodes=args.eval_episodes,
-                    progress=not args.no_progress,
-                    config_file=config_file,
-                    init=args.init,
-                )
-            )
-    except ValueError as error:
-        raise SystemExit(f"mybot train: {error}") from error
+        )
     return report(result)
 
 

@@ -24,18 +24,15 @@ import signal
 from functools import partial
 from pathlib import Path
 
-from sqlalchemy.exc import ArgumentError, OperationalError
-
 from mybot.agents.parallel import Backend, map_trials
 from mybot.agents.task_splits import SPLITS, split_seeds
 from mybot.experiments.commands.backend_arguments import (
     add_backend_arguments,
     backend_from_arguments,
 )
-from mybot.experiments.tuning_report import best_within, budget_entries, trial_rows, write_report
-from mybot.experiments.tuning_studies import TRIAL_BATCH, open_storage, tune
 from mybot.experiments.weight_tuning import (
     SWEEP_SCALES,
+    TRIAL_BATCH,
     reach_tasks,
     score_weights,
     w3_sweep,
@@ -91,21 +88,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def _check(args: argparse.Namespace) -> None:
     if args.trials < 1:
-        raise SystemExit(f"--trials must be at least 1, got {args.trials}")
+        raise ValueError(f"--trials must be at least 1, got {args.trials}")
     if args.max_iterations < 1:
-        raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
+        raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if min(args.budgets) <= 0:
-        raise SystemExit(f"--budgets must be positive errors in m, got {args.budgets}")
+        raise ValueError(f"--budgets must be positive errors in m, got {args.budgets}")
     if args.batch < 1:
-        raise SystemExit(f"--batch must be at least 1, got {args.batch}")
+        raise ValueError(f"--batch must be at least 1, got {args.batch}")
     if min(args.sweep_scales) <= 0:
-        raise SystemExit(f"--sweep-scales must all be positive, got {args.sweep_scales}")
+        raise ValueError(f"--sweep-scales must all be positive, got {args.sweep_scales}")
     if not args.family and (args.tasks is not None or args.validation is not None):
-        raise SystemExit("--tasks and --validation choose reaches: they need --family")
+        raise ValueError("--tasks and --validation choose reaches: they need --family")
     for name, split in (("tasks", "train"), ("validation", "validation")):
         value = getattr(args, name)
         if value is not None and not 1 <= value <= len(SPLITS[split]):
-            raise SystemExit(
+            raise ValueError(
                 f"--{name} must be between 1 and {len(SPLITS[split])} (the {split} split), "
                 f"got {value}"
             )
@@ -125,12 +122,17 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from sqlalchemy.exc import ArgumentError, OperationalError  # the tune extra, with Optuna
+
+    from mybot.experiments.tuning_report import budget_entries, trial_rows, write_report
+    from mybot.experiments.tuning_studies import open_storage, tune
+
     args.out.mkdir(parents=True, exist_ok=True)
     url = args.storage or f"sqlite:///{(args.out / 'study.sqlite3').resolve()}"
     try:
         storage = open_storage(url)
     except (ArgumentError, OperationalError, ImportError) as error:
-        raise SystemExit(f"--storage {url!r} is no usable database URL: {error}") from error
+        raise ValueError(f"--storage {url!r} is no usable database URL: {error}") from error
     if args.family:
         count = args.tasks or 4
         tasks, scope = reach_tasks(split_seeds("train", count)), f"family-train{count}"
@@ -138,11 +140,8 @@ def _tune(args: argparse.Namespace) -> int:
         tasks, scope = [Task.paper()], "paper"
     with backend_from_arguments(args) as backend:  # one pool (or connection) for every step
         sweep = w3_sweep(tasks, args.sweep_scales, args.max_iterations, backend=backend)
-        try:
-            studies = tune(tasks, storage, args.trials, args.budgets, scope, args.max_iterations,
-                           args.seed, sweep=sweep, backend=backend, batch=args.batch)  # fmt: skip
-        except ValueError as error:
-            raise SystemExit(str(error)) from error
+        studies = tune(tasks, storage, args.trials, args.budgets, scope, args.max_iterations,
+                       args.seed, sweep=sweep, backend=backend, batch=args.batch)  # fmt: skip
         rows = trial_rows(studies, CostWeights())
         budgets = budget_entries(rows, args.budgets)
         if args.family:
@@ -159,6 +158,8 @@ def _validate(
     """Add to each budget entry the scores on the first ``count`` validation reaches of its
     tuned weights (``validation``) and of the sweep's best point within it
     (``sweep_validation``), where both exist."""
+    from mybot.experiments.tuning_report import best_within
+
     validation = tuple(reach_tasks(split_seeds("validation", count)))
     pairs = []
     for entry in budgets:

@@ -41,9 +41,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.max_iterations < 1:
-        raise SystemExit(f"--max-iterations must be at least 1, got {args.max_iterations}")
+        raise ValueError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if not args.via_point_weight >= 0:
-        raise SystemExit(f"--via-point-weight must be >= 0, got {args.via_point_weight}")
+        raise ValueError(f"--via-point-weight must be >= 0, got {args.via_point_weight}")
     task = via_point_task(args.seed, args.draw_endpoints, args.via_point_weight)
     model = load_model(timestep=task.timestep)
     run_ = run_via_point(model, task, args.max_iterations)

@@ -1,30 +1,28 @@
 """The data-scaling curve of the distilled reach policy: test ratio against expert episodes.
 
 For each number of training reaches N, :func:`run_scaling` distills a policy from the first N
-reaches of the train split (:func:`mybot.agents.distillation.distill`, all runs sharing one
-plan cache) and scores it on the test split against the stored optimum
-(:func:`mybot.agents.benchmark.benchmark_policy`). A policy whose record holds all its rounds is
-not distilled again and a scored one (its ``OUT/tasks-N/test/benchmark.json``) not scored
-again, so an interrupted curve resumes where it stopped.
+reaches of the train split (a learning recipe of the distill stage alone, ``OUT/tasks-N.yml``,
+run by :func:`mybot.agents.learning.recipe.run_recipe`, all runs sharing one plan cache) and
+scores it on the test split against the stored optimum
+(:func:`mybot.agents.benchmark.benchmark_policy`). A run resumes where it stopped and a scored
+one (its ``OUT/tasks-N/test/benchmark.json``) is not scored again, so an interrupted curve
+resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
+import yaml
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from mybot.agents.benchmark import BENCHMARK_FILE, benchmark_policy  # noqa: E402
-from mybot.agents.distillation import DistillationConfig, distill  # noqa: E402
-from mybot.agents.residual_policy import (  # noqa: E402
-    is_residual_policy_dir,
-    load_residual_policy,
-)
+from mybot.agents.learning.recipe import run_recipe  # noqa: E402
+from mybot.agents.policies import RunPolicy  # noqa: E402
 
 SCALING_FILE = "scaling.json"
 SCALING_PLOT = "scaling.png"
@@ -33,15 +31,15 @@ SCALING_PLOT = "scaling.png"
 def run_scaling(
     task_counts: list[int],
     out: Path,
-    config: DistillationConfig | None = None,
+    dagger_rounds: int | None = None,
     workers: int = 1,
 ) -> list[dict[str, float]]:
-    """Distill and benchmark one policy per entry of ``task_counts``; write the curve.
+    """Distill (with ``dagger_rounds`` DAgger rounds; None: the recipe's default) and
+    benchmark one policy per entry of ``task_counts``; write the curve.
 
     Returns one summary per count (``tasks`` and the benchmark's mean, median and p90 ratio
     and success rate), also written to ``OUT/scaling.json`` and plotted in ``OUT/scaling.png``.
     """
-    config = DistillationConfig() if config is None else config
     if not task_counts or min(task_counts) < 1:
         raise ValueError(f"task_counts must be one or more positive integers, got {task_counts}")
     out.mkdir(parents=True, exist_ok=True)
@@ -50,11 +48,15 @@ def run_scaling(
         run = out / f"tasks-{count}"
         scored = run / "test" / BENCHMARK_FILE
         if not scored.is_file():
-            if not _finished(run, config.dagger_rounds):
-                distill(replace(config, tasks=count), run, workers, plan_cache=out / "plans")
-            policy = load_residual_policy(run)
+            distill = {"reaches": count}
+            if dagger_rounds is not None:
+                distill["dagger_rounds"] = dagger_rounds
+            recipe = out / f"tasks-{count}.yml"
+            recipe.write_text(yaml.safe_dump({"distill": distill, "validation_reaches": 0}))
+            learned = run_recipe(recipe, run, workers, plan_cache=out / "plans")
+            factory = RunPolicy(learned.policy)
             result = benchmark_policy(
-                policy, "test", env_kwargs=policy.record.env_kwargs, backend=workers,
+                factory, "test", env_kwargs=factory.env_kwargs(), backend=workers,
                 label=f"distilled, {count} reaches",
             )  # fmt: skip
             result.write(run / "test")
@@ -67,13 +69,6 @@ def run_scaling(
     (out / SCALING_FILE).write_text(json.dumps(points, indent=2) + "\n")
     plot_scaling(points, out / SCALING_PLOT)
     return points
-
-
-def _finished(run: Path, dagger_rounds: int) -> bool:
-    """Whether ``run`` holds a distilled policy with all its DAgger rounds."""
-    if not is_residual_policy_dir(run):
-        return False
-    return len(load_residual_policy(run).record.training["rounds"]) == dagger_rounds + 1
 
 
 def plot_scaling(points: list[dict[str, float]], path: Path) -> Path:

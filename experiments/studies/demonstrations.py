@@ -1,4 +1,5 @@
-"""``mybot demos --out DIR``: DDP-expert demonstrations on the paper task and random targets.
+"""``python -m mybot.experiments.studies.demonstrations --out DIR``: DDP-expert demonstrations
+on the paper task and random targets.
 
 By default (no ``--env``) two demonstration sets, in the :mod:`agents.demonstrations` format:
 
@@ -20,13 +21,15 @@ becomes the local Minari dataset ``DIR/<id>`` (``mybot/paper/ddp-v0``, ``mybot/r
 ``--dataset-id`` for ``--env``), built from the npz set ``DIR/npz/<id>``, which stays the
 durable store: an interrupted run keeps its finished episodes there, and a rerun completes it
 and rebuilds the dataset from all of them. Load it with ``MINARI_DATASETS_PATH=DIR`` and
-``minari.load_dataset("mybot/reach/ddp-v0")``. Nothing is uploaded.
+``minari.load_dataset("mybot/reach/ddp-v0")`` (the minari extra). Nothing is uploaded.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -37,23 +40,20 @@ from mybot.agents.expert import EXPERT_MODES
 from mybot.agents.minari_dataset import check_dataset_id, dataset_id_for, write_minari_dataset
 from mybot.agents.parallel import Backend
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
+from mybot.experiments.command_line import study_main
 from mybot.experiments.commands.backend_arguments import (
     add_backend_arguments,
     backend_from_arguments,
 )
+
+PROG = "demonstrations"
 
 PAPER_ENV = "mybot_env:MyBotArm-v0"
 REACH_ENV = f"mybot_env:{TASK_FAMILY_ENV_ID}"
 DEFAULT_RANDOM_EPISODES = 100
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "demos",
-        help="roll out the DDP expert and write demonstrations",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     source = parser.add_mutually_exclusive_group()
     source.add_argument(
@@ -90,20 +90,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_backend_arguments(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if not isinstance(args.env_kwargs, dict):
-        raise SystemExit(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}")
+        raise ValueError(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}")
     if args.env is None:
         if args.episodes is not None:
-            raise SystemExit("--episodes goes with --env; use --paper-and-random K for the layout")
+            raise ValueError("--episodes goes with --env; use --paper-and-random K for the layout")
         random_episodes = (
             DEFAULT_RANDOM_EPISODES if args.paper_and_random is None else args.paper_and_random
         )
         if random_episodes < 1:
-            raise SystemExit(f"--paper-and-random must be at least 1, got {random_episodes}")
+            raise ValueError(f"--paper-and-random must be at least 1, got {random_episodes}")
         sets = [
             (PAPER_ENV, 1, args.out / "paper"),
             (REACH_ENV, random_episodes, args.out / "reach"),
@@ -111,10 +110,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         episodes = 10 if args.episodes is None else args.episodes
         if episodes < 1:
-            raise SystemExit(f"--episodes must be at least 1, got {episodes}")
+            raise ValueError(f"--episodes must be at least 1, got {episodes}")
         sets = [(args.env, episodes, args.out)]
     if args.dataset_id is not None and (args.format != "minari" or args.env is None):
-        raise SystemExit("--dataset-id goes with --format minari and --env")
+        raise ValueError("--dataset-id goes with --format minari and --env")
     ids = [None] * len(sets)
     if args.format == "minari":
         ids = [_dataset_id(args.dataset_id, env_id, args.mode) for env_id, _, _ in sets]
@@ -168,4 +167,13 @@ def _dataset_id(given: str | None, env_id: str, mode: str) -> str:
     try:
         return check_dataset_id(given or dataset_id_for(env_id, mode))
     except ValueError as error:
-        raise SystemExit(f"--dataset-id: {error}") from error
+        raise ValueError(f"--dataset-id: {error}") from error
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m mybot.experiments.studies.demonstrations``."""
+    return study_main(PROG, __doc__, add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,47 +1,42 @@
-"""``mybot scaling``: the distilled policy's test ratio against the number of expert episodes.
+"""``python -m mybot.experiments.studies.scaling --out OUT``: the distilled policy's test ratio
+against the number of expert episodes.
 
-Runs ``mybot distill`` on the first N train reaches for each N of ``--tasks`` (one shared plan
-cache in ``OUT/plans/``) and ``mybot benchmark`` of each policy on the test split; writes
-``OUT/tasks-N/`` (the policy and its ``OUT/tasks-N/test/benchmark.json``),
-``OUT/scaling.json`` and ``OUT/scaling.png``. Finished counts are skipped, so a rerun resumes.
+Distills a policy on the first N train reaches for each N of ``--tasks`` (one shared plan
+cache in ``OUT/plans/``) and benchmarks each policy on the test split
+(:mod:`mybot.experiments.studies.data_scaling`; needs the rl extra); writes ``OUT/tasks-N/``
+(the policy and its ``OUT/tasks-N/test/benchmark.json``), ``OUT/scaling.json`` and
+``OUT/scaling.png``. Finished counts are skipped, so a rerun resumes.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from mybot.agents.parallel import default_workers
-from mybot.experiments.commands.distill import DAGGER_ROUNDS
+from mybot.experiments.command_line import study_main
+
+PROG = "scaling"
 
 
-def add_parser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "scaling",
-        help="data-scaling curve of the distilled reach policy (test ratio vs expert episodes)",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument(
         "--tasks", default="10,100,1000", help="comma-separated N (default: 10,100,1000)"
     )
-    parser.add_argument("--rounds", type=int, default=DAGGER_ROUNDS)
+    parser.add_argument(
+        "--rounds", type=int, default=None, help="DAgger rounds (default: the distillation's)"
+    )
     parser.add_argument("--workers", type=int, default=default_workers())
-    parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mybot.agents.distillation import DistillationConfig
-    from mybot.experiments.data_scaling import run_scaling
+    from mybot.experiments.studies.data_scaling import run_scaling
 
-    try:
-        counts = [int(part) for part in args.tasks.split(",")]
-        config = replace(DistillationConfig(), dagger_rounds=args.rounds)
-        points = run_scaling(counts, args.out, config, args.workers)
-    except ValueError as error:
-        raise SystemExit(f"mybot scaling: {error}") from error
+    counts = [int(part) for part in args.tasks.split(",")]
+    points = run_scaling(counts, args.out, args.rounds, args.workers)
     for point in points:
         print(
             f"{point['tasks']:>6} reaches: mean ratio {point['mean_ratio']:.3f}, median "
@@ -49,3 +44,12 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {args.out / 'scaling.json'} and {args.out / 'scaling.png'}")
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m mybot.experiments.studies.scaling``."""
+    return study_main(PROG, __doc__, add_arguments, run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -3,7 +3,7 @@
 :func:`scratch_learning_curve` trains one ``mybot train`` run without warm start in chunks of
 ``every`` env steps (each chunk resumes the run from its checkpoint) and after each chunk scores
 the run's policy on the first validation reaches against their DDP optimum
-(:func:`~mybot.agents.benchmark.benchmark_policy`), the same score ``mybot finetune`` keeps per
+(:func:`~mybot.agents.benchmark.benchmark_policy`), the score a fine-tuning run keeps per
 iteration. The curve is written to ``OUT/curve.json`` after every chunk, so an interrupted run
 resumes from the last scored chunk with nothing lost. The hyperparameters are a from-scratch
 setting (by default RL Zoo's PPO for Reacher-v2,
@@ -89,8 +89,9 @@ def scratch_learning_curve(
     ------
     ValueError
         For bad chunk sizes, or a curve in ``out`` made with other settings.
-    SystemExit
-        If a chunk's training fails (its exit code is not 0).
+    KeyboardInterrupt
+        If a chunk's training stops short of its target (exit code 130: it was interrupted
+        and kept its checkpoint).
     """
     settings = {"algo": algo, "config": Path(config).name, "seed": seed, "every": every}
     targets = chunk_targets(timesteps, every)
@@ -113,7 +114,7 @@ def scratch_learning_curve(
             arguments.append("--resume")
         code = train(arguments)
         if code != 0:
-            raise SystemExit(f"training to {target} env steps stopped with exit code {code}")
+            raise KeyboardInterrupt(f"training to {target} env steps stopped with code {code}")
         policy = RunPolicy(run)
         result = benchmark_policy(
             policy, validation.split, len(seeds), policy.env_kwargs(), workers,
