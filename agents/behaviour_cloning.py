@@ -15,10 +15,8 @@ TD3        the deterministic actor            not available (no distribution)
 (``distribution.mode()``: the Gaussian mean for PPO, tanh of the mean for SAC, the actor's
 output for TD3) to the demo action by mean squared error and leaves the spread of a stochastic
 policy as it is (its ``log_std_init``, which then sets how much the agent explores). ``log_prob``
-fits the mean and the spread: the standard deviation collapses toward the residual error (about
-1e-4 here), and a DAgger round's new labels, many standard deviations away, then give huge
-gradients; measured on MyBotArm-v0 (6 DAgger rounds), PPO's clone ended at J = 0.085 with
-``log_prob`` against 0.0069 with ``mse``.
+fits the mean and the spread: the standard deviation collapses toward the residual error, and a
+DAgger round's new labels, many standard deviations away, then give huge gradients.
 
 Actions are compared in the policy's own action scaling: SAC and TD3 actors (and PPO with
 ``squash_output``) act in the scaled space [-1, 1], the target is then
@@ -29,23 +27,21 @@ Box(-1, 1), ``scale_action`` is the identity; going through it keeps this correc
 Observation normalization: when training uses :class:`VecNormalize`, the network sees
 normalized observations. :func:`fit_observation_normalization` sets its ``obs_rms`` from the
 demonstration observations before cloning, and cloning then trains on
-``vec_normalize.normalize_obs(obs)``, exactly the input the agent will see. A caution measured
-on MyBotArm-v0: DDP demonstrations track the reference so closely that their pose-error
-entries vary by about 1e-4 m, so with statistics fitted to them a 1 mm deviation is already
-clipped at VecNormalize's 10 standard deviations; the cloned policy then diverged (J about 9 to
-12 with DAgger, against 0.0069 unnormalized), which is why the packaged configs leave the
-observations unnormalized.
+``vec_normalize.normalize_obs(obs)``, exactly the input the agent will see. DDP demonstrations
+track the reference so closely that their pose-error entries barely vary, so with statistics
+fitted to them a small deviation is already clipped at VecNormalize's 10 standard deviations:
+the packaged configs leave the observations unnormalized.
 
 DAgger (Ross, Gordon and Bagnell, 2011): after the first fit, round k = 1, 2, ... rolls out
-``dagger_episodes`` episodes in which each step executes the expert's action with probability
-beta_k = ``dagger_beta`` ** k and the learner's deterministic action otherwise, labels every
-visited state with the expert's action (``expert.predict``, e.g.
-:class:`agents.expert.DDPExpert`), adds these pairs to the data set and re-fits for ``epochs``
-more epochs, continuing from the current weights. The expert's share keeps the early rounds'
-states near the expert's: on this task a freshly cloned policy drifts away within tens of
-steps, where the DDP's linear feedback saturates at the action bound and stops being a useful
-label. ``obs_rms`` stays the one fitted on the demonstrations, so the inputs the network was
-fitted on keep their meaning.
+``dagger_episodes`` episodes (:func:`~mybot.agents.learning.rollout.rollout`) in which each
+step executes the expert's action with probability beta_k = ``dagger_beta`` ** k and the
+learner's deterministic action otherwise, labels every visited state with the expert's action
+(``expert.predict``, e.g. :class:`agents.expert.DDPExpert`), adds these pairs to the data set
+and re-fits for ``epochs`` more epochs, continuing from the current weights. The expert's
+share keeps the early rounds' states near the expert's: a freshly cloned policy drifts away
+within tens of steps, where the DDP's linear feedback saturates at the action bound and stops
+being a useful label. ``obs_rms`` stays the one fitted on the demonstrations, so the inputs the
+network was fitted on keep their meaning.
 """
 
 from __future__ import annotations
@@ -65,7 +61,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from mybot.agents.demonstrations import Demonstrations
-from mybot.agents.learning.rollout import Policy
+from mybot.agents.learning.rollout import Policy, rollout
 
 BCLoss = Literal["log_prob", "mse"]
 BC_LOSSES: tuple[str, ...] = ("log_prob", "mse")
@@ -240,15 +236,16 @@ def behaviour_clone(
     losses = fit()
     fit_sizes = [len(observations)]
     episode_costs: list[float] = []
+    normalize = None if vec_normalize is None else vec_normalize.normalize_obs
     for round_index in range(1, config.dagger_iterations + 1):
         beta = config.dagger_beta**round_index
         for _ in range(config.dagger_episodes):
-            visited, labels, cost = _dagger_rollout(
-                model, expert, env, vec_normalize, beta, generator
-            )
-            observations = np.concatenate([observations, visited])
-            actions = np.concatenate([actions, labels])
-            episode_costs.append(cost)
+            seed = int(generator.integers(2**31))
+            labeler = _ExpertActions(expert)
+            played = rollout(env, seed, model, labeler, beta, 0.0, generator, normalize)
+            observations = np.concatenate([observations, played.visited])
+            actions = np.concatenate([actions, played.labels])
+            episode_costs.append(played.cost)
         losses += fit()
         fit_sizes.append(len(observations))
     policy.set_training_mode(False)
@@ -325,34 +322,22 @@ def _fit(
     return curve
 
 
-def _dagger_rollout(
-    model: BaseAlgorithm,
-    expert: Policy,
-    env: gym.Env,
-    vec_normalize: VecNormalize | None,
-    beta: float,
-    generator: np.random.Generator,
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """One episode of the expert/learner mixture: visited states, expert labels, J."""
-    observation, _ = env.reset(seed=int(generator.integers(2**31)))
-    visited, labels, total = [], [], 0.0
-    episode_start = np.ones(1, dtype=bool)
-    state = None
-    done = False
-    while not done:
-        label, state = expert.predict(observation[None], state, episode_start, deterministic=True)
-        visited.append(observation)
-        label = np.asarray(label, dtype=np.float64).reshape(-1)
-        labels.append(label)
-        if generator.random() < beta:
-            action = label
-        else:
-            action, _ = model.predict(_normalized(vec_normalize, observation), deterministic=True)
-        observation, reward, terminated, truncated, _ = env.step(action)
-        total += float(reward)
-        done = terminated or truncated
-        episode_start[:] = False
-    return np.array(visited), np.array(labels), -total
+class _ExpertActions:
+    """The expert's own action as the label of each visited state of one episode, executed as
+    it is (a :class:`~mybot.agents.learning.rollout.Labeler`)."""
+
+    def __init__(self, expert: Policy) -> None:
+        self.expert = expert
+        self.state: Any = None
+
+    def label(self, env: gym.Env, seed: int, step: int, observation: np.ndarray) -> np.ndarray:
+        action, self.state = self.expert.predict(
+            observation[None], self.state, np.array([step == 0]), deterministic=True
+        )
+        return np.asarray(action, dtype=np.float64).reshape(-1)
+
+    def action(self, env: gym.Env, label: np.ndarray) -> np.ndarray:
+        return label
 
 
 def _action_mse(policy: BasePolicy, inputs: np.ndarray, actions: np.ndarray) -> float:

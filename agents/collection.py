@@ -24,6 +24,7 @@ import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.demonstrations import (
+    METADATA_FILE,
     DemonstrationWriter,
     Episode,
     episode_files,
@@ -212,7 +213,7 @@ def _episodes_per_unit(episodes: int, slots: int) -> int:
 def _check_existing(directory: Path, metadata: dict[str, Any]) -> set[int]:
     """The numbers of the episodes already there; raises ValueError if the set does not
     match."""
-    if not (directory / "metadata.json").exists():
+    if not (directory / METADATA_FILE).exists():
         return set()
     existing = read_metadata(directory)
     for key in ("seed", "expert"):

@@ -37,14 +37,14 @@ with ``--format minari`` (see :mod:`agents.minari_dataset`) into the same :class
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mybot.agents.atomic_files import atomic_file
 
 FORMAT_NAME = "mybot-demonstrations"
 FORMAT_VERSION = 1
@@ -143,7 +143,8 @@ class DemonstrationWriter:
                         f"{existing[key]!r}, not {metadata[key]!r}: use another directory"
                     )
         else:
-            _atomic_write(metadata_path, json.dumps(metadata, indent=2).encode())
+            with atomic_file(metadata_path) as file:
+                file.write(json.dumps(metadata, indent=2).encode())
         files = episode_files(self.directory)
         self.count = episode_index(files[-1]) + 1 if files else 0
 
@@ -157,9 +158,8 @@ class DemonstrationWriter:
         scalars = {"seed": np.int64(episode.seed), "cost": np.float64(episode.cost)}
         if episode.solver_status is not None:
             scalars["solver_status"] = np.str_(episode.solver_status)
-        with tempfile.NamedTemporaryFile(dir=self.directory, suffix=".tmp", delete=False) as file:
+        with atomic_file(path) as file:
             np.savez(file, **arrays, **scalars)
-        os.replace(file.name, path)
         self.count = max(self.count, index + 1)
         return path
 
@@ -279,9 +279,3 @@ def validate_episode_arrays(arrays: dict[str, np.ndarray], where: str) -> None:
         raise DemonstrationFormatError(
             f"{where}: observations and next_observations differ in shape"
         )
-
-
-def _atomic_write(path: Path, content: bytes) -> None:
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as file:
-        file.write(content)
-    os.replace(file.name, path)

@@ -27,14 +27,13 @@ Modes
 The DDP's controls are torque rates u; the expert returns env actions a = u / action_scale
 (float64, exact for the default power-of-two scale). An action outside [-1, 1] (a plan or a
 feedback correction beyond the env's action bound) is clipped to the box, as ``env.step``
-would, and counted in :attr:`DDPExpert.clipped_actions`; the paper task's optimum uses about
-6 % of the bound. To plan within the bound instead, pass ``options=DDPOptions(u_min=...,
-u_max=...)``.
+would, and counted in :attr:`DDPExpert.clipped_actions`. To plan within the bound instead, pass
+``options=DDPOptions(u_min=..., u_max=...)``.
 
 The plan types (:func:`reference_tail`, :class:`Plan`, :class:`CostToGo`, :class:`SolveRecord`)
 live in :mod:`mybot.agents.expert_plans`, the observation checks and :data:`PHASE_TOLERANCE` in
 :mod:`mybot.agents.expert_observations`, the MPC re-plan and :data:`WINDOW_TERMINALS` in
-:mod:`mybot.agents.expert_mpc`; all of them can be imported from here too.
+:mod:`mybot.agents.expert_mpc`.
 """
 
 from __future__ import annotations
@@ -50,15 +49,14 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mybot.agents.expert_mpc import (  # noqa: F401  (WINDOW_TERMINALS re-exported)
+from mybot.agents.expert_mpc import (
     WINDOW_TERMINALS,
     MPCTrack,
     WindowTerminal,
     closed_loop_warm_start,
     tail_problem,
 )
-from mybot.agents.expert_observations import (  # noqa: F401  (PHASE_TOLERANCE re-exported)
-    PHASE_TOLERANCE,
+from mybot.agents.expert_observations import (
     STATE,
     TASK,
     episode_starts,
@@ -71,7 +69,6 @@ from mybot.agents.expert_plans import (
     NominalPlan,
     Plan,
     SolveRecord,
-    reference_tail,  # noqa: F401  (re-exported)
 )
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.planning.coarse_start import COARSE_FACTOR, check_coarse_factor

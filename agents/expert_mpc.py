@@ -22,12 +22,11 @@ nothing acts at M inside the window); at M = N that is the real l_N. For M < N,
     last backward pass (eqs. 10-12) less l_M's pose and pose-velocity terms, which the window
     keeps exactly (:class:`~mybot.agents.expert_plans.CostToGo`). No term is counted twice, and
     a window from the nominal trajectory is stationary at the nominal plan, which MPC then
-    replays. Under reset noise 0.05 windows of 20 to 50 steps cost within 5e-4 of full-horizon
-    MPC (the model is quadratic around the nominal trajectory, so the gap shrinks with the
-    window: 1e-4 at 80 steps).
+    replays. The model is quadratic around the nominal trajectory, so the gap to full-horizon
+    MPC shrinks with the window.
 ``"stage"``
-    Nothing: the window is myopic about the steps beyond M (it costs 2-18 % more than
-    full-horizon MPC with H = 50 to 80, ``benchmarks/bench_mpc.py``).
+    Nothing: the window is myopic about the steps beyond M (``benchmarks/bench_mpc.py``
+    measures what that costs against full-horizon MPC).
 
 Either way a window's J (:attr:`~mybot.agents.expert_plans.Plan.cost`,
 :attr:`~mybot.agents.expert_plans.SolveRecord.cost`) is what its solver minimized, terminal term

@@ -3,7 +3,7 @@
 :class:`~mybot.agents.expert.DDPExpert` acts on observations of the MyBot envs alone
 (:data:`mybot_env.envs.mybot_arm.OBSERVATION_LAYOUT`): the state x = obs[0:21] (:data:`STATE`),
 the step index i = round(N obs[33]) (:func:`step_indices`) and the start and target poses
-obs[34:46] (:data:`POSES`), which name the episode's reference. The functions here take one
+obs[34:46], which name the episode's reference. The functions here take one
 observation (46,) or a VecEnv's batch (n, 46) and raise ``ValueError`` with what was wrong
 for anything that is not such an observation of the expert's horizon N.
 """
@@ -22,8 +22,6 @@ loose enough for a float32 copy of the observation."""
 
 STATE = slice(0, STATE_DIM)
 """The state x = [q, qdot, tau] (21,) in an observation."""
-POSES = slice(OBSERVATION_LAYOUT["start_pose"].start, OBSERVATION_LAYOUT["target_pose"].stop)
-"""The start and target poses [p0, pN] (12,) in an observation."""
 TASK = slice(OBSERVATION_LAYOUT["start_pose"].start, None)
 """What names the episode's task: obs[34:], [p0, pN] and whatever an env appends (the via
 points of MyBotArmViaPoint-v0), see ``MyBotArmEnv.task_observation``."""

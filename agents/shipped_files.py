@@ -14,6 +14,8 @@ import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from mybot.agents.atomic_files import atomic_file
+
 Files = dict[str, bytes]
 """Relative POSIX path -> contents."""
 
@@ -44,9 +46,8 @@ def write_files(files: Mapping[str, bytes], directory: Path | str) -> Path:
             raise ValueError(f"a shipped file must stay inside its directory, got {name!r}")
         path = directory / relative
         path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".tmp", delete=False) as file:
+        with atomic_file(path) as file:
             file.write(contents)
-        os.replace(file.name, path)
     return directory
 
 

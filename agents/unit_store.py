@@ -11,10 +11,10 @@ return their results).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from mybot.agents.atomic_files import atomic_file
 
 IDENTITY_FILE = "identity.json"
 UNIT_SUFFIX = ".json"
@@ -42,7 +42,8 @@ class ResultStore:
                     "use another output directory, or delete it to start over"
                 )
         else:
-            _atomic_write(path, json.dumps(identity, indent=1) + "\n")
+            with atomic_file(path) as file:
+                file.write((json.dumps(identity, indent=1) + "\n").encode())
 
     def names(self) -> set[str]:
         """The names of the finished units."""
@@ -58,12 +59,5 @@ class ResultStore:
 
     def write(self, name: str, result: Any) -> None:
         """Store the result (JSON data) of unit ``name``, atomically."""
-        _atomic_write(self.directory / f"{name}{UNIT_SUFFIX}", json.dumps(result) + "\n")
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    with tempfile.NamedTemporaryFile(
-        "w", dir=path.parent, prefix=".", suffix=".tmp", delete=False
-    ) as file:
-        file.write(text)
-    os.replace(file.name, path)
+        with atomic_file(self.directory / f"{name}{UNIT_SUFFIX}") as file:
+            file.write((json.dumps(result) + "\n").encode())

@@ -51,7 +51,8 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.agents.expert import WINDOW_TERMINALS, DDPExpert
+from mybot.agents.expert import DDPExpert
+from mybot.agents.expert_mpc import WINDOW_TERMINALS
 from mybot.planning.analytic_derivatives import AnalyticRK4Provider
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT
 

@@ -6,7 +6,8 @@ import pytest
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.evaluation import evaluate_policy_cost
-from mybot.agents.expert import CostToGo, DDPExpert, reference_tail
+from mybot.agents.expert import DDPExpert
+from mybot.agents.expert_plans import CostToGo, reference_tail
 from mybot.planning.plan import plan
 from mybot.planning.problem import MyBotProblem
 from mybot_env.envs.mybot_arm import OBSERVATION_LAYOUT

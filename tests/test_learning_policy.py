@@ -18,7 +18,8 @@ from mybot.agents.learning.policy import (
 )
 from mybot.agents.policies import RunPolicy
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
-from mybot.agents.training import RunRecord, TrainingConfig, train
+from mybot.agents.training.artifacts import RunRecord
+from mybot.agents.training.trainer import TrainingConfig, train
 from mybot.experiments.cli import main
 from mybot_env.envs.reference_residual import STATE_ERROR
 

@@ -155,7 +155,8 @@ def test_a_training_on_a_node_without_the_drivers_files_comes_back_whole(tmp_pat
     pytest.importorskip("stable_baselines3")
     import yaml
 
-    from mybot.agents.training import RunRecord, load_trained
+    from mybot.agents.training.artifacts import RunRecord
+    from mybot.agents.training.loading import load_trained
     from mybot.experiments.studies.comparison import ComparisonPlan, run_comparison
 
     entry = {"policy": "MlpPolicy", "n_envs": 1, "normalize": False, "n_steps": 32}
@@ -180,7 +181,8 @@ def test_a_run_policy_carries_its_run_to_a_worker_that_cannot_see_it(tmp_path):
     pytest.importorskip("stable_baselines3")
     from mybot.agents.benchmark import benchmark_policy
     from mybot.agents.policies import RunPolicy
-    from mybot.agents.training import TrainingConfig, load_trained, train
+    from mybot.agents.training.loading import load_trained
+    from mybot.agents.training.trainer import TrainingConfig, train
 
     hyperparameters = {"policy": "MlpPolicy", "n_envs": 1, "n_steps": 32, "batch_size": 32}
     hyperparameters |= {"n_epochs": 1, "normalize": True, "policy_kwargs": {"net_arch": [8]}}

@@ -15,7 +15,8 @@ import pytest
 import torch
 
 from mybot.agents.evaluation import evaluate_policy_cost
-from mybot.agents.training import load_agent, load_hyperparameters
+from mybot.agents.training.hyperparameters import load_hyperparameters
+from mybot.agents.training.loading import load_agent
 
 CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "ppo.yml"
 ZOO = ["--algo", "ppo", "--env", "MyBotArm-v0", "--gym-packages", "mybot_env", "--seed", "0"]

@@ -16,7 +16,6 @@ from mybot.experiments.studies.scratch_baseline import (
     CURVE_JSON,
     RUN_FOLDER,
     chunk_targets,
-    read_curve,
     scratch_learning_curve,
 )
 
@@ -51,7 +50,7 @@ def test_a_chunked_run_scores_its_policy_on_held_out_tasks_and_resumes(tmp_path)
     assert history[-1]["mean_ratio"] > 1  # a barely trained policy is worse than the optimum
 
     resumed = scratch_learning_curve(tmp_path, train, table, 1024, 512, progress=False)
-    assert resumed == read_curve(tmp_path) == history and len(calls) == 2  # nothing retrained
+    assert resumed == history and len(calls) == 2  # nothing retrained
     with pytest.raises(ValueError, match="other settings"):
         scratch_learning_curve(tmp_path, train, table, 1024, 256, progress=False)
     assert json.loads((tmp_path / CURVE_JSON).read_text())["history"] == history

@@ -13,20 +13,18 @@ import torch
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
+from mybot.agents.algorithms import WARM_STARTS
 from mybot.agents.collection import collect_demonstrations
-from mybot.agents.training import (
+from mybot.agents.training.artifacts import RunRecord
+from mybot.agents.training.hyperparameters import (
     ALGORITHMS,
     PROJECT_KEYS,
     PROJECT_SECTION,
-    WARM_STARTS,
-    RunRecord,
-    TrainingConfig,
     load_hyperparameters,
-    load_trained,
-    resume_training,
-    train,
     validate_hyperparameters,
 )
+from mybot.agents.training.loading import load_trained
+from mybot.agents.training.trainer import TrainingConfig, resume_training, train
 from mybot.experiments.cli import main
 from mybot.experiments.commands import train as train_command
 

@@ -10,14 +10,14 @@ interrupted run keeps every finished round and a rerun collects none of them aga
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mybot.agents.atomic_files import atomic_file
 
 
 @dataclass(frozen=True)
@@ -73,13 +73,10 @@ class DatasetStore:
         """Store ``samples`` as ``name``, with a ``summary`` of how they were collected (JSON
         data), in one file (a reader never sees half of it)."""
         self.directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(
-            dir=self.directory, prefix=".", suffix=".tmp", delete=False
-        ) as file:
+        with atomic_file(self.path(name)) as file:
             np.savez(
                 file,
                 observations=samples.observations,
                 labels=samples.labels,
                 summary=json.dumps(summary or {}),
             )
-        os.replace(file.name, self.path(name))

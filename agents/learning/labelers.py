@@ -25,13 +25,13 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.expert import DDPExpert
-from mybot.agents.learning.rollout import residual_wrapper
 from mybot.agents.parallel import Backend, run_units
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
 from mybot.optimizers.backward_pass import backward_pass, expand
@@ -46,8 +46,7 @@ PLAN_BLOCK = 50
 
 JOINT_TRACKING_WEIGHT = 1e-3
 """Added to l_xx's joint-position block at every step (per rad^2) for :func:`stabilized_gains`;
-a tenth of it on the joint velocities. Against the DDP's own gains it cut the joint drift of the
-expert under 1-3 Nm/s torque-rate noise 3-7 fold and raised its noisy cost by about 1 %."""
+a tenth of it on the joint velocities."""
 
 
 @dataclass(frozen=True)
@@ -169,7 +168,33 @@ def _write_block(path: Path, block: list[ExpertPlan]) -> None:
     os.replace(temporary, path)
 
 
-class PlanLabeler:
+def residual_wrapper(env: gym.Env) -> Any:
+    """The :class:`~mybot_env.envs.reference_residual.ReferenceResidual` wrapper inside ``env``.
+
+    Raises ``ValueError`` if ``env`` is not a reference-residual env."""
+    wrapper = env
+    while not hasattr(wrapper, "reference_torque_rate"):
+        if not hasattr(wrapper, "env"):
+            raise ValueError(
+                "the expert acts and labels on the reference-residual env: make it with "
+                "gym.make(..., reference_residual=True)"
+            )
+        wrapper = wrapper.env
+    return wrapper
+
+
+class ResidualLabeler:
+    """A labeler of residual torque rates (Nm/s): what both labelers execute, and release."""
+
+    def action(self, env: gym.Env, label: np.ndarray) -> np.ndarray:
+        """The reference-residual env's action r / residual_scale that applies residual r."""
+        return label / residual_wrapper(env).residual_scale
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class PlanLabeler(ResidualLabeler):
     """Labels by the closed-loop law of each reach's plan (module docstring)."""
 
     def __init__(self, plans: Mapping[int, ExpertPlan]) -> None:
@@ -184,11 +209,8 @@ class PlanLabeler:
         law = self.plans[seed].torque_rate(step, env.unwrapped.state)
         return law - residual_wrapper(env).reference_torque_rate()
 
-    def close(self) -> None:
-        """Nothing to release."""
 
-
-class MPCLabeler:
+class MPCLabeler(ResidualLabeler):
     """Labels by the DDP-MPC expert re-planned at the visited state (module docstring)."""
 
     def __init__(self) -> None:

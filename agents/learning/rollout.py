@@ -1,12 +1,11 @@
 """One rollout loop: a policy or the expert acting on a MyBot env, every step recorded.
 
 :func:`rollout` plays one episode from ``env.reset(seed=seed)``. At each step either the
-policy acts (anything with SB3's ``predict``) or the expert does: the label a
-:class:`Labeler` gives at the visited state, a residual torque rate on the reference-residual
-env's action (:mod:`mybot_env.envs.reference_residual`), with white torque-rate noise of std
-``noise`` Nm/s added to what is executed (DART, Laskey et al., 2017). With both a policy and a
-labeler, the expert acts with probability ``beta`` at each step (the DAgger mix of Ross, Gordon
-and Bagnell, 2011), and every visited state is labelled whoever acts.
+policy acts (anything with SB3's ``predict``) or the expert does: a :class:`Labeler` labels the
+visited state and turns the label, with white noise of std ``noise`` added (DART, Laskey et
+al., 2017), into the env action it executes. With both a policy and a labeler, the expert acts
+with probability ``beta`` at each step (the DAgger mix of Ross, Gordon and Bagnell, 2011), and
+every visited state is labelled whoever acts.
 
 A :class:`Rollout` keeps per step the arm's state, the observation, the action, the reward and
 each term of J (eq. 7 and the joint-range and via-point terms, :data:`COST_TERMS`, from the
@@ -14,8 +13,9 @@ step's ``info["reward_<term>"]``), the applied torque rate, and the label; and t
 final position error. Its totals are summed step by step in episode order, so the cost of an
 episode is the same number however it is later used: the evaluation and benchmark of a policy
 (:mod:`mybot.agents.evaluation`, :mod:`mybot.agents.benchmark`), demonstrations
-(:mod:`mybot.agents.collection`), replays of a plan (:mod:`mybot.agents.optimum`) and the
-DAgger loop (:mod:`mybot.agents.learning.dagger`).
+(:mod:`mybot.agents.collection`), replays of a plan (:mod:`mybot.agents.optimum`), the DAgger
+loop (:mod:`mybot.agents.learning.dagger`) and the DAgger rounds of behaviour cloning
+(:mod:`mybot.agents.behaviour_cloning`).
 """
 
 from __future__ import annotations
@@ -47,12 +47,18 @@ class Policy(Protocol):
 
 
 class Labeler(Protocol):
-    """The expert's label at a visited state: a residual torque rate (7,) in Nm/s on the
-    reference-residual env's action (:mod:`mybot.agents.learning.labelers`)."""
+    """The expert's label at a visited state, and the env action that executes a label: a
+    residual torque rate (7,) in Nm/s on the reference-residual env's action
+    (:mod:`mybot.agents.learning.labelers`), or an SB3 expert's own action
+    (:mod:`mybot.agents.behaviour_cloning`)."""
 
     def label(self, env: gym.Env, seed: int, step: int, observation: np.ndarray) -> np.ndarray:
         """The label at step ``step`` of reach ``seed``, with ``env`` (reset with ``seed``) in
         the state that ``observation`` observes; called at every step of an episode, in order."""
+        ...
+
+    def action(self, env: gym.Env, label: np.ndarray) -> np.ndarray:
+        """The action of ``env`` that executes ``label`` (noise added, where there is any)."""
         ...
 
 
@@ -115,21 +121,6 @@ class Rollout:
         return total
 
 
-def residual_wrapper(env: gym.Env) -> Any:
-    """The :class:`~mybot_env.envs.reference_residual.ReferenceResidual` wrapper inside ``env``.
-
-    Raises ``ValueError`` if ``env`` is not a reference-residual env."""
-    wrapper = env
-    while not hasattr(wrapper, "reference_torque_rate"):
-        if not hasattr(wrapper, "env"):
-            raise ValueError(
-                "the expert acts and labels on the reference-residual env: make it with "
-                "gym.make(..., reference_residual=True)"
-            )
-        wrapper = wrapper.env
-    return wrapper
-
-
 def rollout(
     env: gym.Env,
     seed: int,
@@ -158,7 +149,7 @@ def rollout(
     beta : float
         With a policy and a labeler: the probability that the expert acts at a step.
     noise : float
-        Std (Nm/s) of the white torque-rate noise on the expert's actions (DART).
+        Std of the white noise on the expert's labels (DART), in the labels' unit.
     rng : numpy Generator, optional
         Draws the mix and the noise; needed where either is random.
     normalize_observation : callable, optional
@@ -171,19 +162,17 @@ def rollout(
     ------
     ValueError
         For neither a policy nor a labeler, a beta outside [0, 1], a negative or non-finite
-        noise, a random mix or noise without ``rng``, or an expert on an env that is not the
-        reference-residual one.
+        noise, or a random mix or noise without ``rng``.
     """
     if policy is None and labeler is None:
         raise ValueError("a rollout needs a policy or a labeler (the expert) to act")
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta (the expert's share of the steps) must lie in [0, 1], got {beta}")
     if not (np.isfinite(noise) and noise >= 0.0):
-        raise ValueError(f"noise must be a finite torque-rate std >= 0 (Nm/s), got {noise}")
+        raise ValueError(f"noise must be a finite std >= 0 (the labels' unit), got {noise}")
     mixed = policy is not None and labeler is not None and 0.0 < beta < 1.0
     if rng is None and (mixed or (noise > 0.0 and labeler is not None)):
         raise ValueError("a random mix (0 < beta < 1) or noise > 0 needs an rng")
-    scale = residual_wrapper(env).residual_scale if labeler is not None else None
     arm = env.unwrapped
     observation, _ = env.reset(seed=seed)
     observations, states, actions, rewards, torque_rates, experts, labels = (
@@ -205,7 +194,7 @@ def rollout(
         )
         if expert:
             executed = label + noise * rng.standard_normal(label.shape) if noise > 0 else label
-            action = executed / scale
+            action = labeler.action(env, executed)
         else:
             policy_input = (
                 observation if normalize_observation is None else normalize_observation(observation)

@@ -5,8 +5,8 @@ order: each stage the next unused ones (:class:`TrainReaches`), so no two stages
 and the reaches a stage uses depend on the recipe alone. Hard reaches are those of a screening
 where the policy met a joint range: its rollout's joint-range term of J (eq. 7's barrier on
 the joint ranges) is above zero. Policies drift along the arm's self-motion, which eq. (7)'s
-pose term does not weigh, into a range's barrier, and such reaches hold most of a policy's
-excess over the optimum while being a few in a hundred.
+pose term does not weigh, into a range's barrier, and such reaches hold much of a policy's
+excess over the optimum.
 
 Nothing here hands out test reaches: the test split is the reported benchmark, never trained
 or tuned on.

@@ -57,9 +57,9 @@ Status = Literal["warm start", "training", "interrupted", "finished"]
 class RunRecord:
     """The content of ``OUT/run.json``: what was asked for and how far the run got.
 
-    The settings fields are those of :class:`~mybot.agents.training.TrainingConfig` (paths as
-    strings); ``hyperparameters`` is the flat entry the run was built from. ``status`` moves
-    from "warm start" to "training" to "finished" ("interrupted" after Ctrl-C).
+    The settings fields are those of :class:`~mybot.agents.training.trainer.TrainingConfig`
+    (paths as strings); ``hyperparameters`` is the flat entry the run was built from. ``status``
+    moves from "warm start" to "training" to "finished" ("interrupted" after Ctrl-C).
     ``behaviour_cloning`` and ``replay_seeding`` hold the warm start's results,
     ``costs`` the mean deterministic episode J after the warm start ("warm_start") and at the
     end ("final"), ``wall_time_s`` the seconds spent in training calls (summed over resumes),

@@ -96,11 +96,6 @@ class CriticWarmup(BaseCallback):
     def _on_training_end(self) -> None:
         self.release()
 
-    @property
-    def active(self) -> bool:
-        """True while the actor is frozen."""
-        return bool(self.handles)
-
     def release(self) -> None:
         """Let the actor (and entropy coefficient) train again."""
         for handle in self.handles:

@@ -23,14 +23,14 @@ experiments/configs/ppo.yml``)::
 RL Zoo hands every key of an env's entry it does not handle itself to the SB3 constructor,
 so the project's own keys (:data:`PROJECT_KEYS`) live in the separate :data:`PROJECT_SECTION`
 mapping; :func:`load_hyperparameters` merges the two into one flat mapping, the form that
-:func:`validate_hyperparameters`, :class:`~mybot.agents.training.TrainingConfig` and run.json
-use.
+:func:`validate_hyperparameters`, :class:`~mybot.agents.training.trainer.TrainingConfig` and
+run.json use.
 
 ``critic_warmup_steps`` (SAC, TD3): for the first K agent steps of RL the gradient steps train
 the critic alone; the actor (and SAC's entropy coefficient) stays as the warm start left it while
 it collects data. A behaviour-cloned actor otherwise starts climbing the gradient of a randomly
 initialized critic, whose action gradients are orders of magnitude larger than those of the
-MyBot rewards (about 1e-5 a step near the optimum), and loses the cloned policy.
+MyBot rewards near the optimum, and loses the cloned policy.
 
 Values must be plain yaml (numbers, strings, lists, mappings): unlike RL Zoo nothing is
 evaluated as Python. Unknown keys raise ValueError. ``env``, ``seed``, ``verbose`` and

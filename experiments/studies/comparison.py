@@ -36,18 +36,10 @@ from mybot.agents.evaluation import EvaluationResult, evaluate_policy_cost
 from mybot.agents.expert import DDPExpert
 from mybot.agents.parallel import Backend, as_backend, run_units
 from mybot.agents.shipped_files import Files, read_files, replace_directory, write_files
-from mybot.agents.training import (
-    CHECKPOINT_DIR,
-    REPLAY_BUFFER_FILE,
-    RUN_FILE,
-    RunRecord,
-    TrainedAgent,
-    TrainingConfig,
-    load_hyperparameters,
-    load_trained,
-    resume_training,
-    train,
-)
+from mybot.agents.training.artifacts import CHECKPOINT_DIR, REPLAY_BUFFER_FILE, RUN_FILE, RunRecord
+from mybot.agents.training.hyperparameters import load_hyperparameters
+from mybot.agents.training.loading import TrainedAgent, load_trained
+from mybot.agents.training.trainer import TrainingConfig, resume_training, train
 
 WARM_START_EVALUATION = "warm_start_evaluation.json"
 

@@ -46,11 +46,6 @@ def chunk_targets(timesteps: int, every: int) -> list[int]:
     return targets if targets[-1] == timesteps else [*targets, timesteps]
 
 
-def read_curve(out: Path) -> list[dict[str, Any]]:
-    """The scored chunks of the run in ``out`` so far (empty if none)."""
-    return _read(out)["history"]
-
-
 def _read(out: Path, settings: dict[str, Any] | None = None) -> dict[str, Any]:
     """``OUT/curve.json`` (settings and history), or an empty history with ``settings``."""
     path = out / CURVE_JSON
