@@ -1,13 +1,15 @@
 """Picklable policy factories: each worker of a benchmark builds its own policy from them.
 
 A factory is called with no arguments and returns ``(policy, normalize_observation)``, the
-policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`).
+policy having SB3's ``predict`` (see :mod:`mybot.agents.benchmark`); a learned residual policy
+comes as its fast numpy path (:mod:`mybot.agents.learning.inference`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +18,7 @@ import numpy as np
 from mybot.agents.expert import DDPExpert, ExpertMode
 from mybot.agents.shipped_files import read_files, write_files
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
-from mybot_env.arm_parameters import JOINT_NAMES
-
-ARM_JOINTS = len(JOINT_NAMES)
+from mybot_env.model import CONTROL_DIM
 
 
 class RunPolicy:
@@ -61,12 +61,23 @@ class RunPolicy:
             hasher.update(name.encode() + b"\0" + hashlib.sha256(self.files[name]).digest())
         return hasher.hexdigest()
 
-    def __call__(self) -> tuple[Any, None]:
-        from mybot.agents.training import load_trained
+    def __call__(self) -> tuple[Any, Callable[[np.ndarray], np.ndarray] | None]:
+        """The policy and its observation normalization: a
+        :class:`~mybot.agents.learning.inference.FastResidualPolicy` for a residual policy (its
+        VecNormalize's ``normalize_obs`` beside it where the run has one), else the loaded
+        :class:`~mybot.agents.training.loading.TrainedAgent` (which normalizes itself) and None."""
+        from mybot.agents.learning.inference import FastResidualPolicy
+        from mybot.agents.learning.policy import ResidualPolicy
+        from mybot.agents.training.loading import load_trained
 
         with tempfile.TemporaryDirectory(prefix="mybot-run-") as copy:
-            directory = write_files(self.files, copy)
-            return load_trained(directory, device="cpu"), None
+            agent = load_trained(write_files(self.files, copy), device="cpu")
+        if not isinstance(agent.model.policy, ResidualPolicy):
+            return agent, None
+        statistics = agent.vec_normalize
+        return FastResidualPolicy(agent.model.policy), (
+            None if statistics is None else statistics.normalize_obs
+        )
 
 
 class ExpertPolicy:
@@ -92,7 +103,7 @@ class ZeroResidual:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
         observation = np.asarray(observation)
-        shape = (*observation.shape[:-1], ARM_JOINTS)
+        shape = (*observation.shape[:-1], CONTROL_DIM)
         return np.zeros(shape, dtype=np.float32), None
 
 

@@ -4,9 +4,10 @@ For each of ``--tasks`` new targets of the task family, MyBotArmReach-v1 (valida
 never trained on), one episode per controller, timing every ``predict`` call:
 
 - learned policy: its ``predict`` on one observation (``--policy DIR [DIR ...]`` loads
-  ``mybot train`` runs or ``mybot distill`` / ``mybot ensemble`` policies, each acting on the
-  reference-residual env its record names; without it an untrained PPO policy of the packaged
-  ``ppo.yml`` network size is timed);
+  ``mybot train`` runs or ``mybot distill`` / ``mybot ensemble`` policies as a benchmark worker
+  does, :class:`mybot.agents.policies.RunPolicy`: a residual policy as its fast numpy path, each
+  acting on the reference-residual env its record names; without it an untrained PPO policy of
+  the packaged ``ppo.yml`` network size is timed);
 - DDP closed loop: the first call plans the whole reach (the default iLQR), later calls apply
   the plan's feedback gains;
 - DDP-MPC: as closed loop, then re-planning every step over a 30-step window with one
@@ -44,7 +45,15 @@ def _untrained_policy(env: gym.Env):
     return PPO("MlpPolicy", env, policy_kwargs={"net_arch": [256, 256]}, device="cpu")
 
 
-def _time_episode(policy, env: gym.Env, seed: int) -> list[float]:
+def mpc_expert() -> DDPExpert:
+    """The DDP-MPC expert in its real-time setting (module docstring)."""
+    return DDPExpert(
+        TASK_FAMILY_ENV_ID, mode="mpc", replan_every=1, mpc_iterations=1, mpc_horizon=30
+    )
+
+
+def time_episode(policy, env: gym.Env, seed: int) -> list[float]:
+    """The seconds of each ``predict`` call of ``policy`` over reach ``seed`` on ``env``."""
     observation, _ = env.reset(seed=seed)
     times, done, start = [], False, True
     while not done:
@@ -78,20 +87,17 @@ def main() -> None:
     else:
         controllers["learned policy (untrained PPO)"] = (_untrained_policy(env), env)
     controllers["DDP closed loop"] = (DDPExpert(TASK_FAMILY_ENV_ID, mode="closed_loop"), env)
-    mpc = DDPExpert(
-        TASK_FAMILY_ENV_ID, mode="mpc", replan_every=1, mpc_iterations=1, mpc_horizon=30
-    )
-    controllers["DDP-MPC (H = 30)"] = (mpc, env)
+    controllers["DDP-MPC (H = 30)"] = (mpc_expert(), env)
     warm_up = split_seeds("train", 1)[0]
     seeds = split_seeds("validation", args.tasks)
     print(f"{args.tasks} new reaches (validation seeds {seeds[0]}..{seeds[-1]})")
     print(f"{'controller':<34} {'first action ms':>16} {'per step ms':>12} {'p99 ms':>8}")
     rows = []
     for label, (policy, policy_env) in controllers.items():
-        _time_episode(policy, policy_env, warm_up)  # compile and load everything once
+        time_episode(policy, policy_env, warm_up)  # compile and load everything once
         first, later = [], []
         for seed in tqdm(seeds, desc=label, unit="reach", leave=False):
-            times = _time_episode(policy, policy_env, seed)
+            times = time_episode(policy, policy_env, seed)
             first.append(times[0])
             later += times[1:]
         row = {
