@@ -1,19 +1,25 @@
-"""Throughput of ``env.step`` against the raw MuJoCo step of the same model, side by side.
+"""Throughput of ``env.step``, bare and through ``gym.make``, against the raw MuJoCo step.
 
-Run: ``python benchmarks/bench_env_step.py [--episodes 10] [--repeats 7]``.
+Run: ``python benchmarks/bench_env_step.py [--env-id MyBotArm-v0] [--reference-residual]
+[--episodes 10] [--repeats 7]``.
 
 Each repeat times, on the same model, whole episodes of N steps of the candidates below, in
 turn episode by episode (so that a burst of load on the machine hits all of them alike):
 
-- ``mujoco.mj_step`` alone (the torque rate in ``ctrl``, MuJoCo's RK4 integrating ``act``);
-- :func:`mybot_env.dynamics.step` (the env's dynamics, eqs. 15-16);
-- ``MyBotArmEnv.step`` (unwrapped: validation, dynamics, kinematics, cost, observation);
-- the same through ``gym.make`` (Gymnasium's OrderEnforcing and PassiveEnvChecker wrappers).
+- ``mujoco.mj_step`` alone (frame skip 1, as the env; the torque rate in ``ctrl``, MuJoCo's RK4
+  integrating ``act``);
+- :func:`mybot_env.dynamics.step` (the env's dynamics, eqs. 15-16, from Python);
+- ``env.step`` of the env the id's entry point builds (bare: the arm env, or with
+  ``--reference-residual`` its ``ReferenceResidual`` wrapper);
+- the same through ``gym.make`` (Gymnasium's TimeLimit, OrderEnforcing and PassiveEnvChecker
+  around it).
 
-Resets are outside the timed blocks; the reported figure is the median over repeats of the
-time per step. Two action regimes: uniform in the action box (what a fresh policy sends; the
-arm hits its joint limits, so MuJoCo's constraint solver works harder) and the reference's own
-torque rates u* (the tracking regime of a trained policy or the DDP expert).
+Every episode starts from ``reset(seed=...)`` with the same seed, so that a reach env replays
+the same task; resets are outside the timed blocks. The reported figure is the median over
+repeats of the time per step, and its ratio to the raw ``mj_step``'s. Two action regimes:
+uniform in the action box (what a fresh policy sends; the arm hits its joint limits, so MuJoCo's
+constraint solver works harder) and the reference's own torque rates u* (the tracking regime of
+a trained policy or the DDP expert; a zero residual with ``--reference-residual``).
 """
 
 from __future__ import annotations
@@ -26,10 +32,18 @@ from collections.abc import Callable
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot_env.dynamics import set_state, step
 from mybot_env.envs import MyBotArmEnv
+
+TARGET_RATIO = 1.5
+"""The most ``env.step`` may cost, in raw ``mj_step``s of the same model."""
+
+RAW = "raw mujoco.mj_step"
+BARE = "env.step (bare)"
+MADE = "env.step (gym.make)"
 
 
 def time_episode(
@@ -43,63 +57,87 @@ def time_episode(
     return time.perf_counter() - start
 
 
+def bare_env(made: gym.Env) -> gym.Env:
+    """The env the id's entry point built: ``made`` without ``gym.make``'s own wrappers."""
+    while isinstance(made, TimeLimit | OrderEnforcing | PassiveEnvChecker):
+        made = made.env
+    return made
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env-id", default="MyBotArm-v0", help="registered id to time")
+    parser.add_argument(
+        "--reference-residual", action="store_true", help="make it with reference_residual=True"
+    )
     parser.add_argument("--episodes", type=int, default=10, help="episodes per repeat")
     parser.add_argument("--repeats", type=int, default=7, help="interleaved repeats")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
-    wrapped = gym.make(args.env_id)
-    env: MyBotArmEnv = wrapped.unwrapped
-    env.reset(seed=args.seed)
-    model, horizon = env.model, env.task.horizon
+    kwargs = {"reference_residual": True} if args.reference_residual else {}
+    made = gym.make(args.env_id, **kwargs)
+    arm: MyBotArmEnv = made.unwrapped
+    made.reset(seed=args.seed)
+    horizon = arm.task.horizon
     rng = np.random.default_rng(args.seed)
-    shape = (args.episodes, horizon, env.action_space.shape[0])
-    regimes = {
-        "uniform actions": rng.uniform(-1, 1, shape).astype(np.float32),
-        "reference actions": np.broadcast_to(
-            env.action_from_torque_rate(env.reference.actions), shape
-        ),
-    }
+    shape = (args.episodes, horizon, made.action_space.shape[0])
+    uniform = rng.uniform(-1, 1, shape).astype(np.float32)
+    reference = arm.reference.actions
+    if args.reference_residual:  # the arm's torque rates u* + scale * residual
+        regimes = {
+            "uniform actions": (uniform, reference + bare_env(made).residual_scale * uniform),
+            "reference actions": (np.zeros(shape, np.float32), np.broadcast_to(reference, shape)),
+        }
+    else:
+        regimes = {
+            "uniform actions": (uniform, uniform * arm.action_scale),
+            "reference actions": (
+                np.broadcast_to(arm.action_from_torque_rate(reference), shape),
+                np.broadcast_to(reference, shape),
+            ),
+        }
     print(
-        f"{args.env_id}: {args.repeats} repeats x {args.episodes * horizon} steps "
-        f"(N = {horizon}, Ts = {model.opt.timestep} s), median time per step"
+        f"{args.env_id}{' (reference_residual=True)' * args.reference_residual}: "
+        f"{args.repeats} repeats x {args.episodes * horizon} steps (N = {horizon}, "
+        f"Ts = {arm.model.opt.timestep} s), median time per step"
     )
-    for regime, actions in regimes.items():
-        medians = benchmark(wrapped, actions, args.repeats)
+    for regime, (actions, torque_rates) in regimes.items():
+        medians = benchmark(made, args.seed, actions, torque_rates, args.repeats)
         print(regime)
         for name, seconds in medians.items():
-            print(f"  {name:26s} {seconds * 1e6:8.2f} us   {1 / seconds:10,.0f} steps/s")
-        raw_time = medians["raw mujoco.mj_step"]
+            print(
+                f"  {name:26s} {seconds * 1e6:8.2f} us   {1 / seconds:10,.0f} steps/s   "
+                f"{seconds / medians[RAW]:5.2f} x raw"
+            )
         print(
-            f"  ratio env.step / raw mj_step: "
-            f"{medians['env.step (unwrapped)'] / raw_time:.2f} unwrapped, "
-            f"{medians['env.step (gym.make)'] / raw_time:.2f} via gym.make (target: at most 2)"
+            f"  ratio to raw mj_step: {medians[BARE] / medians[RAW]:.2f} bare, "
+            f"{medians[MADE] / medians[RAW]:.2f} via gym.make (target: at most {TARGET_RATIO})"
         )
 
 
-def benchmark(wrapped: gym.Env, actions: np.ndarray, repeats: int) -> dict[str, float]:
-    """Median seconds per step of each candidate, interleaved over ``repeats``."""
-    env: MyBotArmEnv = wrapped.unwrapped
-    model = env.model
+def benchmark(
+    made: gym.Env, seed: int, actions: np.ndarray, torque_rates: np.ndarray, repeats: int
+) -> dict[str, float]:
+    """Median seconds per step of each candidate, interleaved over ``repeats``; the envs take
+    ``actions``, the raw steps the ``torque_rates`` (N, 7) per episode that they apply."""
+    bare, arm = bare_env(made), made.unwrapped
+    model = arm.model
     raw = mujoco.MjData(model)
-    torque_rates = actions * env.action_scale
 
     def raw_reset() -> None:
         mujoco.mj_resetData(model, raw)
-        set_state(raw, env.reference.initial_state)
+        set_state(raw, arm.reference.initial_state)
 
     def raw_step(torque_rate: np.ndarray) -> None:
         raw.ctrl[:] = torque_rate
         mujoco.mj_step(model, raw)
 
     candidates = {
-        "raw mujoco.mj_step": (raw_reset, raw_step, torque_rates),
+        RAW: (raw_reset, raw_step, torque_rates),
         "mybot_env.dynamics.step": (raw_reset, lambda u: step(model, raw, u), torque_rates),
-        "env.step (unwrapped)": (lambda: env.reset(), env.step, actions),
-        "env.step (gym.make)": (lambda: wrapped.reset(), wrapped.step, actions),
+        BARE: (lambda: bare.reset(seed=seed), bare.step, actions),
+        MADE: (lambda: made.reset(seed=seed), made.step, actions),
     }
     samples: dict[str, list[float]] = {name: [] for name in candidates}
     for _ in range(repeats):

@@ -1,11 +1,18 @@
-"""MuJoCo's C ``mj_step`` for compiled loops: the one adapter below the Python bindings.
+"""MuJoCo's C functions for compiled code: the one adapter below the Python bindings.
 
 numba cannot call ``mujoco.mj_step`` (a Python function); it can call the C function of the
-library the bindings load, through ctypes, on the C structs of a ``mujoco.MjModel`` and
-``mujoco.MjData``. :func:`native_step` packs the function and the two struct addresses into a
-:class:`NativeStep` that a compiled loop calls as ``step.function(step.model, step.data)``; the
-step is then MuJoCo's own, bit for bit. The bindings expose the addresses only as their
-``_address`` attribute; this module is the one place that reads it.
+library the bindings load on the C structs of a ``mujoco.MjModel`` and ``mujoco.MjData``; the
+step is then MuJoCo's own, bit for bit. Two ways in:
+
+- :func:`native_step` packs ``mj_step`` (a ctypes function) and the two struct addresses into a
+  :class:`NativeStep` that a compiled loop calls as ``step.function(step.model, step.data)``;
+- :data:`MJ_STEP` and :data:`MJ_KINEMATICS` are the plain addresses of ``mj_step`` and
+  ``mj_kinematics``, which compiled code calls with :func:`call_native` on the addresses of
+  :func:`struct_address`. Integers cross into compiled code for next to nothing, where a ctypes
+  function costs microseconds per call: the way for a kernel called once per env step.
+
+The bindings expose the struct addresses only as their ``_address`` attribute; this module is
+the one place that reads it.
 """
 
 from __future__ import annotations
@@ -15,6 +22,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import mujoco
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 
 class NativeStep(NamedTuple):
@@ -36,24 +46,68 @@ def native_step(model: mujoco.MjModel, data: mujoco.MjData) -> NativeStep:
     RuntimeError
         If these bindings do not expose the struct addresses.
     """
+    return NativeStep(_MJ_STEP, struct_address(model), struct_address(data))
+
+
+def struct_address(struct: mujoco.MjModel | mujoco.MjData) -> int:
+    """Address of the C ``mjModel`` or ``mjData`` of ``struct`` (valid while it is alive).
+
+    Raises
+    ------
+    RuntimeError
+        If these bindings do not expose the struct addresses.
+    """
     try:
-        return NativeStep(_MJ_STEP, int(model._address), int(data._address))
+        return int(struct._address)
     except AttributeError as error:  # pragma: no cover - another version of the bindings
         raise RuntimeError(
             f"mujoco {mujoco.__version__}'s MjModel/MjData have no _address: the compiled "
-            "rollouts of mybot_env.dynamics need the bindings' struct addresses"
+            "kernels of mybot_env need the bindings' struct addresses"
         ) from error
 
 
-def _load_mj_step() -> ctypes._CFuncPtr:
-    """``mj_step`` from the ``libmujoco.so*`` beside the bindings."""
+@intrinsic
+def call_native(typingctx, function, model, data):
+    """Compiled code only: call the C function ``void f(const mjModel*, mjData*)`` at address
+    ``function`` (:data:`MJ_STEP`, :data:`MJ_KINEMATICS`) on the structs at ``model`` and
+    ``data`` (:func:`struct_address`)."""
+    if not all(isinstance(argument, types.Integer) for argument in (function, model, data)):
+        return None
+
+    def codegen(context, builder, signature, arguments):
+        pointer = ir.IntType(8).as_pointer()
+        function_type = ir.FunctionType(ir.VoidType(), [pointer, pointer])
+        address, model_address, data_address = arguments
+        builder.call(
+            builder.inttoptr(address, function_type.as_pointer()),
+            [builder.inttoptr(model_address, pointer), builder.inttoptr(data_address, pointer)],
+        )
+        return context.get_dummy_value()
+
+    return types.void(function, model, data), codegen
+
+
+def _load_library() -> ctypes.CDLL:
+    """The ``libmujoco.so*`` beside the bindings (the very library they run on)."""
     (library,) = sorted(Path(mujoco.__file__).parent.glob("libmujoco.so*"))[-1:] or (None,)
     if library is None:  # pragma: no cover - other platforms name it differently
         raise ImportError(f"no libmujoco.so* beside {mujoco.__file__}")
-    function = ctypes.CDLL(str(library)).mj_step
+    return ctypes.CDLL(str(library))
+
+
+def _model_data_function(library: ctypes.CDLL, name: str) -> ctypes._CFuncPtr:
+    """``void name(const mjModel*, mjData*)`` of ``library`` as a ctypes function."""
+    function = getattr(library, name)
     function.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
     function.restype = None
     return function
 
 
-_MJ_STEP = _load_mj_step()
+_LIBRARY = _load_library()
+_MJ_STEP = _model_data_function(_LIBRARY, "mj_step")
+MJ_STEP: int = ctypes.cast(_MJ_STEP, ctypes.c_void_p).value
+"""Address of ``mj_step``, for :func:`call_native`."""
+MJ_KINEMATICS: int = ctypes.cast(
+    _model_data_function(_LIBRARY, "mj_kinematics"), ctypes.c_void_p
+).value
+"""Address of ``mj_kinematics``, for :func:`call_native`."""

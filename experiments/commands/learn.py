@@ -7,10 +7,10 @@ with DDP-MPC labels, members of an ensemble, DAgger on the reaches where the pol
 joint range, and the validation benchmark (:mod:`mybot.agents.learning.recipe`).
 
 Writes the policy into OUT (``model.zip`` and ``run.json``: ``mybot benchmark --policy OUT``
-scores it) and ``OUT/validation/benchmark.json``; every finished unit (plans, a round's data, a round's fitted
-weights) is kept in OUT, so the same command again after an interruption goes on where it
-stopped. A directory that holds a run of another recipe is refused. The rollouts and plans
-run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster.
+scores it) and ``OUT/validation/benchmark.json``; every finished unit (plans, a round's data,
+a round's fitted weights) is kept in OUT, so the same command again after an interruption
+goes on where it stopped. A directory that holds a run of another recipe is refused. The
+rollouts and plans run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster.
 """
 
 from __future__ import annotations

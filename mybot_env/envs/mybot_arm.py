@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 
 from mybot_env.arm_parameters import JOINT_RANGES
 from mybot_env.cost import TrackingCost
-from mybot_env.dynamics import get_state, set_state, step
+from mybot_env.dynamics import get_state, set_state
 from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's public constants)
     DEFAULT_ACTION_SCALE,
     DIVERGENCE_JOINT_SPEED,
@@ -39,13 +39,13 @@ from mybot_env.envs.arguments import (  # noqa: F401  (re-exported: the env's pu
 from mybot_env.envs.perturbed_plant import PerturbedPlant, PlantParameters, PlantPerturbation
 from mybot_env.envs.pickling import EpisodePickle
 from mybot_env.envs.step_kernels import (
-    BoundStepKernels,
-    StageWeights,
-    StepBuffers,
-    TrackedReference,
+    CHECK_DIVERGENCE,
+    KERNEL_ACTION_DTYPES,
+    NOT_FINITE,
+    MujocoViews,
+    StepKernels,
 )
-from mybot_env.joint_range_cost import joint_range_term
-from mybot_env.kinematics import ArmKinematics, rotation_to_euler
+from mybot_env.kinematics import ArmKinematics
 from mybot_env.model import CONTROL_DIM, model_path
 from mybot_env.reference import ReferenceTrajectory, compute_reference
 from mybot_env.task import Task
@@ -54,6 +54,8 @@ _POSE_ERROR, _VELOCITY_ERROR, _START, _TARGET = (
     OBSERVATION_LAYOUT[name]
     for name in ("pose_error", "pose_velocity_error", "start_pose", "target_pose")
 )
+_ACTION_SHAPE = (CONTROL_DIM,)
+_KERNEL_DTYPES = frozenset(map(np.dtype, KERNEL_ACTION_DTYPES))
 
 
 class MyBotArmEnv(MujocoEnv, EpisodePickle):
@@ -264,13 +266,10 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             camera_name=camera_name,
         )
         self.kinematics = ArmKinematics(self.model)
-        # Views into self.data's buffers (stable for its lifetime), for a lean step.
-        site_id = self.kinematics.site_id
-        self._qpos, self._qvel, self._act = self.data.qpos, self.data.qvel, self.data.act
-        self._site_position = self.data.site_xpos[site_id]
-        self._site_rotation = self.data.site_xmat[site_id].reshape(3, 3)
-        self._frame = np.zeros(12)  # pose and pose velocity of the current state
+        self._qvel = self.data.qvel
         self._obs = np.zeros(self.observation_dim)
+        self._kernels = StepKernels(MujocoViews.of(self.data, self.kinematics.site_id), self._obs)
+        self._frame = self._kernels.frame  # pose and pose velocity of the current state
         self._needs_reset = True
         self.step_index = 0
         self._install_reference(compute_reference(self.model, task))
@@ -295,32 +294,9 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         self.reference = reference
         self.task = reference.task
         self.cost = TrackingCost.for_reference(reference)
-        barrier = self.cost.joint_range
-        self._joint_range_args = (  # Ts w / 2 = 0 where the task has no joint-range term
-            (0.0, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
-            if barrier is None
-            else (barrier.half_ts_weight, barrier.lower, barrier.upper)
-        )
         self._obs[_START] = self.task.start_pose
         self._obs[_TARGET] = self.task.target_pose
-        data, cost, weights = self.data, self.cost, self.task.weights
-        # The compiled step kernels on the arrays that stay put over an episode.
-        buffers = StepBuffers(
-            obs=self._obs,
-            frame=self._frame,
-            columns=np.empty((self.model.nv, 3)),
-            qpos=self._qpos,
-            qvel=self._qvel,
-            act=self._act,
-            site_xpos=self._site_position,
-            xaxis=data.xaxis,
-            xanchor=data.xanchor,
-        )
-        tracked = TrackedReference.of_cost(cost)
-        weights = StageWeights(
-            0.5 * cost.timestep, weights.pose, weights.velocity, weights.torque_rate
-        )
-        self._kernels = BoundStepKernels(buffers, tracked, weights)
+        self._kernels.install(self.cost, self.task, self.action_scale)
 
     # ------------------------------------------------------------------------ public API
     @classmethod
@@ -428,31 +404,43 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
     def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._needs_reset:
             raise ResetNeeded("the episode has ended (or not begun): call reset() before step()")
-        torque_rate, clipped = validated_torque_rate(action, self.action_scale)
-        plant = self._plant
-        applied = torque_rate if plant is None else plant.applied_torque_rate(torque_rate)
-        i = self.step_index
-        joint_range = joint_range_term(self._obs[:7], *self._joint_range_args)  # l_i's, at x_i
-        step(self.plant_model, self.data, applied, self._timestep)  # eqs. (15)-(16)
-        # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
-        diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
+        if (
+            type(action) is not np.ndarray
+            or action.dtype not in _KERNEL_DTYPES
+            or action.shape != _ACTION_SHAPE
+        ):
+            action = self._kernel_action(action)
+        kernels, plant, i = self._kernels, self._plant, self.step_index
+        # l_i's terms at x_i, eqs. (15)-(16), then x_{i+1} observed but for its Euler angles
+        if plant is None:
+            outcome, clipped = kernels.step(action, i)
+            if outcome == NOT_FINITE:
+                validated_torque_rate(action, self.action_scale)  # raises what is wrong
+            torque_rate = applied = kernels.torque_rate.copy()
+        else:
+            torque_rate, clipped = validated_torque_rate(action, self.action_scale)
+            applied = plant.applied_torque_rate(torque_rate)
+            outcome = kernels.advance(torque_rate, applied, i)
+        diverged = False
+        if outcome == CHECK_DIVERGENCE:  # a joint speed near the bound, or not finite:
+            # hypot is inf for an inf entry, NaN for a NaN one; both fail the comparison.
+            diverged = not math.hypot(*self._qvel.tolist()) < DIVERGENCE_JOINT_SPEED
+            if not diverged:
+                mujoco.mj_kinematics(self.model, self.data)
+                kernels.observe_state(i + 1)
         if diverged:  # l_i at x_i, whose errors to the reference the last observation holds
             stage = self.cost.stage_from_errors(
                 self._obs[_POSE_ERROR], self._obs[_VELOCITY_ERROR], torque_rate, self._obs[:7]
             )
             pose, velocity, torque = stage.pose, stage.velocity, stage.torque_rate
+            joint_range = kernels.joint_range_term()
             via = self.cost.via_point(i, self._frame[:6])
             error = self._obs[_POSE_ERROR]
             position_error = np.hypot(np.hypot(error[0], error[1]), error[2])
         else:  # l_i as well, then x_{i+1} observed (and l_N added on the last step)
             self.step_index = i = i + 1
-            self._update_kinematics()
-            pose, velocity, torque, via, position_error = self._kernels.advance(
-                i, rotation_to_euler(self._site_rotation), torque_rate
-            )
+            pose, velocity, torque, joint_range, via, position_error = kernels.finish(i)
         truncated = not diverged and i == self.cost.horizon
-        if truncated:  # l_N's joint-range term, at x_N
-            joint_range += joint_range_term(self._obs[:7], *self._joint_range_args)
         self._needs_reset = diverged or truncated
         info = {
             "reward_pose": -pose,
@@ -461,7 +449,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
             "reward_joint_range": -joint_range,
             "reward_via_point": -via,
             "position_error": float(position_error),
-            "torque_change": self.task.timestep * math.hypot(*applied.tolist()),
+            "torque_change": self._timestep * math.hypot(*applied.tolist()),
             "torque_rate": torque_rate,
             "action_clipped": clipped,
             "diverged": diverged,
@@ -479,13 +467,18 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         )
 
     # ------------------------------------------------------------------------- hot path
-    def _update_kinematics(self) -> None:
-        """Forward kinematics of the current state (site frame, joint axes and anchors).
+    def _kernel_action(self, action: ArrayLike) -> np.ndarray:
+        """An action the compiled step takes (float64 or float32, (7,)) with the values of
+        ``action``, an array or sequence of another real dtype.
 
-        The step's lean update: the cameras and lights are fixed in the world, so their poses
-        from :meth:`_forward` stay valid, and geoms and sites are what a renderer reads.
+        Raises
+        ------
+        ValueError
+            As :func:`~mybot_env.envs.arguments.validated_torque_rate`, for a wrong shape, a
+            non-numeric dtype, NaN or inf.
         """
-        mujoco.mj_kinematics(self.model, self.data)
+        validated_torque_rate(action, self.action_scale)
+        return np.asarray(action, dtype=np.float64)
 
     def _forward(self) -> None:
         """MuJoCo's whole forward pass of a newly set state (``mj_forward`` on the plant).
@@ -494,12 +487,17 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         accelerations, sensors) then belongs to this state, so ``render()`` right after
         ``reset()`` shows it. The constraint solver's warm start is cleared again, as
         :func:`mybot_env.dynamics.rollout` starts from a reset ``MjData``: the first step from
-        this state is then bit-identical to the DDP's rollout of it.
+        this state is then bit-identical to the DDP's rollout of it. The step kernels are bound
+        to the plant that steps from it. A step then updates only MuJoCo's kinematics: the
+        cameras and lights are fixed in the world, so their poses stay valid, and geoms and
+        sites are what a renderer reads.
         """
-        mujoco.mj_forward(self.plant_model, self.data)
+        plant_model = self.plant_model
+        mujoco.mj_forward(plant_model, self.data)
         self.data.qacc_warmstart[:] = 0.0
+        self._kernels.bind(plant_model, self.model, self.data)
 
     def _update_observation(self) -> float:
         """Pose, pose velocity (eq. 1) and observation of the current (kinematics') state; the
         position error's norm."""
-        return self._kernels.observe(self.step_index, rotation_to_euler(self._site_rotation))
+        return self._kernels.observe(self.step_index)

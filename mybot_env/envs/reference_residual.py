@@ -39,9 +39,11 @@ a zero action replays the reference. The default envs (no keyword) are unchanged
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike
@@ -49,7 +51,7 @@ from numpy.typing import ArrayLike
 from mybot_env.envs.arguments import OBSERVATION_DIM
 from mybot_env.envs.mybot_arm import MyBotArmEnv
 from mybot_env.envs.mybot_reach import MyBotArmReachEnv, MyBotArmReachPortableEnv
-from mybot_env.model import CONTROL_DIM, STATE_DIM
+from mybot_env.model import CONTROL_DIM
 
 DEFAULT_RESIDUAL_SCALE = 8.0
 """Nm/s of a unit residual action: above the largest gap between the DDP optimum's and the
@@ -68,6 +70,61 @@ JOINT_RANGE_DISTANCES = slice(RESIDUAL_OBSERVATION_DIM, RESIDUAL_OBSERVATION_DIM
 def residual_observation_dim(joint_range_observation: bool = False) -> int:
     """The wrapped env's observation size, with or without the joint-range distances."""
     return JOINT_RANGE_DISTANCES.stop if joint_range_observation else RESIDUAL_OBSERVATION_DIM
+
+
+@numba.njit(cache=True)
+def arm_action_into(out, residual, reference_actions, i, residual_scale, action_scale):
+    """(u*_i + residual_scale * clip(residual, -1, 1)) / action_scale into ``out`` (u*_i = 0
+    from i = N on); False, with ``out`` untouched, for a non-finite residual."""
+    for r in residual:
+        if not np.isfinite(r):
+            return False
+    reference = i < reference_actions.shape[0]
+    for j in range(len(residual)):
+        r = min(max(float(residual[j]), -1.0), 1.0)
+        u = reference_actions[i, j] if reference else 0.0
+        out[j] = (u + residual_scale * r) / action_scale[j]
+    return True
+
+
+@numba.njit(cache=True)
+def extended_observation_into(out, observation, states, reference_actions, i, lower, upper):
+    """The arm's ``observation``, x_i - x*_i (x*_N from i = N on), u*_i (0 from i = N on) and,
+    where ``lower`` and ``upper`` are not empty, [q - lower, upper - q], into ``out``."""
+    size, nx, nu = len(observation), states.shape[1], reference_actions.shape[1]
+    out[:size] = observation
+    k = min(i, states.shape[0] - 1)
+    for j in range(nx):
+        out[size + j] = observation[j] - states[k, j]
+    reference = i < reference_actions.shape[0]
+    for j in range(nu):
+        out[size + nx + j] = reference_actions[i, j] if reference else 0.0
+    start = size + nx + nu
+    for j in range(len(lower)):
+        q = observation[j]
+        out[start + j] = q - lower[j]
+        out[start + len(lower) + j] = upper[j] - q
+
+
+@functools.cache
+def _entry_points() -> dict[str, Any]:
+    """:func:`arm_action_into` for float64 and float32 residuals and
+    :func:`extended_observation_into`, compiled (or loaded from numba's cache), called without
+    numba's per-call type dispatch (and kept off the wrapper, which pickles)."""
+    vector, matrix, i = numba.float64[:], numba.float64[:, :], numba.int64
+    action = {
+        np.dtype(dtype): arm_action_into.compile(
+            (vector, residual, matrix, i, numba.float64, vector)
+        )
+        for dtype, residual in (("float64", vector), ("float32", numba.float32[:]))
+    }
+    observation = extended_observation_into.compile(
+        (vector, vector, matrix, matrix, i, vector, vector)
+    )
+    return {"action": action, "observation": observation}
+
+
+_NO_BARRIER = np.empty(0)
 
 
 class ReferenceResidual(gym.Wrapper):
@@ -121,9 +178,8 @@ class ReferenceResidual(gym.Wrapper):
         self.residual_scale = scale
         self.joint_range_observation = joint_range_observation
         self.action_space = spaces.Box(-1.0, 1.0, (CONTROL_DIM,), np.float32)
-        self.observation_space = spaces.Box(
-            -np.inf, np.inf, (residual_observation_dim(joint_range_observation),), np.float64
-        )
+        self._observation_size = residual_observation_dim(joint_range_observation)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (self._observation_size,), np.float64)
 
     @property
     def arm(self) -> MyBotArmEnv:
@@ -139,28 +195,45 @@ class ReferenceResidual(gym.Wrapper):
 
     def action(self, action: ArrayLike) -> np.ndarray:
         """The arm env's action (float64, unclipped) of a residual action."""
-        residual = np.asarray(action, dtype=float)
-        if residual.shape != (CONTROL_DIM,) or not np.all(np.isfinite(residual)):
+        residual, arm_action_for = action, _entry_points()["action"]
+        arm_action = arm_action_for.get(getattr(residual, "dtype", None))
+        if type(residual) is not np.ndarray or arm_action is None:
+            residual = np.asarray(action, dtype=float)
+            arm_action = arm_action_for[residual.dtype]
+        arm = self.env
+        out = np.empty(CONTROL_DIM)
+        if residual.shape != (CONTROL_DIM,) or not arm_action(
+            out,
+            residual,
+            arm.reference.actions,
+            arm.step_index,
+            self.residual_scale,
+            arm.action_scale,
+        ):
             raise ValueError(
                 f"action must be {CONTROL_DIM} finite numbers (residual torque rates in units of "
                 f"residual_scale = {self.residual_scale} Nm/s), got {action!r}"
             )
-        residual = np.clip(residual, -1.0, 1.0)
-        torque_rate = self.reference_torque_rate() + self.residual_scale * residual
-        return self.arm.action_from_torque_rate(torque_rate)
+        return out
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         """The arm's observation with x_i - x*_i and u*_i (and the joint-range distances)
         appended."""
-        arm = self.arm
-        i = min(arm.step_index, arm.cost.horizon)
-        state = observation[:STATE_DIM]  # the observed x_i
-        parts = [observation, state - arm.reference.states[i], self.reference_torque_rate()]
-        if self.joint_range_observation:
-            # the task's thresholds are drawn at reset, so they are read each step
-            q, barrier = state[:CONTROL_DIM], arm.cost.joint_range
-            parts += [q - barrier.lower, barrier.upper - q]
-        return np.concatenate(parts)
+        arm = self.env
+        reference = arm.reference
+        # the task's thresholds are drawn at reset, so they are read each step
+        barrier = arm.cost.joint_range if self.joint_range_observation else None
+        out = np.empty(self._observation_size)
+        _entry_points()["observation"](
+            out,
+            observation,  # the observed x_i in its first 21 entries
+            reference.states,
+            reference.actions,
+            arm.step_index,
+            _NO_BARRIER if barrier is None else barrier.lower,
+            _NO_BARRIER if barrier is None else barrier.upper,
+        )
+        return out
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
