@@ -10,6 +10,7 @@ TUNE ?=
 TUNE_FAMILY ?=
 SCALING ?=
 SCRATCH ?=
+ROBUSTNESS ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
@@ -31,18 +32,21 @@ reproduce: install
 
 # docs/results.md's tables and docs/figures from fresh runs; COMPARE=dir takes a finished
 # compare study (`python -m mybot.experiments.studies.compare --out dir`) too, TUNE=dir and
-# TUNE_FAMILY=dir finished `mybot tune --out dir` runs, SCALING and SCRATCH finished scaling and
-# scratch studies (training and tuning take minutes, so they are not rerun here).
+# TUNE_FAMILY=dir finished `mybot tune --out dir` runs, SCALING, SCRATCH and ROBUSTNESS finished
+# scaling, scratch and robustness studies (they take minutes, so they are not rerun here).
 docs: install
 	$(BIN)/mybot reproduce --out $(DOCS_RESULTS)/reproduce
 	$(BIN)/python -m mybot.experiments.studies.w3_sweep --out $(DOCS_RESULTS)/sweep
 	$(BIN)/mybot viapoint --out $(DOCS_RESULTS)/viapoint
 	$(BIN)/python docs/results_blocks.py --results $(DOCS_RESULTS) $(if $(COMPARE),--compare $(COMPARE)) \
 		$(if $(TUNE),--tune $(TUNE)) $(if $(TUNE_FAMILY),--tune-family $(TUNE_FAMILY)) \
-		$(if $(SCALING),--scaling $(SCALING)) $(if $(SCRATCH),--scratch $(SCRATCH))
+		$(if $(SCALING),--scaling $(SCALING)) $(if $(SCRATCH),--scratch $(SCRATCH)) \
+		$(if $(ROBUSTNESS),--robustness $(ROBUSTNESS))
 
+# One worker per core (pytest-xdist), each taking whole test files, so a module's fixtures run
+# once.
 test: install system-packages
-	$(BIN)/pytest
+	$(BIN)/pytest -n auto --dist loadfile --durations=15
 
 lint:
 	$(BIN)/ruff check .

@@ -1,17 +1,27 @@
-"""Learned versus optimal on the reach task family: each task's cost over its DDP optimum.
+"""Learned versus optimal on the reach task family: each task's cost beside its DDP optimum.
 
 :func:`benchmark_policy` rolls a policy (anything with SB3's ``predict``) through each task of
-a split (:mod:`mybot.agents.task_splits`) and divides its cost J (eq. 7) by the stored DDP
-optimum of that task (:mod:`mybot.agents.optimum`), so no planning happens while scoring:
+a split (:mod:`mybot.agents.task_splits`) and compares its cost J (eq. 7) with the stored DDP
+optimum of that task and the stored cost of its reference replayed without optimization
+(:mod:`mybot.agents.optimum`), so no planning happens while scoring:
 
 - ``ratio`` = J_policy / J_DDP (1 is optimal; the DDP expert itself scores about 1),
-- ``success``: the final end-effector position error is at most :data:`SUCCESS_RADIUS`,
+- ``normalized_score`` = 100 (J_ref - J_policy) / (J_ref - J_DDP), the offline-RL convention
+  (D4RL's): the reference replay scores 0, the DDP optimum 100 (None where the table has no
+  reference cost),
+- ``success``: the final end-effector position error is at most :data:`SUCCESS_RADIUS`, or at
+  most :data:`SUCCESS_TOLERANCE` beyond the optimum's own final error (the optimum trades
+  exact arrival for less torque change and on a few reaches ends beyond the radius itself);
+  ``success_1cm``: within :data:`SUCCESS_RADIUS` alone,
 - ``torque_change`` = Ts sum_i |u_i|_1 (N m) and the final error, beside the optimum's,
 - ``cost_terms``: each term of J (:data:`~mybot.agents.learning.rollout.COST_TERMS`), beside the
   optimum's.
 
-The summary is the mean, median and 90th percentile of the ratios and the success rate, and
-``excess_by_term``: the mean ratio's excess over the optimum split by the term it lies in,
+The summary is the mean, median, 90th and 99th percentile and maximum of the ratios, the mean
+and median normalized score, the two success rates (``success_rate`` by the definition above,
+``success_rate_1cm`` by the radius alone: the one ``success_rate`` meant before the normalized
+score came), and ``excess_by_term``: the mean ratio's excess over the optimum split by the term
+it lies in,
 
     mean_ratio - 1 = sum_t mean_k (J_t,policy,k - J_t,DDP,k) / J_DDP,k,
 
@@ -27,7 +37,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +53,8 @@ from mybot.agents.unit_store import ResultStore
 
 SUCCESS_RADIUS = 0.01
 """Final position error (m) up to which a reach counts as a success."""
+SUCCESS_TOLERANCE = 0.001
+"""How far (m) beyond the optimum's own final error a reach still counts as a success."""
 
 BENCHMARK_FILE = "benchmark.json"
 CSV_FILE = "benchmark.csv"
@@ -62,6 +74,9 @@ class TaskScore:
     torque_change: float
     optimum_torque_change: float
     success: bool
+    success_1cm: bool
+    reference_cost: float | None
+    normalized_score: float | None
     cost_terms: dict[str, float] = field(default_factory=dict)
     optimum_cost_terms: dict[str, float] = field(default_factory=dict)
 
@@ -82,15 +97,26 @@ class BenchmarkResult:
     def ratios(self) -> np.ndarray:
         return np.array([task.ratio for task in self.tasks])
 
+    @property
+    def normalized_scores(self) -> np.ndarray | None:
+        """Each task's normalized score, or None where a task has none."""
+        scores = [task.normalized_score for task in self.tasks]
+        return None if None in scores else np.array(scores)
+
     def summary(self) -> dict[str, Any]:
         ratios = self.ratios
         summary: dict[str, Any] = {
             "mean_ratio": float(np.mean(ratios)),
             "median_ratio": float(np.median(ratios)),
             "p90_ratio": float(np.quantile(ratios, 0.9)),
+            "p99_ratio": float(np.quantile(ratios, 0.99)),
             "max_ratio": float(np.max(ratios)),
             "success_rate": float(np.mean([task.success for task in self.tasks])),
+            "success_rate_1cm": float(np.mean([task.success_1cm for task in self.tasks])),
         }
+        if (scores := self.normalized_scores) is not None:
+            summary["mean_normalized_score"] = float(np.mean(scores))
+            summary["median_normalized_score"] = float(np.median(scores))
         if all(task.cost_terms and task.optimum_cost_terms for task in self.tasks):
             summary["excess_by_term"] = {
                 term: float(np.mean([task.excess(term) for task in self.tasks]))
@@ -103,6 +129,7 @@ class BenchmarkResult:
             "split": self.split,
             "policy": self.policy,
             "success_radius_m": SUCCESS_RADIUS,
+            "success_tolerance_m": SUCCESS_TOLERANCE,
             "tasks_count": len(self.tasks),
             **self.summary(),
             "tasks": [asdict(task) for task in self.tasks],
@@ -117,10 +144,16 @@ class BenchmarkResult:
 
     def line(self) -> str:
         s = self.summary()
+        score = (
+            f", normalized score {s['mean_normalized_score']:.1f}"
+            if "mean_normalized_score" in s
+            else ""
+        )
         return (
             f"{len(self.tasks)} {self.split} tasks: mean ratio {s['mean_ratio']:.4f}, median "
-            f"{s['median_ratio']:.4f}, p90 {s['p90_ratio']:.4f}, "
-            f"success {100 * s['success_rate']:.0f} %"
+            f"{s['median_ratio']:.4f}, p90 {s['p90_ratio']:.4f}, p99 {s['p99_ratio']:.4f}"
+            f"{score}, success {100 * s['success_rate']:.1f} % "
+            f"({100 * s['success_rate_1cm']:.1f} % within 1 cm)"
         )
 
     def excess_line(self) -> str | None:
@@ -249,7 +282,12 @@ def benchmark_policy(
     scores: dict[int, TaskScore] = {}
     results = None
     if store is not None:
-        identity = {"split": optimum.split, "policy": description, "optimum": optimum.created}
+        identity = {
+            "split": optimum.split,
+            "policy": description,
+            "optimum": optimum.created,
+            "fields": [f.name for f in fields(TaskScore)],  # scores of another format never count
+        }
         digest = getattr(make_policy, "digest", None)
         if callable(digest):  # a policy read from files: scores of other weights never count
             identity["policy_digest"] = digest()
@@ -302,12 +340,34 @@ def _score(unit: _Unit) -> list[TaskScore]:
             optimum_final_error=entry.final_position_error,
             torque_change=float(result.torque_change[k]),
             optimum_torque_change=entry.torque_change,
-            success=bool(result.final_position_error[k] <= SUCCESS_RADIUS),
+            success=is_success(float(result.final_position_error[k]), entry.final_position_error),
+            success_1cm=bool(result.final_position_error[k] <= SUCCESS_RADIUS),
+            reference_cost=entry.reference_cost,
+            normalized_score=normalized_score(
+                float(result.cost[k]), entry.cost, entry.reference_cost
+            ),
             cost_terms={term: float(values[k]) for term, values in result.cost_terms.items()},
             optimum_cost_terms=dict(entry.cost_terms),
         )
         for k, entry in enumerate(entries)
     ]
+
+
+def is_success(final_error: float, optimum_final_error: float) -> bool:
+    """Whether a reach that ends ``final_error`` (m) from its target succeeds: within
+    :data:`SUCCESS_RADIUS`, or within :data:`SUCCESS_TOLERANCE` of the optimum's own final
+    error."""
+    return final_error <= max(SUCCESS_RADIUS, optimum_final_error + SUCCESS_TOLERANCE)
+
+
+def normalized_score(
+    cost: float, optimum_cost: float, reference_cost: float | None
+) -> float | None:
+    """100 (J_ref - J) / (J_ref - J_DDP): 0 for the reference replayed, 100 for the optimum
+    (None without a reference cost)."""
+    if reference_cost is None:
+        return None
+    return 100.0 * (reference_cost - cost) / (reference_cost - optimum_cost)
 
 
 def plot_ratio_distribution(results: dict[str, BenchmarkResult], path: Path) -> Path:

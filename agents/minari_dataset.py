@@ -26,6 +26,20 @@ recorded). The dataset metadata holds Minari's own keys (``env_spec``, ``algorit
 metadata (``env_id``, ``env_kwargs``, ``seed``, ``expert`` with its ``mode``, ``versions``,
 ``created``).
 
+Normalized scores
+-----------------
+Where the episodes' tasks have a known optimum, the dataset metadata holds Minari's
+``ref_min_score``, the mean return of the reference replayed without optimization (eq. 9's
+torque rates), and ``ref_max_score``, the mean return of the DDP optimum, over the dataset's
+tasks (:func:`reference_scores`), so ``minari.get_normalized_score(dataset, returns)`` is 0 at
+the reference and 1 at the optimum (the ratio of the means over these tasks, not the mean of
+:mod:`mybot.agents.benchmark`'s per-task normalized scores, which are in percent). They are
+known for the reach task family and the paper task with no keywords but the interface ones
+(:data:`INTERFACE_KEYWORDS`): a task of a split with a stored optimum is read from that table
+(:mod:`mybot.agents.optimum`), any other is replayed and planned as the tables were
+(:func:`~mybot.agents.optimum.optimum_of_task`). Other env keywords (a horizon, reset noise, a
+perturbed plant) change the task the optimum was planned for, so those datasets carry neither.
+
 The npz set stays the durable store: the dataset is built from it (:func:`write_minari_dataset`)
 into a hidden folder of ROOT and moved into place only when complete, so an interrupted build
 leaves the previous dataset intact. Nothing here calls Minari's remote (download/upload) API.
@@ -40,6 +54,7 @@ import tempfile
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -57,6 +72,9 @@ from mybot.agents.demonstrations import (
     read_metadata,
     validate_episode_arrays,
 )
+from mybot.agents.optimum import TaskOptimum, load_optimum, optimum_of_task
+from mybot.agents.parallel import Backend, run_units
+from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_of
 
 if TYPE_CHECKING:
     from minari import MinariDataset
@@ -73,6 +91,11 @@ DATASET_IDS: dict[str, tuple[str, int]] = {
 }
 """Env id (without the ``mybot_env:`` module prefix) to dataset id before mode and version, and
 the dataset version its demonstrations start at (v1's reaches are new data: version 1)."""
+
+SCORED_ENVS = ("MyBotArm-v0", TASK_FAMILY_ENV_ID)
+"""Env ids (bare) whose tasks :func:`reference_scores` knows the optimum of."""
+INTERFACE_KEYWORDS = frozenset({"reference_residual", "residual_scale"})
+"""Env keywords that change how actions are expressed, not a task or its J."""
 
 
 def dataset_id_for(
@@ -117,7 +140,11 @@ def is_minari_dataset(path: Path | str) -> bool:
 
 
 def write_minari_dataset(
-    demonstrations: Path | str, root: Path | str, dataset_id: str, replace: bool = True
+    demonstrations: Path | str,
+    root: Path | str,
+    dataset_id: str,
+    replace: bool = True,
+    backend: Backend | int = 1,
 ) -> Path:
     """Build the Minari dataset ``dataset_id`` under ``root`` from an npz demonstration set.
 
@@ -134,6 +161,9 @@ def write_minari_dataset(
     replace : bool
         Replace an existing ``root/dataset_id`` (default: it is derived from the npz set);
         with False an existing one raises FileExistsError.
+    backend : Backend or int
+        Where the tasks without a stored optimum are planned for the reference scores
+        (:func:`reference_scores`; :mod:`mybot.agents.parallel`).
 
     Returns
     -------
@@ -173,6 +203,9 @@ def write_minari_dataset(
         for k, episode in enumerate(episodes)
     ]
     mode = metadata.get("expert", {}).get("mode", "unrecorded")
+    seeds = [episode.seed for episode in episodes]
+    scores = reference_scores(metadata["env_id"], metadata["env_kwargs"], seeds, backend)
+    ref_min_score, ref_max_score = (None, None) if scores is None else scores
     env = gym.make(metadata["env_id"], **metadata["env_kwargs"])
     root.mkdir(parents=True, exist_ok=True)
     build = Path(tempfile.mkdtemp(prefix=".build-", dir=root))  # hidden: Minari skips it
@@ -187,6 +220,8 @@ def write_minari_dataset(
                 author="mybot-arm",
                 description=_description(metadata, mode),
                 requirements=[f"{n}=={v}" for n, v in metadata.get("versions", {}).items()],
+                ref_min_score=ref_min_score,
+                ref_max_score=ref_max_score,
                 jpeg_encoding=False,  # lossless for any space
             )
             dataset.storage.update_metadata({METADATA_KEY: metadata})
@@ -198,6 +233,63 @@ def write_minari_dataset(
         env.close()
         shutil.rmtree(build, ignore_errors=True)
     return target
+
+
+def reference_scores(
+    env_id: str, env_kwargs: dict[str, Any], seeds: list[int], backend: Backend | int = 1
+) -> tuple[float, float] | None:
+    """Minari's ``(ref_min_score, ref_max_score)`` over the tasks ``env.reset(seed=s)`` draws
+    for ``s`` in ``seeds``: the mean return (minus J) of the reference replayed and of the DDP
+    optimum; None where the optimum of these tasks is not known (module docstring).
+
+    A task of a split with a stored optimum is taken from that table once the env is checked to
+    draw the stored task (:meth:`~mybot.agents.optimum.OptimumTable.check_task`); the others
+    are planned on ``backend`` with :func:`~mybot.agents.optimum.optimum_of_task`.
+    """
+    bare = env_id.split(":")[-1]
+    task_kwargs = {k: v for k, v in env_kwargs.items() if k not in INTERFACE_KEYWORDS}
+    if bare not in SCORED_ENVS or task_kwargs or not seeds:
+        return None
+    known = _stored_entries(env_id, seeds) if bare == TASK_FAMILY_ENV_ID else {}
+    todo = [seed for seed in dict.fromkeys(seeds) if seed not in known]
+
+    def keep(index: int, entry: TaskOptimum) -> None:
+        known[todo[index]] = entry
+
+    plan_task = partial(optimum_of_task, env_id=env_id, env_kwargs={})
+    run_units(plan_task, todo, keep, backend, progress=False, description="reference scores")
+    entries = [known[seed] for seed in seeds]
+    return (
+        -float(np.mean([entry.reference_cost for entry in entries])),
+        -float(np.mean([entry.cost for entry in entries])),
+    )
+
+
+def _stored_entries(env_id: str, seeds: list[int]) -> dict[int, TaskOptimum]:
+    """The stored optimum of each seed of ``seeds`` that lies in a split with a table holding
+    its reference cost, checked against the task the env draws now."""
+    splits = {}
+    for seed in seeds:
+        try:
+            splits.setdefault(split_of(seed), []).append(seed)
+        except ValueError:  # in no split: planned
+            continue
+    known: dict[int, TaskOptimum] = {}
+    env = gym.make(env_id)
+    try:
+        for split, members in splits.items():
+            try:
+                table = load_optimum(split)
+            except FileNotFoundError:  # the train split has none
+                continue
+            stored = table.by_seed()
+            for seed in members:
+                if seed in stored and stored[seed].reference_cost is not None:
+                    env.reset(seed=seed)
+                    known[seed] = table.check_task(seed, env)
+    finally:
+        env.close()
+    return known
 
 
 def load_minari_demonstrations(path: Path | str) -> Demonstrations:

@@ -3,6 +3,8 @@
 Benchmarks compare a policy's cost with :func:`load_optimum` instead of planning again. Each
 entry holds the planned task's poses, so a changed env (a different draw for the same seed)
 is detected rather than compared against the wrong optimum (:meth:`OptimumTable.check_task`).
+Each entry also holds J of the reference replayed without optimization (the computed-torque
+torque rates of eq. 9), the floor of the normalized score (:mod:`mybot.agents.benchmark`).
 ``mybot optimum --split test`` regenerates the stored file (:func:`compute_optimum`).
 """
 
@@ -24,6 +26,7 @@ import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.collection import package_versions
 from mybot.agents.learning.rollout import rollout
 from mybot.agents.parallel import Backend, run_units
+from mybot.agents.policies import ZeroResidual
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds
 from mybot.agents.unit_store import ResultStore
 from mybot.planning.plan import plan
@@ -42,7 +45,8 @@ class TaskOptimum:
     N m, ``final_position_error`` |p_N - p*_N| in m, ``status`` the solver's
     :class:`~mybot.optimizers.ddp.DDPStatus` value, ``cost_terms`` each term of J
     (:data:`~mybot.agents.learning.rollout.COST_TERMS`; empty in a table written before they were
-    recorded).
+    recorded), ``reference_cost`` J of the reference replayed (eq. 9's torque rates, the zero
+    action of the reference-residual env; None in a table written before it was recorded).
     """
 
     seed: int
@@ -54,6 +58,7 @@ class TaskOptimum:
     start_pose: list[float]
     target_pose: list[float]
     cost_terms: dict[str, float] = field(default_factory=dict)
+    reference_cost: float | None = None
 
 
 @dataclass(frozen=True)
@@ -157,7 +162,21 @@ def optimum_of_task(
             start_pose=unwrapped.task.start_pose.tolist(),
             target_pose=unwrapped.task.target_pose.tolist(),
             cost_terms=replay.cost_terms,
+            reference_cost=reference_cost(seed, env_id, env_kwargs),
         )
+    finally:
+        env.close()
+
+
+def reference_cost(
+    seed: int, env_id: str = TASK_FAMILY_ENV_ID, env_kwargs: dict[str, Any] | None = None
+) -> float:
+    """J of the reference replayed on the task ``env.reset(seed=seed)`` draws: the zero action
+    of the reference-residual env, so every torque rate is eq. (9)'s u*_i (the cost that
+    ``mybot benchmark --reference`` scores)."""
+    env = gym.make(env_id, **{**(env_kwargs or {}), "reference_residual": True})
+    try:
+        return rollout(env, seed, ZeroResidual()).cost
     finally:
         env.close()
 

@@ -1,4 +1,4 @@
-"""Fixed train, validation and test splits of the reach task family.
+"""Fixed train, validation and test splits of the reach task family, and the protocol they serve.
 
 A reach task is one reset of ``MyBotArmReach-v1`` (default keywords): ``env.reset(seed=s)``
 draws its start pose, target pose and reference from the seed alone, so a split is a range of
@@ -8,11 +8,18 @@ valid only on the machine kind that planned it.) The three ranges are disjoint a
 results on the test split are comparable across versions only while the env's sampling stays
 the same, which the stored optimum checks (:mod:`mybot.agents.optimum` keeps each task's poses).
 
-| split        | seeds             | tasks   | used for                                       |
-|--------------|-------------------|---------|------------------------------------------------|
-| ``train``    | 0 - 99,999        | 100,000 | demonstrations, DAgger, RL training            |
-| ``validation`` | 100,000 - 100,199 | 200   | model selection, hyperparameters, early stops  |
-| ``test``     | 200,000 - 200,099 | 100     | the reported benchmark, never trained or tuned on |
+| split          | seeds             | tasks   | used for                                      |
+|----------------|-------------------|---------|-----------------------------------------------|
+| ``train``      | 0 - 99,999        | 100,000 | demonstrations, DAgger, RL training           |
+| ``validation`` | 100,000 - 100,199 | 200     | every choice (settings, checkpoints, stops)   |
+| ``test``       | 200,000 - 200,999 | 1,000   | the reported benchmark, scored once at the end |
+
+The protocol: validation is the only split any choice sees (hyperparameters and other
+settings, which checkpoint or ensemble member to keep, when to stop); the test split is scored
+once, on the finished policy, and its score changes nothing. Training code never draws a test
+seed nor reads the test split's stored optimum (``tests/agents/learning/test_learn.py`` runs
+the learning pipeline and ``mybot train`` with both sealed). The test split's first 100 seeds
+were the whole split before it grew to 1,000.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ SPLIT_NAMES: tuple[str, ...] = get_args(SplitName)
 SPLITS: dict[str, range] = {
     "train": range(0, 100_000),
     "validation": range(100_000, 100_200),
-    "test": range(200_000, 200_100),
+    "test": range(200_000, 201_000),
 }
 """Reset seeds of each split."""
 

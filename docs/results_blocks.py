@@ -7,7 +7,9 @@ comparison report of a finished comparison study (if ``--compare`` names one) in
 ``docs/results/compare``, the outputs of a finished ``mybot tune`` (``--tune``,
 ``--tune-family``) into ``docs/results/tune`` and ``docs/results/tune-family``, the curve of a
 finished scaling study (``--scaling``) into ``docs/results/scaling``, the curve of a finished
-from-scratch study (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, draws the
+from-scratch study (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, the
+record of a finished robustness study (``--robustness``) into ``docs/results/robustness`` and
+``docs/figures``, draws the
 ratio distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and
 rewrites every block of ``docs/results.md`` from them, the benchmark tables from the committed
 ``mybot benchmark`` outputs under ``docs/results/benchmark`` and ``docs/results/validation``.
@@ -17,7 +19,7 @@ or retune).
 
 Usage: ``python docs/results_blocks.py [--results results/docs] [--compare results/compare]
 [--tune results/tune] [--tune-family results/tune-family] [--scaling results/scaling]
-[--scratch results/scratch]``.
+[--scratch results/scratch] [--robustness results/robustness]``.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
 """The ``scaling.json`` of a finished scaling study (``mybot.experiments.studies.scaling``)."""
 SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
 """The ``curve.json`` of a finished from-scratch study (``mybot.experiments.studies.scratch``)."""
+ROBUSTNESS_RESULTS = ROOT / "docs" / "results" / "robustness" / "robustness.json"
+"""The record of a finished robustness study (``mybot.experiments.studies.robustness``)."""
 AMORTIZATION_RESULTS = ROOT / "docs" / "results" / "amortization" / "amortization.json"
 """The ``--out`` of ``benchmarks/bench_amortization.py``: time to the first action, per step."""
 RATIO_FIGURE = FIGURES / "reach_ratios.png"
@@ -64,6 +68,7 @@ FIGURE_SOURCES = {
     "tune.png": "tune",
     "scaling.png": "scaling",
     "scratch_curve.png": "scratch",
+    "robustness.png": "robustness",
 }
 """Each figure docs/results.md shows, and the run (RUNS) whose output folder holds it."""
 
@@ -71,6 +76,7 @@ RUNS = {
     "compare": "python -m mybot.experiments.studies.compare",
     "scaling": "python -m mybot.experiments.studies.scaling",
     "scratch": "python -m mybot.experiments.studies.scratch",
+    "robustness": "python -m mybot.experiments.studies.robustness",
     "tune": "mybot tune",
     "tune:family": "mybot tune --family",
 }
@@ -117,6 +123,14 @@ def metrics_paragraphs(metrics_md: str) -> dict[str, str]:
     return dict(zip(METRICS_PARAGRAPHS, paragraphs, strict=True))
 
 
+def robustness_table(path: Path = ROBUSTNESS_RESULTS) -> str:
+    """The robustness study's tables, from its record (the study's own ``robustness.md``)."""
+    from mybot.experiments.studies import robustness
+
+    record = json.loads(path.read_text())
+    return robustness.table(record["summary"], record["units"])
+
+
 def scaling_table(path: Path = SCALING_RESULTS) -> str:
     """A markdown table of a scaling study's curve (test ratio against training reaches)."""
     rows = [
@@ -131,25 +145,37 @@ def scaling_table(path: Path = SCALING_RESULTS) -> str:
     return "\n".join(rows) + "\n"
 
 
+BENCHMARK_COLUMNS = (
+    "tasks | normalized score (mean) | (median) | mean ratio | median | p90 | p99 | max | "
+    "success | success (<= 1 cm)"
+)
+"""The columns of a benchmark row after the policy's (:func:`_summary_row`)."""
+
+
 def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
     """A markdown table of the ``benchmark.json`` of every folder in ``directory``."""
-
     lines = [
-        "| policy (test split) | tasks | mean ratio | median | p90 | max | success (<= 1 cm) |",
-        "|---|---|---|---|---|---|---|",
+        f"| policy (test split) | {BENCHMARK_COLUMNS} |",
+        "|---" * (BENCHMARK_COLUMNS.count("|") + 2) + "|",
     ]
     for path in sorted(directory.glob("*/benchmark.json")):
-        result = json.loads(path.read_text())
-        lines.append(f"{_summary_row(result)} {100 * result['success_rate']:.0f} % |")
+        lines.append(_summary_row(json.loads(path.read_text())))
     return "\n".join(lines) + "\n"
 
 
 def _summary_row(result: dict) -> str:
-    """A benchmark's label, task count and ratio statistics as the start of a table row."""
+    """A benchmark's row of :data:`BENCHMARK_COLUMNS`: a run on the split's first tasks alone
+    says so in its tasks cell."""
+    from mybot.agents.task_splits import SPLITS
+
+    count, size = result["tasks_count"], len(SPLITS[result["split"]])
+    tasks = f"{count}" if count == size else f"first {count} of {size:,}"
     return (
-        f"| {result['policy']['label']} | {result['tasks_count']} | "
+        f"| {result['policy']['label']} | {tasks} | "
+        f"{result['mean_normalized_score']:.1f} | {result['median_normalized_score']:.1f} | "
         f"{result['mean_ratio']:.4f} | {result['median_ratio']:.4f} | "
-        f"{result['p90_ratio']:.4f} | {result['max_ratio']:.4f} |"
+        f"{result['p90_ratio']:.4f} | {result['p99_ratio']:.4f} | {result['max_ratio']:.4f} | "
+        f"{100 * result['success_rate']:.1f} % | {100 * result['success_rate_1cm']:.1f} % |"
     )
 
 
@@ -177,16 +203,12 @@ def validation_table(directory: Path = VALIDATION_RESULTS) -> str:
     """A markdown table of the committed ``mybot benchmark --split validation`` outputs: the
     runs a policy was chosen among, with the joint-range part of their excess."""
     lines = [
-        "| policy (validation split) | tasks | mean ratio | median | p90 | max | success "
-        "(<= 1 cm) | joint-range excess |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| policy (validation split) | {BENCHMARK_COLUMNS} | joint-range excess |",
+        "|---" * (BENCHMARK_COLUMNS.count("|") + 3) + "|",
     ]
     for path in sorted(directory.glob("*/benchmark.json")):
         result = json.loads(path.read_text())
-        lines.append(
-            f"{_summary_row(result)} {100 * result['success_rate']:.1f} % | "
-            f"{result['excess_by_term']['joint_range']:+.4f} |"
-        )
+        lines.append(f"{_summary_row(result)} {result['excess_by_term']['joint_range']:+.4f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -229,6 +251,7 @@ def update(
     family: Path | None = None,
     scaling: Path | None = None,
     scratch: Path | None = None,
+    robustness: Path | None = None,
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the blocks
     of docs/results.md."""
@@ -241,6 +264,7 @@ def update(
         ("compare", compare, COMPARE_REPORT),
         ("scaling", scaling, SCALING_RESULTS),
         ("scratch", scratch, SCRATCH_RESULTS),
+        ("robustness", robustness, ROBUSTNESS_RESULTS),
     )
     for command, run, report in reports:  # one file of each finished run into docs/results
         if run is None:
@@ -275,6 +299,7 @@ def update(
     for block, directory in TUNE_RESULTS.items():
         blocks[block] = (directory / "tune.md").read_text()
     blocks["scaling"] = scaling_table()
+    blocks["robustness"] = robustness_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     RESULTS.write_text(text)
@@ -288,8 +313,17 @@ def main() -> None:
     parser.add_argument("--tune-family", type=Path, default=None)
     parser.add_argument("--scaling", type=Path, default=None)
     parser.add_argument("--scratch", type=Path, default=None)
+    parser.add_argument("--robustness", type=Path, default=None)
     args = parser.parse_args()
-    update(args.results, args.compare, args.tune, args.tune_family, args.scaling, args.scratch)
+    update(
+        args.results,
+        args.compare,
+        args.tune,
+        args.tune_family,
+        args.scaling,
+        args.scratch,
+        args.robustness,
+    )
     print(f"updated {RESULTS} and {FIGURES}")
 
 

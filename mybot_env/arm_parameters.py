@@ -21,7 +21,7 @@ link    Table I (A, B, C)                  corrected (A, B, C)
 ======  =================================  =================================
 
 Links 1-3 are physical and used exactly as printed. ``assets/mybot_arm.xml`` carries the
-corrected tensors (10 decimals); ``tests/test_model.py`` checks the two agree.
+corrected tensors (10 decimals); ``tests/env/test_model.py`` checks the two agree.
 """
 
 from __future__ import annotations

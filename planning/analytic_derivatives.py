@@ -24,7 +24,7 @@ loss, which MuJoCo solves as a constraint, springs, actuator gear or bias, gravi
 compensation, fluid forces, ...); :func:`mybot.planning.presets.default_provider` then gives
 MuJoCo's finite differences instead. Rebuild the provider after changing the model's
 parameters. Pinocchio's ``computeABADerivatives`` is the independent check of the rigid-body
-derivatives in tests/test_analytic_derivatives.py (they agree to about 1e-14 relative).
+derivatives in tests/planning/test_analytic_derivatives.py (they agree to about 1e-14 relative).
 
 Where this differs from MuJoCo's step
 -------------------------------------

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from mybot.agents.benchmark import BenchmarkResult
+from mybot.agents.optimum import load_optimum
+from mybot.agents.task_splits import SPLITS
 from mybot.experiments.commands.reproduce import PRESETS, metrics_summary, metrics_table
 from mybot.experiments.paper_experiment import PAPER_QUOTES, PAPER_REPORTED, run_preset
 from mybot.experiments.tuning_report import margins, read_csv, render_markdown
@@ -31,7 +34,7 @@ DOC_PAGES = sorted((ROOT / "docs").glob("*.md"))
 CHECKED_BLOCKS = {
     "reproduce:metrics", "reproduce:summary", "reproduce:timing", "sweep", "viapoint", "compare",
     "benchmark:expert", "benchmark:excess", "benchmark:validation", "amortization", "tune",
-    "tune:family", "scaling",
+    "tune:family", "scaling", "robustness",
 }  # fmt: skip
 """The blocks of docs/results.md that the tests below check."""
 MARKER = re.compile(r"^<!-- ([\w:-]+) -->$", re.MULTILINE)
@@ -111,29 +114,74 @@ def test_results_prose_quotes_the_committed_comparison():
     assert f"{gap:.1f} % above the optimum" in RESULTS_TEXT
 
 
+def _benchmark(folder: Path, name: str) -> dict:
+    return json.loads((folder / name / "benchmark.json").read_text())
+
+
 def test_results_prose_quotes_the_committed_benchmarks_and_scratch_curve():
     """The shipped policy's test row, its validation row and the from-scratch curve as the text
     quotes them are the committed ``mybot benchmark`` outputs and study curve."""
     text = " ".join(RESULTS_TEXT.split())
-    test = json.loads((blocks.BENCHMARK_RESULTS / "reach-best" / "benchmark.json").read_text())
-    assert test["success_rate"] == 1.0 and test["mean_ratio"] <= 1.10
+    test = _benchmark(blocks.BENCHMARK_RESULTS, "reach-best")
     assert (
-        f"mean {test['mean_ratio']:.4f}, median {test['median_ratio']:.4f}, p90 "
-        f"{test['p90_ratio']:.4f}" in text
+        f"`reach-best` has mean normalized score {test['mean_normalized_score']:.1f} (median "
+        f"{test['median_normalized_score']:.1f}) and mean ratio {test['mean_ratio']:.4f}, median "
+        f"{test['median_ratio']:.4f}, p90 {test['p90_ratio']:.4f}, p99 {test['p99_ratio']:.4f}; "
+        f"{100 * test['success_rate']:.1f} % of its reaches succeed "
+        f"({100 * test['success_rate_1cm']:.1f} % within 1 cm)" in text
     )
-    validation = json.loads(
-        (blocks.VALIDATION_RESULTS / "reach-best" / "benchmark.json").read_text()
-    )
+    validation = _benchmark(blocks.VALIDATION_RESULTS, "reach-best")
     beyond = sum(task["final_error"] > 0.01 for task in validation["tasks"])
     assert f"{beyond} of the {len(validation['tasks'])} end beyond 1 cm" in text
     history = json.loads(blocks.SCRATCH_RESULTS.read_text())["history"]
     best = min(history, key=lambda entry: entry["mean_ratio"])
     assert f"Its best validation mean ratio is {best['mean_ratio']:.1f}" in text
     assert f"from {history[0]['mean_ratio']:.1f} at {history[0]['env_steps']:,}" in text
-    scratch = json.loads(
-        (blocks.BENCHMARK_RESULTS / "reach-ppo-scratch" / "benchmark.json").read_text()
-    )
+    scratch = _benchmark(blocks.BENCHMARK_RESULTS, "reach-ppo-scratch")
     assert f"it is {scratch['mean_ratio']:.1f} times the optimum" in text
+
+
+def test_results_prose_quotes_the_protocol_and_the_test_splits_tail():
+    """The first 100 test reaches against the 900 added ones, where the optimum itself ends
+    beyond 1 cm, and the joint-range excesses as the text states them."""
+    text = " ".join(RESULTS_TEXT.split())
+    best = _benchmark(blocks.BENCHMARK_RESULTS, "reach-best")
+    validation = _benchmark(blocks.VALIDATION_RESULTS, "reach-best")
+    old, new = best["tasks"][:100], best["tasks"][100:]
+
+    def means(tasks):
+        ratio = sum(task["ratio"] for task in tasks) / len(tasks)
+        return ratio, sum(task["normalized_score"] for task in tasks) / len(tasks)
+
+    (old_ratio, old_score), (new_ratio, new_score) = means(old), means(new)
+    assert (
+        f"`reach-best` has mean ratio {new_ratio:.4f} and mean normalized score {new_score:.1f}, "
+        f"against {old_ratio:.4f} and {old_score:.1f} on the first 100" in text
+    )
+    assert f"easier than validation (mean ratio {validation['mean_ratio']:.4f})" in text
+    optimum = load_optimum("test").tasks
+    short = sum(task.final_position_error > 0.01 for task in optimum)
+    assert f"ends beyond 1 cm on {short} of the {len(optimum):,} test reaches" in text
+    # reach-best: no joint-range excess on the first 100, the largest term over all 1,000
+    joint_range = [
+        (task["cost_terms"]["joint_range"] - task["optimum_cost_terms"]["joint_range"])
+        / task["optimum_cost"]
+        for task in best["tasks"]
+    ]
+    assert abs(sum(joint_range[:100])) / 100 < 1e-4 < sum(joint_range[100:]) / 900
+    assert max(best["excess_by_term"], key=best["excess_by_term"].get) == "joint_range"
+    worst = max(best["tasks"], key=lambda task: task["ratio"])
+    assert f"its worst reach, {worst['seed']}, costs {worst['ratio']:.1f} times" in text
+    reference = _benchmark(blocks.BENCHMARK_RESULTS, "reference")
+    passing = sum(task["cost_terms"]["joint_range"] > 0 for task in reference["tasks"])
+    assert f"on {passing} of the 1,000 reaches its path passes a joint range" in text
+    distilled = _benchmark(blocks.BENCHMARK_RESULTS, "reach-distilled-2000")
+    share = distilled["excess_by_term"]["joint_range"] / (distilled["mean_ratio"] - 1)
+    assert 0.6 < share < 0.7  # "two thirds of its excess"
+    assert (
+        f"its mean ratio, {distilled['mean_ratio']:.4f}, is nearly the reference replay's, "
+        f"{reference['mean_ratio']:.4f}, while its median, {distilled['median_ratio']:.4f}" in text
+    )
 
 
 def test_results_figures_come_from_the_commands():
@@ -160,7 +208,7 @@ def test_ratio_figure_draws_every_committed_policy_benchmark_but_the_ddps(tmp_pa
     ]
     assert sorted(drawn) == sorted(label for label in labels if not label.startswith("DDP"))
     for label, result in drawn.items():
-        assert len(result.tasks) == 100 and result.policy["label"] == label
+        assert len(result.tasks) == len(SPLITS["test"]) and result.policy["label"] == label
 
 
 def test_blocks_round_trip_and_reject_bad_markers():
@@ -210,8 +258,11 @@ def test_every_path_named_in_the_readme_docs_or_a_docstring_exists():
     missing = []
     for path, text in _texts():
         source = path.relative_to(ROOT)
+        made = {folder.split("/")[0] for folder in re.findall(r"mkdir -p (\S+)", text)}
         for candidate in PATH.findall(text):
             if candidate.split("/")[0].isupper():  # DIR/metrics.json, OUT/run.json
+                continue
+            if candidate.split("/")[0] in made:  # a folder the text's own commands create
                 continue
             if not _exists(candidate, path.parent):
                 missing.append(f"{source}: {candidate}")
@@ -248,6 +299,30 @@ def test_results_benchmark_tables_are_the_committed_benchmark_outputs():
     assert blocks.read_block(RESULTS_TEXT, "benchmark:excess") == blocks.excess_table()
     assert list(blocks.VALIDATION_RESULTS.glob("*/benchmark.json")), "no committed validation"
     assert blocks.read_block(RESULTS_TEXT, "benchmark:validation") == blocks.validation_table()
+
+
+def test_committed_benchmarks_are_whole_splits_scored_by_the_current_code():
+    """Each committed ``benchmark.json`` holds its split's tasks in order (the DDP-MPC expert's
+    its first 100), its summary is what the code computes from them, and the reference replay's
+    costs are the stored J_reference of every test task, so it scores 0 (to round-off)."""
+    for folder, split in (
+        (blocks.BENCHMARK_RESULTS, "test"),
+        (blocks.VALIDATION_RESULTS, "validation"),
+    ):
+        for path in folder.glob("*/benchmark.json"):
+            written = json.loads(path.read_text())
+            seeds = [task["seed"] for task in written["tasks"]]
+            count = 100 if path.parent.name == "ddp-mpc" else len(SPLITS[split])
+            assert written["split"] == split and seeds == list(SPLITS[split][:count]), path
+            result = BenchmarkResult.read(path)
+            assert result.to_json() == written, path
+    reference = BenchmarkResult.read(blocks.BENCHMARK_RESULTS / "reference" / "benchmark.json")
+    stored = load_optimum("test").tasks
+    # the table's replays ran on the machine that planned it: another CPU moves the last bits
+    assert [t.cost for t in reference.tasks] == pytest.approx(
+        [t.reference_cost for t in stored], rel=1e-9
+    )
+    assert max(abs(t.normalized_score) for t in reference.tasks) < 1e-6
 
 
 def test_committed_benchmarks_and_timings_are_of_shipped_policies():
@@ -302,3 +377,41 @@ def test_committed_tuned_front_dominates_the_w3_sweep_at_three_error_levels():
 
 def test_results_scaling_table_is_the_committed_scaling_curve():
     assert blocks.read_block(RESULTS_TEXT, "scaling") == blocks.scaling_table()
+
+
+def test_results_robustness_table_is_the_committed_study_record():
+    """The block is the committed record's table, and the record's summary is its units'."""
+    from mybot.experiments.studies.robustness import summarize
+
+    record = json.loads(blocks.ROBUSTNESS_RESULTS.read_text())
+    assert record["summary"] == summarize(record["units"], record["controllers"])
+    assert len(record["units"]) == len(record["seeds"]) * len(record["levels"])
+    assert blocks.read_block(RESULTS_TEXT, "robustness") == blocks.robustness_table()
+
+
+def test_results_prose_quotes_the_robustness_study():
+    from mybot.experiments.studies.robustness import CONVERGED
+
+    record = json.loads(blocks.ROBUSTNESS_RESULTS.read_text())
+    rows = {(row["controller"], row["level"]): row for row in record["summary"]}
+    text = " ".join(RESULTS_TEXT.split())
+
+    def success(controller, level):
+        return f"{100 * rows[controller, level]['success_rate']:.0f} %"
+
+    assert f"({success('open_loop', 0.05)} at 5 %, {success('open_loop', 0.2)} at 20 %)" in text
+    assert f"holds {success('closed_loop', 0.05)} and {success('closed_loop', 0.1)}" in text
+    learned = ", ".join(success("learned", level) for level in (0.05, 0.1)) + " and "
+    assert f"({learned}{success('learned', 0.2)})" in text
+    assert round(100 * (rows["learned", 0.0]["mean_ratio"] - 1)) == 10
+    for level in (0.05, 0.1, 0.2):  # MPC: the law's success, ratios within 1 %
+        mpc, law = rows["mpc", level], rows["closed_loop", level]
+        assert mpc["success_rate"] == law["success_rate"]
+        assert abs(mpc["mean_ratio"] / law["mean_ratio"] - 1) < 0.01
+        assert 4 < mpc["step_seconds"] / law["step_seconds"] < 6  # "four to six times"
+    short = [
+        sum(u["oracle"]["status"] not in CONVERGED for u in record["units"]
+            if u["level"] == level)
+        for level in record["levels"][1:]
+    ]  # fmt: skip
+    assert f"on {min(short)} to {max(short)} of the 20 plants per level" in text

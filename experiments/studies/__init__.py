@@ -6,4 +6,6 @@ command; each prints its options with ``--help``:
 - ``scaling``: the distilled policy's test ratio against the number of expert episodes,
 - ``scratch``: the from-scratch RL baseline on the reach family, scored as it learns,
 - ``demonstrations``: DDP-expert demonstrations, as npz sets or local Minari datasets.
+- ``robustness``: the DDP expert and the learned policy on perturbed plants, against each
+  plant's own optimum.
 """

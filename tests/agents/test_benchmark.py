@@ -34,7 +34,7 @@ PORTABLE = (0, 32)
 """Positions of test tasks to re-plan: two whose start posture, on ``MyBotArmReach-v0``, moved
 with the CPU's round-off (its IK stopped at another point of the self-motion: 0.2 rad and more
 between OpenBLAS's default and Nehalem kernels). On v1, the task family, every reach is the same
-on every CPU (``tests/test_self_motion.py``), so these reproduce like any other."""
+on every CPU (``tests/env/test_self_motion.py``), so these reproduce like any other."""
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +54,8 @@ def test_splits_are_disjoint_fixed_ranges():
     for k, first in enumerate(names):
         for second in names[k + 1 :]:
             assert not set(SPLITS[first]) & set(SPLITS[second])
-    assert len(SPLITS["test"]) >= 100
+    assert SPLITS["test"] == range(200_000, 201_000)  # the first 100 are the 100-reach split's
+    assert len(SPLITS["validation"]) == 200
     assert split_seeds("test", 3) == list(SPLITS["test"][:3])
     assert split_of(SPLITS["validation"][5]) == "validation"
     with pytest.raises(ValueError, match="split must be one of"):
@@ -68,7 +69,21 @@ def test_stored_optimum_covers_its_split_converged(stored_split):
     assert stored.split == split
     assert [task.seed for task in stored.tasks] == split_seeds(split)
     assert all(task.status.startswith("converged") for task in stored.tasks)
+    assert all(task.reference_cost > task.cost for task in stored.tasks)  # the DDP improves
     assert {"mujoco", "numpy", "gymnasium"} <= set(stored.versions)
+
+
+def test_stored_reference_costs_are_the_references_own_cost(stored_split):
+    """J_reference of a stored entry is the first entry of the DDP's cost history from eq. (9)'s
+    controls (the reference's cost, computed by the planner rather than the env)."""
+    from mybot.planning.plan import plan
+
+    _, stored = stored_split
+    env = gym.make(TASK_FAMILY_ENV_ID).unwrapped
+    for entry in stored.tasks[:2]:
+        env.reset(seed=entry.seed)
+        first = plan(task=env.task, max_iterations=1, coarse_factor=None).cost_history[0]
+        assert entry.reference_cost == pytest.approx(first, rel=1e-9)
 
 
 @pytest.mark.parametrize("position", PORTABLE)
@@ -112,7 +127,12 @@ def test_ratios_are_costs_over_the_stored_optimum(stored):
         assert score.cost == pytest.approx(independent, rel=1e-9)
         assert score.ratio == pytest.approx(independent / entry.cost, rel=1e-12)
         assert score.optimum_cost == entry.cost
-        assert score.success == (score.final_error <= 0.01)
+        assert score.success_1cm == (score.final_error <= 0.01)
+        assert score.reference_cost == entry.reference_cost
+        normalized = (
+            100 * (entry.reference_cost - independent) / (entry.reference_cost - entry.cost)
+        )
+        assert score.normalized_score == pytest.approx(normalized, rel=1e-9)
         for term, value in score.cost_terms.items():  # each term, from the same rollout
             assert value == pytest.approx(getattr(terms, term), rel=1e-9, abs=1e-15)
         assert score.optimum_cost_terms == entry.cost_terms
@@ -128,7 +148,33 @@ def test_the_ddp_expert_scores_the_optimum(portable):
     expert = DDPExpert(TASK_FAMILY_ENV_ID, mode="open_loop")
     result = benchmark_policy(expert, optimum=portable, progress=False)
     np.testing.assert_allclose(result.ratios, 1.0, rtol=1e-9)
-    assert result.summary()["success_rate"] == 1.0
+    summary = result.summary()
+    assert summary["success_rate"] == summary["success_rate_1cm"] == 1.0
+    scores = [task.normalized_score for task in result.tasks]
+    np.testing.assert_allclose(scores, 100.0, rtol=1e-6)
+    assert summary["mean_normalized_score"] == pytest.approx(100.0, rel=1e-6)
+
+
+def test_a_reach_succeeds_within_1_cm_or_1_mm_of_the_optimums_own_final_error(stored):
+    """The zero policy ends tens of centimetres short. Against an optimum that ends 0.5 mm closer
+    than it, the reach succeeds; 2 mm closer, it fails; within 1 cm it never is."""
+    zero = benchmark_policy(ZeroPolicy(), count=1, progress=False).tasks[0]
+    assert zero.final_error > 0.1 and not zero.success and not zero.success_1cm
+    for gap, success in ((0.0005, True), (0.002, False)):
+        moved = replace(stored.tasks[0], final_position_error=zero.final_error - gap)
+        table = replace(stored, tasks=[moved])
+        result = benchmark_policy(ZeroPolicy(), count=1, optimum=table, progress=False)
+        assert result.tasks[0].success is success and not result.tasks[0].success_1cm
+        assert result.summary()["success_rate"] == float(success)
+        assert result.summary()["success_rate_1cm"] == 0.0
+
+
+def test_a_table_without_reference_costs_gives_no_normalized_score(stored):
+    table = replace(stored, tasks=[replace(t, reference_cost=None) for t in stored.tasks[:1]])
+    result = benchmark_policy(ZeroPolicy(), count=1, optimum=table, progress=False)
+    assert result.tasks[0].normalized_score is None
+    assert "mean_normalized_score" not in result.summary()
+    assert "normalized score" not in result.line()
 
 
 def test_the_excess_by_term_sums_to_the_mean_ratio_over_one(stored, portable, tmp_path):
@@ -176,9 +222,11 @@ def test_benchmark_command_writes_json_csv_and_plot_alike_on_one_and_two_workers
     assert outputs[0] == outputs[1]
     assert BenchmarkResult.read(out / "benchmark.json").to_json() == outputs[1]
     summary = outputs[0]
-    for key in ("mean_ratio", "median_ratio", "p90_ratio", "success_rate", "tasks"):
+    keys = ("mean_ratio", "median_ratio", "p90_ratio", "p99_ratio", "success_rate", "tasks")
+    for key in (*keys, "success_rate_1cm", "mean_normalized_score", "median_normalized_score"):
         assert key in summary
-    assert {"seed", "ratio", "final_error", "torque_change"} <= set(summary["tasks"][0])
+    fields = {"seed", "ratio", "normalized_score", "final_error", "torque_change", "success_1cm"}
+    assert fields <= set(summary["tasks"][0])
 
 
 def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
@@ -197,6 +245,9 @@ def test_the_reference_replay_scores_the_references_own_cost(stored, tmp_path):
         assert score["cost"] == pytest.approx(reference_cost, rel=1e-9)
         assert score["ratio"] == pytest.approx(reference_cost / entry.cost, rel=1e-12)
         assert score["ratio"] > 1  # the DDP improves on the reference
+        # the stored reference cost was replayed on the machine that planned the table
+        assert score["cost"] == pytest.approx(entry.reference_cost, rel=1e-9)
+        assert score["normalized_score"] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_a_kept_optimum_is_copied_once_and_refuses_too_few_tasks(stored, tmp_path):
@@ -207,8 +258,8 @@ def test_a_kept_optimum_is_copied_once_and_refuses_too_few_tasks(stored, tmp_pat
     assert (tmp_path / "optimum-test.json").is_file()
     again = kept_optimum(tmp_path, "test", 3, workers=1)  # kept: nothing planned or copied
     assert again.tasks == stored.tasks[:3]
-    with pytest.raises(ValueError, match="fewer than --test-tasks 101"):
-        kept_optimum(tmp_path, "test", 101, workers=1)
+    with pytest.raises(ValueError, match="fewer than --test-tasks 1001"):
+        kept_optimum(tmp_path, "test", 1001, workers=1)
     with pytest.raises(ValueError, match="holds the optimum of the test split, not of validation"):
         kept_optimum(tmp_path / "other", "validation", 1, 1, source=stored_optimum_path("test"))
 

@@ -171,6 +171,48 @@ def test_demos_study_writes_minari_datasets_and_a_rerun_extends(tmp_path, monkey
     assert reach.metadata["env_id"] == "mybot_env:MyBotArmReach-v1"
 
 
+def test_a_reach_dataset_carries_the_scores_of_the_reference_and_the_optimum(
+    root, tmp_path, monkeypatch
+):
+    """Two reaches, the last train one (planned for its scores) and the first validation one
+    (its stored optimum): Minari's normalized score is 0 at the reference's mean return and about
+    1 at the closed-loop DDP expert's own episodes. A dataset of a changed task carries none."""
+    from mybot.agents.optimum import load_optimum
+    from mybot.planning.plan import plan
+
+    _offline(monkeypatch)
+    reach = "mybot_env:MyBotArmReach-v1"
+    npz = collect_demonstrations(reach, 2, tmp_path / "npz", seed=99_999, progress=False)
+    planned, plan_task = [], minari_dataset.optimum_of_task
+
+    def recorded(seed, **kwargs):
+        planned.append(seed)
+        return plan_task(seed, **kwargs)
+
+    monkeypatch.setattr(minari_dataset, "optimum_of_task", recorded)
+    write_minari_dataset(npz, tmp_path / "root", "mybot/reach/ddp-v1")
+    assert planned == [99_999]  # the validation reach's scores are the stored ones
+    with datasets_path(tmp_path / "root"):
+        dataset = minari.load_dataset("mybot/reach/ddp-v1")
+    env = gym.make(reach).unwrapped
+    reference, optimum = [], []
+    for seed in (99_999, 100_000):
+        env.reset(seed=seed)
+        reference.append(plan(task=env.task, max_iterations=1, coarse_factor=None).cost_history[0])
+        optimum.append(plan(task=env.task).cost)
+    assert optimum[1] == pytest.approx(load_optimum("validation").tasks[0].cost, rel=1e-6)
+    metadata = dataset.storage.metadata
+    assert metadata["ref_min_score"] == pytest.approx(-np.mean(reference), rel=1e-9)
+    assert metadata["ref_max_score"] == pytest.approx(-np.mean(optimum), rel=1e-6)
+    returns = [episode.rewards.sum() for episode in dataset.iterate_episodes()]
+    assert minari.get_normalized_score(dataset, -np.mean(reference)) == pytest.approx(0, abs=1e-9)
+    assert minari.get_normalized_score(dataset, np.mean(returns)) == pytest.approx(1, abs=1e-5)
+    with datasets_path(root):  # the paper task with a horizon of 20 steps: no known optimum
+        paper = minari.load_dataset(DATASET_ID)
+    with pytest.raises(ValueError, match="Reference score not provided"):
+        minari.get_normalized_score(paper, np.zeros(1))
+
+
 def test_demos_study_checks_the_dataset_id(tmp_path):
     with pytest.raises(SystemExit, match="--dataset-id goes with"):
         demos(["--out", str(tmp_path), "--dataset-id", "a/b-v0"])

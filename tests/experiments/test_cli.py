@@ -15,10 +15,10 @@ from packaging.utils import canonicalize_name
 from mybot.experiments.cli import main
 from mybot.experiments.command_line import EXTRAS
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 KEPT_VERBS = {"reference", "ddp", "reproduce", "optimum", "viapoint", "benchmark", "evaluate"}
 KEPT_VERBS |= {"train", "tune"}  # the verbs that need an extra
-STUDIES = ("w3_sweep", "compare", "scaling", "scratch", "demonstrations")
+STUDIES = ("w3_sweep", "compare", "scaling", "scratch", "demonstrations", "robustness")
 """The modules of mybot.experiments.studies, none of them a verb of ``mybot`` any more."""
 
 

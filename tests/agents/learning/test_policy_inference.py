@@ -14,7 +14,7 @@ from mybot.agents.policies import RunPolicy  # noqa: E402
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID, split_seeds  # noqa: E402
 from mybot.agents.training.loading import TrainedAgent  # noqa: E402
 
-POLICIES = Path(__file__).resolve().parent.parent / "experiments" / "policies"
+POLICIES = Path(__file__).resolve().parents[3] / "experiments" / "policies"
 RESIDUAL = ("reach-best", "reach-distilled-2000")
 # The MLP runs in float32 with its sums in another order than torch's: its terms, up to ~10 Nm/s
 # divided by residual_scale 8, differ by float32 round-off, well below this (actions in [-1, 1]).

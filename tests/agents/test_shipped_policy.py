@@ -21,7 +21,7 @@ from mybot.agents.optimum import load_optimum
 from mybot.agents.policies import RunPolicy
 from mybot.experiments.cli import main
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 POLICIES = ROOT / "experiments" / "policies"
 SHIPPED = sorted(path.name for path in POLICIES.iterdir() if path.is_dir())
 RESULTS = ROOT / "docs" / "results"
@@ -72,18 +72,21 @@ def test_reach_best_is_one_ppo_policy_averaging_its_six_networks():
     ("name", "split", "positions"),
     [
         ("reach-best", "validation", (0, 1, 2)),
-        ("reach-best", "test", (0, 2, 3)),
+        ("reach-best", "test", (0, 2, 3, 500)),
         ("reach-distilled-2000", "test", (0, 3)),
         ("reach-ppo-scratch", "test", (0, 3)),
     ],
 )
 def test_shipped_policy_reproduces_its_committed_scores(name, split, positions):
-    """Rows of the committed ``mybot benchmark`` JSON, scored again (test tasks 0, 2, 3 draw the
-    same reach on every CPU; torch's kernels leave round-off below 1e-6 relative)."""
+    """Rows of the committed ``mybot benchmark`` JSON, scored again (torch's kernels leave
+    round-off below 1e-6 relative): the ratio, the normalized score, the final error and both
+    successes."""
     for task, stored in _scores(name, split, positions):
         assert task.seed == stored["seed"]
         assert task.ratio == pytest.approx(stored["ratio"], rel=1e-6)
+        assert task.normalized_score == pytest.approx(stored["normalized_score"], rel=1e-6)
         assert task.final_error == pytest.approx(stored["final_error"], rel=1e-6)
+        assert (task.success, task.success_1cm) == (stored["success"], stored["success_1cm"])
 
 
 def test_no_run_record_names_a_path_of_one_machine():

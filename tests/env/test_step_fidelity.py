@@ -1,4 +1,4 @@
-"""``env.step`` returns the numbers it returned when ``tests/data/step_episodes.npz`` was
+"""``env.step`` returns the numbers it returned when ``tests/env/data/step_episodes.npz`` was
 recorded: observations, rewards, episode ends and every ``info`` value, over whole episodes of
 random actions (clipped ones among them) on the paper env, the residual reaches, the
 via-point reaches and a perturbed plant. Flags and counts must match exactly, floats to 1e-9
@@ -6,7 +6,7 @@ relative: on one machine the env's numbers repeat bit for bit, but another CPU's
 BLAS paths) may move the last bits of MuJoCo's step.
 
 Regenerate the file (only after a deliberate change of what the env computes) with
-``python tests/test_step_fidelity.py``.
+``python tests/env/test_step_fidelity.py``.
 """
 
 from pathlib import Path

@@ -18,7 +18,7 @@ from mybot.agents.evaluation import evaluate_policy_cost
 from mybot.agents.training.hyperparameters import load_hyperparameters
 from mybot.agents.training.loading import load_agent
 
-CONFIG = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "ppo.yml"
+CONFIG = Path(__file__).resolve().parents[2] / "experiments" / "configs" / "ppo.yml"
 ZOO = ["--algo", "ppo", "--env", "MyBotArm-v0", "--gym-packages", "mybot_env", "--seed", "0"]
 
 
