@@ -10,7 +10,8 @@
    collect's labeler (:mod:`mybot.agents.learning.labelers`): the plan's closed-loop law, or
    the DDP-MPC expert re-planned from the learner's own state. Reaches go to the backend in
    units of :data:`UNIT_REACHES`.
-2. **stores** the round's samples (:class:`~mybot.agents.learning.dataset.DatasetStore`);
+2. **stores** the round's samples (:class:`~mybot.agents.learning.dataset.DatasetStore`), the
+   labels before the workspace's ``label_from_phase`` set to 0;
 3. **fits** every member of the network (:func:`~mybot.agents.learning.learner.fit`) on the
    ``earlier`` samples (data of earlier stages, which anchor the fit to what was learned), the
    samples of the rounds so far (DAgger's aggregation) and the ``anchors``: states with each
@@ -54,6 +55,7 @@ from mybot.agents.learning.policy import ResidualEnsemble, ResidualNetwork, netw
 from mybot.agents.learning.rollout import Labeler, rollout
 from mybot.agents.parallel import Backend, map_units
 from mybot.agents.task_splits import TASK_FAMILY_ENV_ID
+from mybot_env.envs.arguments import OBSERVATION_LAYOUT
 
 UNIT_REACHES = 10
 """Reaches per parallel unit of a collection."""
@@ -99,7 +101,11 @@ class Round:
 @dataclass(frozen=True)
 class Workspace:
     """Where and how a network's rounds run: ``directory`` keeps their files; ``seed`` and a
-    round's place (its stream) seed everything it draws."""
+    round's place (its stream) seed everything it draws. A collected label at a phase i/N
+    below ``label_from_phase`` is stored as 0 (the reference's own action there, the expert's
+    residual from that phase on); a statistics round fixes the network's gain with or without
+    ``feedback`` and keeps its MLP to the observation entries ``seen`` (None: all;
+    :func:`~mybot.agents.learning.learner.set_statistics`)."""
 
     directory: Path
     env_kwargs: dict[str, Any]
@@ -107,6 +113,9 @@ class Workspace:
     seed: int
     backend: Backend | int = 1
     progress: bool = True
+    label_from_phase: float = 0.0
+    feedback: bool = True
+    seen: tuple[bool, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -248,7 +257,7 @@ def dagger(
                 "learner_joint_range_cost": _mean([v.joint_range_cost for v in learner]),
             }
             samples = aggregate([Samples(v.observations, v.labels) for v in visits])
-            store.write(round_.name, samples, summary)
+            store.write(round_.name, _from_phase(samples, workspace.label_from_phase), summary)
         own.append(store.read(round_.name))
         if weights.is_file():
             stored = th.load(weights, weights_only=True)
@@ -258,7 +267,9 @@ def dagger(
         if round_.statistics:
             if len(nets) != 1:
                 raise ValueError("a statistics round fixes one network's gain, not an ensemble's")
-            set_statistics(network, [workspace.plans[s] for s in round_.seeds], own[-1])
+            seen = None if workspace.seen is None else np.asarray(workspace.seen)
+            plans = [workspace.plans[s] for s in round_.seeds]
+            set_statistics(network, plans, own[-1], workspace.feedback, seen)
         data = aggregate([part for part in (earlier, *own) if part is not None])
         losses = []
         for k, member in enumerate(nets):
@@ -383,6 +394,14 @@ def anchor_samples(
     observations = np.concatenate([v.observations for v in visits if v.seed in chosen])
     labels = np.stack([network_residuals(member, observations) for member in members(network)])
     return Samples(observations, labels)
+
+
+def _from_phase(samples: Samples, phase: float) -> Samples:
+    """``samples`` with the labels of observations at a phase below ``phase`` set to 0."""
+    if phase == 0.0:
+        return samples
+    before = samples.observations[:, OBSERVATION_LAYOUT["phase"]] < phase
+    return Samples(samples.observations, np.where(before, 0.0, samples.labels))
 
 
 def _mean(values: Sequence[float]) -> float | None:

@@ -49,10 +49,19 @@ def new_network(hidden: Sequence[int], observation_dim: int, seed: int) -> Resid
     return ResidualNetwork(tuple(hidden), observation_dim)
 
 
-def set_statistics(network: ResidualNetwork, plans: Sequence[ExpertPlan], data: Samples) -> None:
-    """Fix the network's K (the mean gain of ``plans``) and normalization (of ``data``)."""
+def set_statistics(
+    network: ResidualNetwork,
+    plans: Sequence[ExpertPlan],
+    data: Samples,
+    feedback: bool = True,
+    seen: np.ndarray | None = None,
+) -> None:
+    """Fix the network's K (the mean gain of ``plans``, or 0 without ``feedback``) and
+    normalization (of ``data``; the MLP sees the entries of the mask ``seen``, default all)."""
     gain = mean_feedback_gain([plan.gains for plan in plans])
-    network.set_statistics(gain, data.observations, data.labels)
+    network.set_statistics(
+        gain if feedback else np.zeros_like(gain), data.observations, data.labels, seen
+    )
 
 
 def fit(

@@ -9,9 +9,10 @@ the reference's feedforward u*_i, and output
 with K a constant 7 x 21 feedback gain on the observed joint-space reference error (fitted to
 the DDP's time-varying gains, :func:`mean_feedback_gain`), m and d the observation mean and
 spread of the training data and s the spread of the labels (all stored in the network, so it
-takes raw observations). The linear term gives every task a stable tracking loop from the first
-fit on; the MLP learns the correction that turns tracking the reference into the DDP optimum's
-behaviour, as a function of the task (p0, pN), the phase and the state.
+takes raw observations); an entry the MLP is kept from has d = inf (its input is 0), and a
+network without feedback has K = 0. The linear term gives every task a stable tracking loop
+from the first fit on; the MLP learns the correction that turns tracking the reference into
+the DDP optimum's behaviour, as a function of the task (p0, pN), the phase and the state.
 
 An ensemble (:class:`ResidualEnsemble`) acts with the mean residual of several such networks,
 trained with different seeds: on reaches none of them was trained on, their errors are partly
@@ -74,11 +75,19 @@ class ResidualNetwork(nn.Module):
         feedback: np.ndarray,
         observations: np.ndarray,
         labels: np.ndarray,
+        seen: np.ndarray | None = None,
     ) -> None:
-        """Fix K and the normalization from training data (before fitting the MLP)."""
+        """Fix K and the normalization from training data (before fitting the MLP).
+
+        ``seen`` (a boolean mask of the observation's entries, default all) keeps the MLP to
+        the entries it marks: the others get an infinite spread, so the MLP's input there is
+        0 whatever they hold."""
+        spread = observations.std(0) + 1e-8
+        if seen is not None:
+            spread = np.where(seen, spread, np.inf)
         self.feedback.copy_(th.as_tensor(feedback, dtype=th.float64))
         self.observation_mean.copy_(th.as_tensor(observations.mean(0), dtype=th.float32))
-        self.observation_std.copy_(th.as_tensor(observations.std(0) + 1e-8, dtype=th.float32))
+        self.observation_std.copy_(th.as_tensor(spread, dtype=th.float32))
         residual = labels - self.linear_part(observations)
         self.label_std.copy_(th.as_tensor(residual.std(0) + 1e-8, dtype=th.float32))
 

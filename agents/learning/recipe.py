@@ -19,6 +19,21 @@ A recipe (:class:`Recipe`, read by :func:`load_recipe`) names, in order:
    (:func:`~mybot.agents.benchmark.benchmark_policy`), the only split the run reads besides
    train; it never reads the test split.
 
+What every network of the run learns, beside ``hidden`` (its MLP's layer widths) and
+``residual_scale`` (Nm/s of a unit action):
+
+- ``inputs``: the parts of the observation its MLP sees (names of :func:`observation_parts`),
+  default all of them. A hundred reaches tell how the optimum's residual depends on the
+  phase and the reference's torque rate u*_i, not how it depends on the task's poses, which
+  the MLP then does better not to see;
+- ``feedback``: the linear part K (x - x*) of the network (true, the default) or none (false:
+  K = 0, the residual is the MLP's alone);
+- ``label_from_phase``: every collected label at a phase i/N below it is 0 (the reference's
+  own action), so the network learns the expert's residual only from that phase on and
+  replays the reference before it (default 0: everywhere). The optimum's residual at the end
+  of a reach (where it lets the torque settle) is common to the reaches, while the one before
+  is the task's own, which a net of few reaches gets wrong enough to miss the target.
+
 :func:`run_recipe` follows it into an output directory. Every finished unit (a block of plans,
 a round's data set, a round's fitted weights, the screening, the saved policy, each scored
 validation reach) is written atomically and skipped when the same recipe runs again in the
@@ -52,7 +67,7 @@ from mybot.agents.learning.dagger import (
     screen,
 )
 from mybot.agents.learning.dataset import DatasetStore, Samples, aggregate
-from mybot.agents.learning.labelers import load_or_plan
+from mybot.agents.learning.labelers import ExpertPlan, load_or_plan
 from mybot.agents.learning.learner import combine, members, new_network, randomness
 from mybot.agents.learning.policy import ResidualEnsemble, ResidualNetwork, save_policy
 from mybot.agents.learning.tasks import (
@@ -64,7 +79,14 @@ from mybot.agents.learning.tasks import (
 from mybot.agents.parallel import Backend, as_backend
 from mybot.agents.policies import RunPolicy
 from mybot.agents.training.artifacts import RUN_FILE, git_commit
-from mybot_env.envs.reference_residual import DEFAULT_RESIDUAL_SCALE, residual_observation_dim
+from mybot_env.envs.arguments import OBSERVATION_LAYOUT
+from mybot_env.envs.reference_residual import (
+    DEFAULT_RESIDUAL_SCALE,
+    JOINT_RANGE_DISTANCES,
+    REFERENCE_TORQUE_RATE,
+    STATE_ERROR,
+    residual_observation_dim,
+)
 from mybot_env.model import CONTROL_DIM
 
 RECIPE_FILE = "recipe.yml"
@@ -166,6 +188,9 @@ class Recipe:
     hidden: tuple[int, ...] = (256, 256)
     residual_scale: float = DEFAULT_RESIDUAL_SCALE
     joint_range_observation: bool = False
+    inputs: tuple[str, ...] | None = None
+    feedback: bool = True
+    label_from_phase: float = 0.0
     batch_size: int = 256
     validation_reaches: int = 200
 
@@ -180,6 +205,18 @@ class Recipe:
                 f"hidden must be layer widths >= 1 (none: an MLP of one linear layer), got "
                 f"{list(self.hidden)}"
             )
+        if not 0.0 <= self.label_from_phase < 1.0:
+            raise ValueError(
+                f"label_from_phase must lie in [0, 1) (a phase i/N), got {self.label_from_phase}"
+            )
+        if self.inputs is not None:
+            parts = observation_parts(self.joint_range_observation)
+            unknown = [name for name in self.inputs if name not in parts]
+            if not self.inputs or unknown or len(set(self.inputs)) < len(self.inputs):
+                raise ValueError(
+                    f"inputs must be distinct parts of the observation, one or more of "
+                    f"{', '.join(parts)}; got {list(self.inputs)}"
+                )
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
@@ -195,8 +232,45 @@ class Recipe:
         return residual_observation_dim(self.joint_range_observation)
 
     @property
+    def seen(self) -> tuple[bool, ...] | None:
+        """The mask of the observation entries the MLP sees (None: all), of ``inputs``."""
+        if self.inputs is None:
+            return None
+        seen = np.zeros(self.observation_dim, dtype=bool)
+        parts = observation_parts(self.joint_range_observation)
+        for name in self.inputs:
+            seen[parts[name]] = True
+        return tuple(bool(entry) for entry in seen)
+
+    def workspace(
+        self,
+        directory: Path,
+        plans: dict[int, ExpertPlan],
+        seed: int,
+        backend: Backend,
+        progress: bool,
+    ) -> Workspace:
+        """The :class:`~mybot.agents.learning.dagger.Workspace` of a network of this run."""
+        return Workspace(
+            directory, self.env_kwargs, plans, seed, backend, progress,
+            self.label_from_phase, self.feedback, self.seen,
+        )  # fmt: skip
+
+    @property
     def member_seeds(self) -> list[int]:
         return [self.seed + k for k in range(self.members)]
+
+
+def observation_parts(joint_range_observation: bool = False) -> dict[str, slice]:
+    """The named parts of the reference-residual env's observation (``inputs``)."""
+    parts = {
+        **OBSERVATION_LAYOUT,
+        "state_error": STATE_ERROR,
+        "reference_torque_rate": REFERENCE_TORQUE_RATE,
+    }
+    if joint_range_observation:
+        parts["joint_range_distances"] = JOINT_RANGE_DISTANCES
+    return parts
 
 
 def parse_recipe(data: Any) -> Recipe:
@@ -271,16 +345,12 @@ def run_recipe(
         networks, rounds = [], {}
         for k, seed in enumerate(recipe.member_seeds):
             name = f"member-{k}"
-            workspace = Workspace(
-                out / "members" / name, recipe.env_kwargs, by_seed, seed, backend, progress
-            )
+            workspace = recipe.workspace(out / "members" / name, by_seed, seed, backend, progress)
             network, rounds[name] = _member(recipe, distill_seeds, fresh_seeds, workspace)
             networks.append(network)
         network = networks[0] if len(networks) == 1 else combine(networks, recipe.hidden)
         if recipe.hard is not None:
-            workspace = Workspace(
-                out / "hard", recipe.env_kwargs, by_seed, recipe.seed, backend, progress
-            )
+            workspace = recipe.workspace(out / "hard", by_seed, recipe.seed, backend, progress)
             rounds["hard"] = _hard_stage(recipe.hard, recipe, network, screen_seeds, workspace)
         if not (out / RUN_FILE).is_file():  # written last: the policy is complete
             record = {
@@ -438,6 +508,10 @@ def _value(kind: Any, value: Any, key: str) -> Any:
         if not isinstance(value, list):
             raise ValueError(f"{key} must be a list, got {value!r}")
         return tuple(_value(arguments[0], item, key) for item in value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{key} must be a name, got {value!r}")
+        return value
     if kind is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{key} must be true or false, got {value!r}")

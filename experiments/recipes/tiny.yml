@@ -1,17 +1,19 @@
-# A tiny learning run: a few train reaches distilled with DART and one DAgger round into a small
-# network, one DAgger round with MPC labels on fresh reaches, scored on 5 validation reaches.
-# A check of the pipeline, not a good policy: a dozen reaches do not generalize to new ones
-# (thousands do, reach-best.yml). `mybot learn experiments/recipes/tiny.yml --out DIR` runs it
-# in well under a minute.
+# A tiny learning run, in about a minute: the plans of 100 train reaches replayed (no DART
+# noise, no DAgger round), their residuals from phase 0.9 on (zero before: the reference's own
+# action) distilled into a small network that sees only the phase and the reference's torque
+# rate u*_i, and has no linear feedback; scored on 20 validation reaches. What a hundred
+# reaches teach in common is how the optimum ends a reach (its torque settles), not the
+# task's own residual before it (thousands of reaches do, reach-best.yml). The settings were
+# chosen on held-out train reaches (200-299). `mybot learn experiments/recipes/tiny.yml
+# --out DIR` runs it.
 seed: 0
 hidden: [64, 64]
+inputs: [phase, reference_torque_rate]
+feedback: false
+label_from_phase: 0.9
 distill:
-  reaches: 12
-  noise: [0.0, 1.0, 3.0]
-  epochs: 30
-  dagger_rounds: 1
-fresh:
-  reaches: 2
-  rounds: 1
+  reaches: 100
   noise: [0.0]
-validation_reaches: 5
+  epochs: 150
+  dagger_rounds: 0
+validation_reaches: 20
