@@ -12,7 +12,12 @@ turn episode by episode (so that a burst of load on the machine hits all of them
 - ``env.step`` of the env the id's entry point builds (bare: the arm env, or with
   ``--reference-residual`` its ``ReferenceResidual`` wrapper);
 - the same through ``gym.make`` (Gymnasium's TimeLimit, OrderEnforcing and PassiveEnvChecker
-  around it).
+  around it);
+- beside them, Gymnasium's own ``Reacher-v5`` (a 2-link MuJoCo arm, frame skip 2): its raw
+  ``mujoco.mj_step(model, data, nstep=2)`` with the action in ``ctrl``, its bare ``env.step``
+  and the same through ``gym.make``, on uniform actions in its box, in episodes of its own 50
+  steps (resets outside the timed blocks), so that both envs' ratios to their raw step print
+  side by side.
 
 Every episode starts from ``reset(seed=...)`` with the same seed, so that a reach env replays
 the same task; resets are outside the timed blocks. The reported figure is the median over
@@ -44,6 +49,10 @@ TARGET_RATIO = 1.5
 RAW = "raw mujoco.mj_step"
 BARE = "env.step (bare)"
 MADE = "env.step (gym.make)"
+REACHER = "Reacher-v5"
+REACHER_RAW = f"{REACHER} raw mj_step x2"
+REACHER_BARE = f"{REACHER} {BARE}"
+REACHER_MADE = f"{REACHER} {MADE}"
 
 
 def time_episode(
@@ -55,6 +64,20 @@ def time_episode(
     for action in episode:
         step_once(action)
     return time.perf_counter() - start
+
+
+def time_episodes(
+    reset: Callable[[], None],
+    step_once: Callable[[np.ndarray], None],
+    actions: np.ndarray,
+    length: int,
+) -> float:
+    """Seconds of the rows of ``actions`` played as episodes of ``length`` steps, each reset
+    excluded."""
+    return sum(
+        time_episode(reset, step_once, actions[start : start + length])
+        for start in range(0, len(actions), length)
+    )
 
 
 def bare_env(made: gym.Env) -> gym.Env:
@@ -106,13 +129,16 @@ def main() -> None:
         medians = benchmark(made, args.seed, actions, torque_rates, args.repeats)
         print(regime)
         for name, seconds in medians.items():
+            raw = medians[REACHER_RAW if name.startswith(REACHER) else RAW]
             print(
-                f"  {name:26s} {seconds * 1e6:8.2f} us   {1 / seconds:10,.0f} steps/s   "
-                f"{seconds / medians[RAW]:5.2f} x raw"
+                f"  {name:32s} {seconds * 1e6:8.2f} us   {1 / seconds:10,.0f} steps/s   "
+                f"{seconds / raw:5.2f} x raw"
             )
         print(
             f"  ratio to raw mj_step: {medians[BARE] / medians[RAW]:.2f} bare, "
-            f"{medians[MADE] / medians[RAW]:.2f} via gym.make (target: at most {TARGET_RATIO})"
+            f"{medians[MADE] / medians[RAW]:.2f} via gym.make (target: at most {TARGET_RATIO}); "
+            f"{REACHER}: {medians[REACHER_BARE] / medians[REACHER_RAW]:.2f} bare, "
+            f"{medians[REACHER_MADE] / medians[REACHER_RAW]:.2f} via gym.make"
         )
 
 
@@ -120,7 +146,8 @@ def benchmark(
     made: gym.Env, seed: int, actions: np.ndarray, torque_rates: np.ndarray, repeats: int
 ) -> dict[str, float]:
     """Median seconds per step of each candidate, interleaved over ``repeats``; the envs take
-    ``actions``, the raw steps the ``torque_rates`` (N, 7) per episode that they apply."""
+    ``actions``, the raw steps the ``torque_rates`` (N, 7) per episode that they apply;
+    Reacher-v5's candidates as many uniform actions, in episodes of its length."""
     bare, arm = bare_env(made), made.unwrapped
     model = arm.model
     raw = mujoco.MjData(model)
@@ -133,18 +160,52 @@ def benchmark(
         raw.ctrl[:] = torque_rate
         mujoco.mj_step(model, raw)
 
+    reacher_made = gym.make(REACHER)
+    reacher_bare, reacher = bare_env(reacher_made), reacher_made.unwrapped
+    reacher_raw, frame_skip = mujoco.MjData(reacher.model), reacher.frame_skip
+    reacher_made.reset(seed=seed)
+    reacher_length = reacher_made.spec.max_episode_steps
+
+    def reacher_raw_step(action: np.ndarray) -> None:
+        reacher_raw.ctrl[:] = action
+        mujoco.mj_step(reacher.model, reacher_raw, nstep=frame_skip)
+
+    space = reacher_made.action_space
+    reacher_actions = np.random.default_rng(seed).uniform(
+        space.low, space.high, (*actions.shape[:2], space.shape[0])
+    )
+    reacher_actions = reacher_actions.astype(space.dtype)
+    whole = actions.shape[1]
     candidates = {
-        RAW: (raw_reset, raw_step, torque_rates),
-        "mybot_env.dynamics.step": (raw_reset, lambda u: step(model, raw, u), torque_rates),
-        BARE: (lambda: bare.reset(seed=seed), bare.step, actions),
-        MADE: (lambda: made.reset(seed=seed), made.step, actions),
+        RAW: (raw_reset, raw_step, torque_rates, whole),
+        "mybot_env.dynamics.step": (raw_reset, lambda u: step(model, raw, u), torque_rates, whole),
+        BARE: (lambda: bare.reset(seed=seed), bare.step, actions, whole),
+        MADE: (lambda: made.reset(seed=seed), made.step, actions, whole),
+        REACHER_RAW: (
+            lambda: mujoco.mj_resetData(reacher.model, reacher_raw),
+            reacher_raw_step,
+            reacher_actions,
+            reacher_length,
+        ),
+        REACHER_BARE: (
+            lambda: reacher_bare.reset(seed=seed),
+            reacher_bare.step,
+            reacher_actions,
+            reacher_length,
+        ),
+        REACHER_MADE: (
+            lambda: reacher_made.reset(seed=seed),
+            reacher_made.step,
+            reacher_actions,
+            reacher_length,
+        ),
     }
     samples: dict[str, list[float]] = {name: [] for name in candidates}
     for _ in range(repeats):
         elapsed = dict.fromkeys(candidates, 0.0)
         for episode in range(len(actions)):
-            for name, (reset, step_once, inputs) in candidates.items():
-                elapsed[name] += time_episode(reset, step_once, inputs[episode])
+            for name, (reset, step_once, inputs, length) in candidates.items():
+                elapsed[name] += time_episodes(reset, step_once, inputs[episode], length)
         for name, seconds in elapsed.items():
             samples[name].append(seconds / actions[:, :, 0].size)
     return {name: statistics.median(values) for name, values in samples.items()}

@@ -88,7 +88,9 @@ def rollout(
 
     ``data`` (a fresh ``MjData`` by default) is reset first; the N steps of :func:`step` then
     run in one compiled loop around MuJoCo's own ``mj_step``, so the states are bit for bit
-    those of calling :func:`step` N times.
+    those of calling :func:`step` N times. Bindings that expose no struct addresses
+    (:func:`mybot_env.native_step.addresses_exposed`) get the same numbers from a Python loop
+    of the loop's compiled parts around ``mujoco.mj_step``.
     """
     initial_state = np.asarray(initial_state, dtype=float)
     torque_rates = np.asarray(torque_rates, dtype=float)
@@ -176,7 +178,17 @@ def _run(
     )
     controls = np.empty_like(feedforward)
     buffers = StateBuffers(data.qpos, data.qvel, data.act, data.ctrl)
-    _steps(native_step(model, data), buffers, model.opt.timestep, law, states, controls)
+    timestep = model.opt.timestep
+    compiled_step = native_step(model, data)
+    if compiled_step is not None:
+        _steps(compiled_step, buffers, timestep, law, states, controls)
+        return controls
+    # bindings without struct addresses: the same compiled steps around mujoco.mj_step
+    data.ctrl.fill(0.0)
+    for i in range(len(feedforward)):
+        _load(buffers, law, states, controls, i)
+        mujoco.mj_step(model, data)
+        _store(buffers, timestep, states, controls, i)
     return controls
 
 
@@ -190,30 +202,49 @@ def _steps(
     controls: np.ndarray,
 ) -> None:
     """x_{i+1} = step(x_i, u_i) for i < N with u_i of ``law``, written into ``states[1:]`` and
-    ``controls``: set (qpos, qvel, act), ctrl = 0, mj_step, act += u Ts."""
-    qpos, qvel, act, ctrl = buffers.qpos, buffers.qvel, buffers.act, buffers.ctrl
-    feedforward, nominal_states, gains = law.feedforward, law.nominal_states, law.gains
-    lower, upper = law.lower, law.upper
-    n, nu = feedforward.shape
-    nq = qpos.shape[0]
-    feedback, bounded = gains.shape[0] > 0, lower.shape[0] > 0
+    ``controls``: ctrl = 0, then per step :func:`_load`, mj_step, :func:`_store`."""
+    ctrl = buffers.ctrl
     for j in range(ctrl.shape[0]):
         ctrl[j] = 0.0
-    for i in range(n):
-        for a in range(nu):
-            u = feedforward[i, a]
-            if feedback:
-                for b in range(states.shape[1]):
-                    u += gains[i, a, b] * (states[i, b] - nominal_states[i, b])
-            if bounded:
-                u = min(max(u, lower[a]), upper[a])
-            controls[i, a] = u
-        for j in range(nq):
-            qpos[j] = states[i, j]
-            qvel[j] = states[i, nq + j]
-            act[j] = states[i, 2 * nq + j]
+    for i in range(law.feedforward.shape[0]):
+        _load(buffers, law, states, controls, i)
         mj_step.function(mj_step.model, mj_step.data)
-        for j in range(nq):
-            states[i + 1, j] = qpos[j]
-            states[i + 1, nq + j] = qvel[j]
-            states[i + 1, 2 * nq + j] = act[j] + controls[i, j] * timestep
+        _store(buffers, timestep, states, controls, i)
+
+
+@numba.njit(cache=True)
+def _load(
+    buffers: StateBuffers, law: ControlLaw, states: np.ndarray, controls: np.ndarray, i: int
+) -> None:
+    """u_i of ``law`` into ``controls[i]``; x_i = ``states[i]`` into (qpos, qvel, act)."""
+    qpos, qvel, act = buffers.qpos, buffers.qvel, buffers.act
+    feedforward, nominal_states, gains = law.feedforward, law.nominal_states, law.gains
+    lower, upper = law.lower, law.upper
+    nu = feedforward.shape[1]
+    nq = qpos.shape[0]
+    feedback, bounded = gains.shape[0] > 0, lower.shape[0] > 0
+    for a in range(nu):
+        u = feedforward[i, a]
+        if feedback:
+            for b in range(states.shape[1]):
+                u += gains[i, a, b] * (states[i, b] - nominal_states[i, b])
+        if bounded:
+            u = min(max(u, lower[a]), upper[a])
+        controls[i, a] = u
+    for j in range(nq):
+        qpos[j] = states[i, j]
+        qvel[j] = states[i, nq + j]
+        act[j] = states[i, 2 * nq + j]
+
+
+@numba.njit(cache=True)
+def _store(
+    buffers: StateBuffers, timestep: float, states: np.ndarray, controls: np.ndarray, i: int
+) -> None:
+    """x_{i+1} after mj_step into ``states[i + 1]``: (qpos, qvel, act + u_i Ts)."""
+    qpos, qvel, act = buffers.qpos, buffers.qvel, buffers.act
+    nq = qpos.shape[0]
+    for j in range(nq):
+        states[i + 1, j] = qpos[j]
+        states[i + 1, nq + j] = qvel[j]
+        states[i + 1, 2 * nq + j] = act[j] + controls[i, j] * timestep

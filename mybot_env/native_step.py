@@ -12,12 +12,16 @@ step is then MuJoCo's own, bit for bit. Two ways in:
   function costs microseconds per call: the way for a kernel called once per env step.
 
 The bindings expose the struct addresses only as their ``_address`` attribute; this module is
-the one place that reads it.
+the one place that reads it. Bindings without it (another mujoco version) still run everything:
+:func:`addresses_exposed` and :func:`native_step` tell the callers so (with one
+:class:`PythonStepWarning` per process), and they step through ``mujoco.mj_step`` and
+``mujoco.mj_kinematics`` from Python instead, the very same C functions.
 """
 
 from __future__ import annotations
 
 import ctypes
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -37,16 +41,40 @@ class NativeStep(NamedTuple):
     """Address of the data's ``mjData``."""
 
 
-def native_step(model: mujoco.MjModel, data: mujoco.MjData) -> NativeStep:
-    """The :class:`NativeStep` of ``model`` and ``data`` (valid while both are alive: keep
-    references to them for as long as it is used).
+class PythonStepWarning(RuntimeWarning):
+    """The compiled kernels step MuJoCo from Python, slower (the same numbers): these bindings
+    do not expose the struct addresses that compiled code calls ``mj_step`` on."""
 
-    Raises
-    ------
-    RuntimeError
-        If these bindings do not expose the struct addresses.
+
+def native_step(model: mujoco.MjModel, data: mujoco.MjData) -> NativeStep | None:
+    """The :class:`NativeStep` of ``model`` and ``data`` (valid while both are alive: keep
+    references to them for as long as it is used), or None where these bindings do not expose
+    the struct addresses (:func:`addresses_exposed`): the caller then calls ``mujoco.mj_step``.
     """
+    if not addresses_exposed(data):
+        return None
     return NativeStep(_MJ_STEP, struct_address(model), struct_address(data))
+
+
+def addresses_exposed(struct: mujoco.MjModel | mujoco.MjData) -> bool:
+    """Whether these bindings expose the address of ``struct``'s C struct (and so of every
+    ``MjModel`` and ``MjData``). Where they do not, the first call in a process issues a
+    :class:`PythonStepWarning`: the caller steps MuJoCo from Python instead."""
+    global _warned
+    try:
+        struct_address(struct)
+    except RuntimeError as error:
+        if not _warned:
+            _warned = True
+            warnings.warn(
+                f"{error}, so env.step and the rollouts of mybot_env.dynamics call "
+                "mujoco.mj_step and mujoco.mj_kinematics from Python between their compiled "
+                "parts: the same numbers, slower (a few Python calls per step)",
+                PythonStepWarning,
+                stacklevel=2,
+            )
+        return False
+    return True
 
 
 def struct_address(struct: mujoco.MjModel | mujoco.MjData) -> int:
@@ -59,7 +87,7 @@ def struct_address(struct: mujoco.MjModel | mujoco.MjData) -> int:
     """
     try:
         return int(struct._address)
-    except AttributeError as error:  # pragma: no cover - another version of the bindings
+    except AttributeError as error:
         raise RuntimeError(
             f"mujoco {mujoco.__version__}'s MjModel/MjData have no _address: the compiled "
             "kernels of mybot_env need the bindings' struct addresses"
@@ -103,6 +131,8 @@ def _model_data_function(library: ctypes.CDLL, name: str) -> ctypes._CFuncPtr:
     return function
 
 
+_warned = False
+"""Whether :func:`addresses_exposed` has warned in this process."""
 _LIBRARY = _load_library()
 _MJ_STEP = _model_data_function(_LIBRARY, "mj_step")
 MJ_STEP: int = ctypes.cast(_MJ_STEP, ctypes.c_void_p).value

@@ -42,7 +42,6 @@ from mybot_env.envs.step_kernels import (
     CHECK_DIVERGENCE,
     KERNEL_ACTION_DTYPES,
     NOT_FINITE,
-    MujocoViews,
     StepKernels,
 )
 from mybot_env.kinematics import ArmKinematics
@@ -268,7 +267,7 @@ class MyBotArmEnv(MujocoEnv, EpisodePickle):
         self.kinematics = ArmKinematics(self.model)
         self._qvel = self.data.qvel
         self._obs = np.zeros(self.observation_dim)
-        self._kernels = StepKernels(MujocoViews.of(self.data, self.kinematics.site_id), self._obs)
+        self._kernels = StepKernels.of(self.data, self.kinematics.site_id, self._obs)
         self._frame = self._kernels.frame  # pose and pose velocity of the current state
         self._needs_reset = True
         self.step_index = 0

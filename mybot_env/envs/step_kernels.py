@@ -12,7 +12,9 @@ one), so the kernels work on few arrays: :class:`MujocoViews` (views into ``MjDa
 env's observation, one :data:`WORK` record (the episode's weights and the step's scratch, named
 fields) and one :data:`TRACK` row per step (the reference and the via-point term).
 :class:`StepKernels` holds them and calls the kernels' compiled entry points for their types,
-skipping numba's per-call type dispatch.
+skipping numba's per-call type dispatch. Where the bindings expose no struct addresses
+(:func:`mybot_env.native_step.addresses_exposed`), :class:`PythonStepKernels` calls the same
+compiled parts of a step around ``mujoco.mj_step`` and ``mujoco.mj_kinematics`` from Python.
 """
 
 from __future__ import annotations
@@ -30,7 +32,13 @@ from mybot_env.envs.arguments import DIVERGENCE_JOINT_SPEED
 from mybot_env.joint_range_cost import joint_range_term
 from mybot_env.kinematics import _euler_arguments, linear_columns_into, pose_velocity_into
 from mybot_env.model import CONTROL_DIM
-from mybot_env.native_step import MJ_KINEMATICS, MJ_STEP, call_native, struct_address
+from mybot_env.native_step import (
+    MJ_KINEMATICS,
+    MJ_STEP,
+    addresses_exposed,
+    call_native,
+    struct_address,
+)
 from mybot_env.task import Task
 
 WORK = np.dtype(
@@ -173,10 +181,9 @@ def _finish_observation(work, track, obs, i):
 
 
 @numba.njit(cache=True)
-def _advance(calls, views, work, track, obs, applied, i):
-    """Step i of the env under ``applied`` (the clipped u_i of ``work.torque_rate`` scored):
-    l_i's terms at x_i into ``work.terms``, the step (eqs. 15-16), then, unless the joint speed
-    needs the caller's divergence test, x_{i+1}'s kinematics and :func:`_observe_state`."""
+def _score(views, work, track, obs, i):
+    """l_i's terms at x_i under ``work.torque_rate`` into ``work.terms``; ctrl = 0 (tau held
+    over the step, :func:`mybot_env.dynamics.step`)."""
     w = work[0]
     previous = track[i]
     via = 0.0
@@ -194,14 +201,30 @@ def _advance(calls, views, work, track, obs, applied, i):
     nu = views.act.shape[0]
     w.terms[0] = joint_range_term(obs[:nu], w.joint_range_weight, w.joint_lower, w.joint_upper)
     w.terms[1], w.terms[2], w.terms[3], w.terms[4] = pose, velocity, torque, via
-    views.ctrl[:] = 0.0  # tau held over the step (mybot_env.dynamics.step)
-    call_native(calls.step, calls.plant_model, calls.data)
-    for j in range(nu):
+    views.ctrl[:] = 0.0
+
+
+@numba.njit(cache=True)
+def _integrate(views, work, applied):
+    """After ``mj_step``: tau_{i+1} = tau_i + ``applied`` Ts (eq. 16); whether the squared joint
+    speed is below ``work.checked_speed`` (False for a non-finite one)."""
+    w = work[0]
+    for j in range(views.act.shape[0]):
         views.act[j] += applied[j] * w.timestep
     speed = 0.0
     for v in views.qvel:
         speed += v * v
-    if not speed < w.checked_speed:
+    return speed < w.checked_speed
+
+
+@numba.njit(cache=True)
+def _advance(calls, views, work, track, obs, applied, i):
+    """Step i of the env under ``applied`` (the clipped u_i of ``work.torque_rate`` scored):
+    :func:`_score`, the step (eqs. 15-16), then, unless the joint speed needs the caller's
+    divergence test, x_{i+1}'s kinematics and :func:`_observe_state`."""
+    _score(views, work, track, obs, i)
+    call_native(calls.step, calls.plant_model, calls.data)
+    if not _integrate(views, work, applied):
         return CHECK_DIVERGENCE
     call_native(calls.kinematics, calls.model, calls.data)
     _observe_state(views, work, track, obs, i + 1)
@@ -223,6 +246,30 @@ def advance(calls, views, work, track, obs, torque_rate, applied, i):
     """:func:`_advance` scoring ``torque_rate`` (the caller's validated u_i) under ``applied``."""
     work[0].torque_rate[:] = torque_rate
     return _advance(calls, views, work, track, obs, applied, i)
+
+
+@numba.njit(cache=True)
+def command_and_score(views, work, track, obs, action, i):
+    """:func:`_command` of ``action``, then, for a finite one, :func:`_score`: whether the
+    action was clipped, or None for a non-finite one (nothing done)."""
+    clipped = _command(work, action)
+    if clipped is None:
+        return None
+    _score(views, work, track, obs, i)
+    return clipped
+
+
+@numba.njit(cache=True)
+def score(views, work, track, obs, torque_rate, i):
+    """:func:`_score` of ``torque_rate`` (the caller's validated u_i)."""
+    work[0].torque_rate[:] = torque_rate
+    _score(views, work, track, obs, i)
+
+
+@numba.njit(cache=True)
+def integrate(views, work, applied):
+    """:func:`_integrate` under ``applied``."""
+    return _integrate(views, work, applied)
 
 
 @numba.njit(cache=True)
@@ -263,19 +310,54 @@ def finish(work, track, obs, i):
     return pose, velocity, torque, joint_range, via, position_error
 
 
+_ACTION_TYPES = {"float64": numba.float64[:], "float32": numba.float32[:]}
+"""numba's array type of each of :data:`KERNEL_ACTION_DTYPES`."""
+
+
 @functools.cache
 def _entry_points(*types: numba.types.Type) -> dict[str, object]:
-    """The kernels compiled (or loaded from numba's cache) for views, work, track and obs of
-    ``types``: ``step`` for float32 and float64 actions, and the others."""
-    calls, views, work, track, obs = types
-    vector, i = numba.float64[:], numba.int64
+    """The kernels every :class:`StepKernels` calls, compiled (or loaded from numba's cache)
+    for views, work, track and obs of ``types``."""
+    views, work, track, obs = types
+    i = numba.int64
     return {
-        "step_float64": step.compile((calls, views, work, track, obs, vector, i)),
-        "step_float32": step.compile((calls, views, work, track, obs, numba.float32[:], i)),
-        "advance": advance.compile((calls, views, work, track, obs, vector, vector, i)),
         "observe_state": observe_state.compile((views, work, track, obs, i)),
         "finish_observation": finish_observation.compile((work, track, obs, i)),
         "finish": finish.compile((work, track, obs, i)),
+    }
+
+
+@functools.cache
+def _native_entry_points(*types: numba.types.Type) -> dict[str, object]:
+    """The compiled steps that call MuJoCo by address, for calls, views, work, track and obs
+    of ``types``: ``step`` for each action dtype, and ``advance``."""
+    calls, views, work, track, obs = types
+    vector, i = numba.float64[:], numba.int64
+    return {
+        **{
+            f"step_{dtype}": step.compile((calls, views, work, track, obs, action, i))
+            for dtype, action in _ACTION_TYPES.items()
+        },
+        "advance": advance.compile((calls, views, work, track, obs, vector, vector, i)),
+    }
+
+
+@functools.cache
+def _python_entry_points(*types: numba.types.Type) -> dict[str, object]:
+    """The compiled parts of a step around MuJoCo's Python calls, for views, work, track and
+    obs of ``types``: ``command_and_score`` for each action dtype, ``score`` and
+    ``integrate``."""
+    views, work, track, obs = types
+    vector, i = numba.float64[:], numba.int64
+    return {
+        **{
+            f"command_and_score_{dtype}": command_and_score.compile(
+                (views, work, track, obs, action, i)
+            )
+            for dtype, action in _ACTION_TYPES.items()
+        },
+        "score": score.compile((views, work, track, obs, vector, i)),
+        "integrate": integrate.compile((views, work, vector)),
     }
 
 
@@ -284,8 +366,19 @@ class StepKernels:
     :data:`WORK` record it owns and the :data:`TRACK` of the episode (:meth:`install`).
 
     The entry points skip numba's type dispatch and convert their arguments by the compiled
-    signature: ``i`` an int, actions and torque rates 1-D float arrays of length nu.
+    signature: ``i`` an int, actions and torque rates 1-D float arrays of length nu. Build it
+    with :meth:`of`, which picks :class:`PythonStepKernels` for bindings that expose no
+    struct addresses.
     """
+
+    @classmethod
+    def of(cls, data: mujoco.MjData, site_id: int, obs: np.ndarray) -> StepKernels:
+        """The kernels on ``data``'s views (end effector ``site_id``) and ``obs``: compiled
+        calls of MuJoCo by address where these bindings expose the struct addresses, else
+        :class:`PythonStepKernels` (after one :class:`~mybot_env.native_step.PythonStepWarning`
+        per process)."""
+        kind = StepKernels if addresses_exposed(data) else PythonStepKernels
+        return kind(MujocoViews.of(data, site_id), obs)
 
     def __init__(self, views: MujocoViews, obs: np.ndarray) -> None:
         self.views, self.obs = views, obs
@@ -300,17 +393,22 @@ class StepKernels:
         arguments = record["euler_arguments"]
         self._arctan2_arguments = (arguments[0], arguments[1], record["angles"])
         self.track = np.zeros(1, TRACK)
-        self.calls = MujocoCalls(MJ_STEP, MJ_KINEMATICS, 0, 0, 0)
-        entry_points = _entry_points(
-            *(numba.typeof(group) for group in (self.calls, views, self.work, self.track, obs))
-        )
-        self._step_for = {
-            dtype: entry_points[f"step_{dtype}"] for dtype in map(np.dtype, KERNEL_ACTION_DTYPES)
-        }
-        self._advance = entry_points["advance"]
+        types = tuple(numba.typeof(group) for group in (views, self.work, self.track, obs))
+        entry_points = _entry_points(*types)
         self._observe_state = entry_points["observe_state"]
         self._finish_observation = entry_points["finish_observation"]
         self._finish = entry_points["finish"]
+        self._compile_steps(types)
+
+    def _compile_steps(self, types: tuple[numba.types.Type, ...]) -> None:
+        """The entry points of :meth:`step` and :meth:`advance` for views, work, track and obs
+        of ``types``."""
+        self.calls = MujocoCalls(MJ_STEP, MJ_KINEMATICS, 0, 0, 0)
+        entry_points = _native_entry_points(numba.typeof(self.calls), *types)
+        self._step_for = {
+            np.dtype(dtype): entry_points[f"step_{dtype}"] for dtype in KERNEL_ACTION_DTYPES
+        }
+        self._advance = entry_points["advance"]
 
     def bind(self, plant_model: mujoco.MjModel, model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Step ``data`` with ``plant_model`` and observe it on ``model`` (the caller keeps all
@@ -383,3 +481,45 @@ class StepKernels:
         """Z-Y-X Euler angles of the site from ``work.euler_arguments``, numpy's arctan2 as in
         :func:`mybot_env.kinematics.rotation_to_euler`."""
         np.arctan2(*self._arctan2_arguments)  # y, x and out
+
+
+class PythonStepKernels(StepKernels):
+    """:class:`StepKernels` for bindings that expose no struct addresses: the compiled parts of
+    a step (:func:`command_and_score` or :func:`score`, :func:`integrate`,
+    :func:`observe_state`) around ``mujoco.mj_step`` and ``mujoco.mj_kinematics`` called from
+    Python. The C functions and the arithmetic are the compiled step's, so are the numbers."""
+
+    def _compile_steps(self, types: tuple[numba.types.Type, ...]) -> None:
+        entry_points = _python_entry_points(*types)
+        self._command_and_score_for = {
+            np.dtype(dtype): entry_points[f"command_and_score_{dtype}"]
+            for dtype in KERNEL_ACTION_DTYPES
+        }
+        self._score = entry_points["score"]
+        self._integrate = entry_points["integrate"]
+        self._structs: tuple[mujoco.MjModel, mujoco.MjModel, mujoco.MjData] | None = None
+
+    def bind(self, plant_model: mujoco.MjModel, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self._structs = (plant_model, model, data)
+
+    def step(self, action: np.ndarray, i: int) -> tuple[int, bool]:
+        clipped = self._command_and_score_for[action.dtype](
+            self.views, self.work, self.track, self.obs, action, i
+        )
+        if clipped is None:
+            return NOT_FINITE, False
+        return self._step_from_python(self.torque_rate, i), clipped
+
+    def advance(self, torque_rate: np.ndarray, applied: np.ndarray, i: int) -> int:
+        self._score(self.views, self.work, self.track, self.obs, torque_rate, i)
+        return self._step_from_python(applied, i)
+
+    def _step_from_python(self, applied: np.ndarray, i: int) -> int:
+        """The scored step i under ``applied``, as :func:`_advance` after its :func:`_score`."""
+        plant_model, model, data = self._structs
+        mujoco.mj_step(plant_model, data)
+        if not self._integrate(self.views, self.work, applied):
+            return CHECK_DIVERGENCE
+        mujoco.mj_kinematics(model, data)
+        self._observe_state(self.views, self.work, self.track, self.obs, i + 1)
+        return ADVANCED
