@@ -4,7 +4,8 @@
 solves it with a preset of :mod:`mybot.planning.presets` (solver settings and derivative
 provider); with the default preset it starts from the task's optimum on a coarser time grid
 (:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`), the paper preset from eq. (9)'s
-controls.
+controls; with ``initial_controls`` either starts from the caller's controls instead (e.g. a
+learned policy's rollout, :mod:`mybot.agents.policy_warm_start`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Literal, NamedTuple
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from mybot.optimizers.ddp import DDPOptions, DDPResult, solve
 from mybot.optimizers.ddp_options import control_bounds
@@ -97,9 +99,10 @@ def plan(
     preset: Preset = "default",
     method: Literal["ilqr", "ddp"] | None = None,
     model: mujoco.MjModel | None = None,
-    coarse_factor: int | None = COARSE_FACTOR,
+    coarse_factor: int | None | Literal["default"] = "default",
     reference: ReferenceTrajectory | None = None,
     initial_state: np.ndarray | None = None,
+    initial_controls: ArrayLike | None = None,
     **options: object,
 ) -> DDPResult:
     """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV).
@@ -120,11 +123,12 @@ def plan(
         on its own dynamics: with analytic derivatives where they model it (scaled masses,
         inertias, centres of mass, joint damping), MuJoCo's finite differences where they do
         not (friction loss; :func:`~mybot.planning.presets.default_provider`).
-    coarse_factor : int or None
+    coarse_factor : int, None or "default"
         With the ``"default"`` preset, the solver starts from the task's optimum on a grid
         this many times coarser (:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`)
         where that grid exists; ``None`` starts from eq. (9)'s controls, as the ``"paper"``
-        preset always does.
+        preset always does. ``"default"``: :data:`~mybot.planning.coarse_start.COARSE_FACTOR`,
+        or no coarse solve where ``initial_controls`` are given.
     reference : ReferenceTrajectory, optional
         ``task``'s reference, which the cost tracks and whose eq. (9) controls start the
         solve; ``compute_reference(model, task)`` by default. A perturbed env's reward tracks the
@@ -132,6 +136,11 @@ def plan(
     initial_state : array_like, shape (21,), optional
         x_0; the reference's x*_0 by default. A perturbed env starts at x*_0 with the plant's
         holding torque (``env.unwrapped.state`` after reset).
+    initial_controls : array_like, shape (N, 7), optional
+        The solver's first guess, torque rates u_i in Nm/s (clipped into the control limits,
+        as every first guess is), instead of the preset's warm start: e.g. a learned policy's
+        rollout on the task (:func:`mybot.agents.policy_warm_start.policy_warm_start`). Not
+        with a ``coarse_factor``, which chooses the start these replace.
     **options
         Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
 
@@ -139,16 +148,26 @@ def plan(
     -------
     DDPResult
         ``cost_history[0]`` is the cost of the first iterate: the reference's own where the
-        solve starts from eq. (9)'s controls, which reproduce it.
+        solve starts from eq. (9)'s controls, which reproduce it. ``warm_start`` is the
+        coarse-grid solve, ``None`` where none ran (eq. 9's or ``initial_controls``).
 
     Raises
     ------
     ValueError
         For an unknown preset, invalid options, a reference whose horizon or Ts is not
-        ``model``'s and ``task``'s, or an ``initial_state`` that is not 21 finite numbers.
+        ``model``'s and ``task``'s, an ``initial_state`` that is not 21 finite numbers, or
+        ``initial_controls`` that are not (N, 7) finite numbers or come with a
+        ``coarse_factor``.
     """
+    if initial_controls is not None and coarse_factor != "default":
+        raise ValueError(
+            f"give initial_controls or coarse_factor (got {coarse_factor!r}), not both: the "
+            "initial controls replace the warm start that coarse_factor chooses"
+        )
     if task is None:
         task = Task.paper() if reference is None else reference.task
+    if initial_controls is not None:
+        initial_controls = checked_controls(initial_controls, task.horizon)
     model = load_model(timestep=task.timestep) if model is None else model
     settings = preset_options(preset, method, **options)
     if reference is None:
@@ -156,7 +175,36 @@ def plan(
     problem = MyBotProblem(
         model, reference, provider=preset_provider(model, preset), initial_state=initial_state
     )
-    warm = coarse_warm_start(problem, settings, coarse_factor if preset == "default" else None)
+    if initial_controls is not None:
+        warm = WarmStart(initial_controls, None)
+    else:
+        factor = COARSE_FACTOR if coarse_factor == "default" else coarse_factor
+        warm = coarse_warm_start(problem, settings, factor if preset == "default" else None)
     result = solve(problem, problem.initial_state, warm.controls, settings)
     result.warm_start = warm.coarse
     return result
+
+
+def checked_controls(controls: ArrayLike, horizon: int) -> np.ndarray:
+    """``controls`` as a float array (N, 7) of torque rates for a task of ``horizon`` N steps.
+
+    Raises
+    ------
+    ValueError
+        If they are not numbers of shape (N, 7), or not all finite.
+    """
+    try:
+        array = np.array(controls, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(
+            f"initial_controls must be numbers (torque rates in Nm/s), got {type(controls)}"
+        ) from error
+    if array.shape != (horizon, CONTROL_DIM):
+        raise ValueError(
+            f"initial_controls must have shape ({horizon}, {CONTROL_DIM}) (one torque rate per "
+            f"step of the task's horizon), got {array.shape}"
+        )
+    if not np.isfinite(array).all():
+        step = int(np.argmax(~np.isfinite(array).all(axis=1)))
+        raise ValueError(f"initial_controls must be finite; step {step} is {array[step].tolist()}")
+    return array
