@@ -26,6 +26,8 @@ from mybot.agents.demonstrations import episode_files, iter_episodes  # noqa: E4
 from mybot.agents.local_cluster import LocalRayCluster, alive  # noqa: E402
 from mybot.experiments.cli import main  # noqa: E402
 
+pytestmark = pytest.mark.slow  # a local Ray cluster of several nodes
+
 REACH = "mybot_env:MyBotArmReach-v0"
 EPISODES = 8
 UNIT_TASK = "roll_out_shard"

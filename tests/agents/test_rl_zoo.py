@@ -18,6 +18,8 @@ from mybot.agents.evaluation import evaluate_policy_cost
 from mybot.agents.training.hyperparameters import load_hyperparameters
 from mybot.agents.training.loading import load_agent
 
+pytestmark = pytest.mark.slow  # RL Zoo trains and replays in subprocesses
+
 CONFIG = Path(__file__).resolve().parents[2] / "experiments" / "configs" / "ppo.yml"
 ZOO = ["--algo", "ppo", "--env", "MyBotArm-v0", "--gym-packages", "mybot_env", "--seed", "0"]
 

@@ -94,6 +94,7 @@ def paper_env():
     env.close()
 
 
+@pytest.mark.slow
 def test_registered_ids_make_from_a_fresh_interpreter():
     script = (
         "import gymnasium as gym, numpy as np\n"

@@ -2,13 +2,17 @@
 
 Runs the command twice in a fresh ``NUMBA_CACHE_DIR`` (subprocesses, so each starts cold):
 the first fills the cache, the second only loads it, so no cache file is added or rewritten.
-This is the one slow test (the first run compiles every kernel, tens of seconds).
+The first run compiles every kernel (tens of seconds), hence the slow marker.
 """
 
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow  # every kernel compiled cold in a subprocess
 
 
 def cache_files(folder: Path) -> dict[str, tuple[int, int]]:
