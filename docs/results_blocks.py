@@ -9,7 +9,8 @@ comparison report of a finished comparison study (if ``--compare`` names one) in
 finished scaling study (``--scaling``) into ``docs/results/scaling``, the curve of a finished
 from-scratch study (``--scratch``) into ``docs/results/scratch`` and ``docs/figures``, the
 record of a finished robustness study (``--robustness``) into ``docs/results/robustness`` and
-``docs/figures``, draws the
+``docs/figures``, the record of a finished seed-spread study (``--seed-spread``) into
+``docs/results/seed-spread``, draws the
 ratio distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and
 rewrites every block of ``docs/results.md`` from them, the benchmark tables from the committed
 ``mybot benchmark`` outputs under ``docs/results/benchmark`` and ``docs/results/validation``.
@@ -19,7 +20,8 @@ or retune).
 
 Usage: ``python docs/results_blocks.py [--results results/docs] [--compare results/compare]
 [--tune results/tune] [--tune-family results/tune-family] [--scaling results/scaling]
-[--scratch results/scratch] [--robustness results/robustness]``.
+[--scratch results/scratch] [--robustness results/robustness]
+[--seed-spread results/seed-spread]``.
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
 """The ``curve.json`` of a finished from-scratch study (``mybot.experiments.studies.scratch``)."""
 ROBUSTNESS_RESULTS = ROOT / "docs" / "results" / "robustness" / "robustness.json"
 """The record of a finished robustness study (``mybot.experiments.studies.robustness``)."""
+SEED_SPREAD_RESULTS = ROOT / "docs" / "results" / "seed-spread" / "spread.json"
+"""The record of a finished seed-spread study (``mybot.experiments.studies.seed_spread``)."""
 AMORTIZATION_RESULTS = ROOT / "docs" / "results" / "amortization" / "amortization.json"
 """The ``--out`` of ``benchmarks/bench_amortization.py``: time to the first action, per step."""
 RATIO_FIGURE = FIGURES / "reach_ratios.png"
@@ -77,6 +81,7 @@ RUNS = {
     "scaling": "python -m mybot.experiments.studies.scaling",
     "scratch": "python -m mybot.experiments.studies.scratch",
     "robustness": "python -m mybot.experiments.studies.robustness",
+    "seed-spread": "python -m mybot.experiments.studies.seed_spread",
     "tune": "mybot tune",
     "tune:family": "mybot tune --family",
 }
@@ -129,6 +134,13 @@ def robustness_table(path: Path = ROBUSTNESS_RESULTS) -> str:
 
     record = json.loads(path.read_text())
     return robustness.table(record["summary"], record["units"])
+
+
+def seed_spread_table(path: Path = SEED_SPREAD_RESULTS) -> str:
+    """The seed-spread study's tables, from its record (the study's own ``spread.md``)."""
+    from mybot.experiments.studies import seed_spread
+
+    return seed_spread.table(json.loads(path.read_text()))
 
 
 def scaling_table(path: Path = SCALING_RESULTS) -> str:
@@ -252,6 +264,7 @@ def update(
     scaling: Path | None = None,
     scratch: Path | None = None,
     robustness: Path | None = None,
+    spread: Path | None = None,
 ) -> None:
     """Copy figures and the comparison and tuning reports into docs/, then rewrite the blocks
     of docs/results.md."""
@@ -265,6 +278,7 @@ def update(
         ("scaling", scaling, SCALING_RESULTS),
         ("scratch", scratch, SCRATCH_RESULTS),
         ("robustness", robustness, ROBUSTNESS_RESULTS),
+        ("seed-spread", spread, SEED_SPREAD_RESULTS),
     )
     for command, run, report in reports:  # one file of each finished run into docs/results
         if run is None:
@@ -300,6 +314,7 @@ def update(
         blocks[block] = (directory / "tune.md").read_text()
     blocks["scaling"] = scaling_table()
     blocks["robustness"] = robustness_table()
+    blocks["seed-spread"] = seed_spread_table()
     for name, content in blocks.items():
         text = replace_block(text, name, content)
     RESULTS.write_text(text)
@@ -314,6 +329,7 @@ def main() -> None:
     parser.add_argument("--scaling", type=Path, default=None)
     parser.add_argument("--scratch", type=Path, default=None)
     parser.add_argument("--robustness", type=Path, default=None)
+    parser.add_argument("--seed-spread", type=Path, default=None)
     args = parser.parse_args()
     update(
         args.results,
@@ -323,6 +339,7 @@ def main() -> None:
         args.scaling,
         args.scratch,
         args.robustness,
+        args.seed_spread,
     )
     print(f"updated {RESULTS} and {FIGURES}")
 

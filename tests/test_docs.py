@@ -34,7 +34,7 @@ DOC_PAGES = sorted((ROOT / "docs").glob("*.md"))
 CHECKED_BLOCKS = {
     "reproduce:metrics", "reproduce:summary", "reproduce:timing", "sweep", "viapoint", "compare",
     "benchmark:expert", "benchmark:excess", "benchmark:validation", "amortization", "tune",
-    "tune:family", "scaling", "robustness",
+    "tune:family", "scaling", "robustness", "seed-spread",
 }  # fmt: skip
 """The blocks of docs/results.md that the tests below check."""
 MARKER = re.compile(r"^<!-- ([\w:-]+) -->$", re.MULTILINE)
@@ -387,6 +387,19 @@ def test_results_robustness_table_is_the_committed_study_record():
     assert record["summary"] == summarize(record["units"], record["controllers"])
     assert len(record["units"]) == len(record["seeds"]) * len(record["levels"])
     assert blocks.read_block(RESULTS_TEXT, "robustness") == blocks.robustness_table()
+
+
+def test_results_seed_spread_table_is_the_committed_study_record():
+    """The block is the committed record's table, and the record's statistics are those of its
+    per-reach scores (the bootstrap redrawn from its fixed seed)."""
+    from mybot.experiments.studies.seed_spread import summarize
+
+    record = json.loads(blocks.SEED_SPREAD_RESULTS.read_text())
+    assert record["summary"] == summarize(record)
+    assert set(record["splits"]) == {"validation", "test"}
+    for scored in record["splits"].values():
+        assert len(scored["ratio"]) == len(scored["normalized_score"]) == len(record["seeds"])
+    assert blocks.read_block(RESULTS_TEXT, "seed-spread") == blocks.seed_spread_table()
 
 
 def test_results_prose_quotes_the_robustness_study():

@@ -16,8 +16,13 @@ A recipe (:class:`Recipe`, read by :func:`load_recipe`) names, in order:
    the policy's own labels on ``anchors`` others (:func:`~mybot.agents.learning.dagger.
    hard_rounds`);
 5. the validation benchmark on the first ``validation_reaches`` validation reaches
-   (:func:`~mybot.agents.benchmark.benchmark_policy`), the only split the run reads besides
-   train; it never reads the test split.
+   (:func:`~mybot.agents.benchmark.benchmark_policy`), the only split any stage or choice reads
+   besides train;
+6. the test benchmark on the first ``test_reaches`` test reaches (default: all 1,000; 0: none),
+   scored once, after the policy is saved and validated, by :func:`score_test`, a separate
+   final step that takes the finished policy directory alone, so that nothing the run learns
+   or chooses can depend on it. ``OUT/scores.md`` (:func:`scores_table`) and
+   ``OUT/scores.json`` put the validation and test rows side by side.
 
 What every network of the run learns, beside ``hidden`` (its MLP's layer widths) and
 ``residual_scale`` (Nm/s of a unit action):
@@ -36,14 +41,15 @@ What every network of the run learns, beside ``hidden`` (its MLP's layer widths)
 
 :func:`run_recipe` follows it into an output directory. Every finished unit (a block of plans,
 a round's data set, a round's fitted weights, the screening, the saved policy, each scored
-validation reach) is written atomically and skipped when the same recipe runs again in the
-same directory, so an interrupted run resumes with nothing lost and ends where an
+validation and test reach) is written atomically and skipped when the same recipe runs again in
+the same directory, so an interrupted run resumes with nothing lost and ends where an
 uninterrupted one would; a directory of another recipe is refused. The rollouts and plans run
 as units on a local pool or a Ray cluster (:mod:`mybot.agents.parallel`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import types
@@ -78,7 +84,8 @@ from mybot.agents.learning.tasks import (
 )
 from mybot.agents.parallel import Backend, as_backend
 from mybot.agents.policies import RunPolicy
-from mybot.agents.training.artifacts import RUN_FILE, git_commit
+from mybot.agents.task_splits import SPLITS
+from mybot.agents.training.artifacts import RUN_FILE, RunRecord, git_commit
 from mybot_env.envs.arguments import OBSERVATION_LAYOUT
 from mybot_env.envs.reference_residual import (
     DEFAULT_RESIDUAL_SCALE,
@@ -91,6 +98,11 @@ from mybot_env.model import CONTROL_DIM
 
 RECIPE_FILE = "recipe.yml"
 VALIDATION_DIR = "validation"
+TEST_DIR = "test"
+SCORES_FILE = "scores.json"
+SCORES_TABLE = "scores.md"
+TEST_SPLIT_SIZE = len(SPLITS["test"])
+"""How many reaches the test split holds (``test_reaches`` at most)."""
 SCREENING = "screening"
 """The hard stage's screening unit: the anchors' states and labels, the hard reaches."""
 
@@ -193,12 +205,18 @@ class Recipe:
     label_from_phase: float = 0.0
     batch_size: int = 256
     validation_reaches: int = 200
+    test_reaches: int = TEST_SPLIT_SIZE
 
     def __post_init__(self) -> None:
         _at_least(self, "members", 1)
         _at_least(self, "seed", 0)
         _at_least(self, "batch_size", 1)
         _at_least(self, "validation_reaches", 0)
+        if not 0 <= self.test_reaches <= TEST_SPLIT_SIZE:
+            raise ValueError(
+                f"test_reaches must be between 0 (no test benchmark) and {TEST_SPLIT_SIZE} (the "
+                f"whole test split), got {self.test_reaches}"
+            )
         _positive(self, "residual_scale")
         if any(width < 1 for width in self.hidden):
             raise ValueError(
@@ -299,11 +317,18 @@ def load_recipe(path: Path | str) -> Recipe:
 
 @dataclass(frozen=True)
 class LearnResult:
-    """Where a run wrote its policy, and the policy's validation benchmark (None with
-    ``validation_reaches`` 0)."""
+    """Where a run wrote its policy, and the policy's validation and test benchmarks (None
+    with ``validation_reaches`` or ``test_reaches`` 0)."""
 
     policy: Path
     validation: BenchmarkResult | None
+    test: BenchmarkResult | None = None
+
+    @property
+    def scores(self) -> dict[str, BenchmarkResult]:
+        """The benchmarks the run scored, validation before test."""
+        found = {"validation": self.validation, "test": self.test}
+        return {split: result for split, result in found.items() if result is not None}
 
 
 def run_recipe(
@@ -316,8 +341,9 @@ def run_recipe(
     """Follow the recipe at ``path`` into ``out`` (module docstring): ``OUT/recipe.yml``,
     ``OUT/plans/``, ``OUT/members/member-K/`` (each round's data and weights), ``OUT/hard/``,
     the policy itself (``OUT/model.zip`` and ``OUT/run.json``,
-    :func:`~mybot.agents.learning.policy.save_policy`) and ``OUT/validation/``
-    (``benchmark.json``, ``benchmark.csv``, ``ratios.png``).
+    :func:`~mybot.agents.learning.policy.save_policy`), ``OUT/validation/`` (``benchmark.json``,
+    ``benchmark.csv``, ``ratios.png``), then, from :func:`score_test`, ``OUT/test/`` (the same
+    files), and last ``OUT/scores.json`` and ``OUT/scores.md``: both splits side by side.
 
     ``backend`` is a :class:`~mybot.agents.parallel.Backend` or a number of local processes;
     ``plan_cache`` keeps the plans instead of ``OUT/plans`` (runs may share one).
@@ -376,7 +402,85 @@ def run_recipe(
                 store=out / VALIDATION_DIR / "units",
             )  # fmt: skip
             result.write(out / VALIDATION_DIR)
-    return LearnResult(out, result)
+        # last, on the finished policy alone: nothing above reads what it scores
+        test = None
+        if recipe.test_reaches:
+            test = score_test(out, recipe.test_reaches, backend, progress)
+    learned = LearnResult(out, result, test)
+    if learned.scores:
+        write_scores(out, learned.scores)
+    return learned
+
+
+def score_test(
+    policy: Path | str,
+    count: int | None = None,
+    backend: Backend | int = 1,
+    progress: bool = True,
+) -> BenchmarkResult:
+    """Score the finished policy directory ``policy`` (``model.zip`` and ``run.json``, read
+    through :class:`~mybot.agents.policies.RunPolicy`) on the first ``count`` test reaches (all
+    by default) into ``POLICY/test/``: the final step of :func:`run_recipe`, the one that reads
+    the test split. Each scored reach is kept in ``POLICY/test/units``, so a rerun scores only
+    the missing ones.
+
+    The label of the scores is the recipe's name that ``run.json`` records (else the
+    directory's name), as on the validation benchmark.
+
+    Raises ``ValueError`` for a directory without a policy or a ``count`` out of range."""
+    policy = Path(policy)
+    factory = RunPolicy(policy)
+    recipe = RunRecord.read(policy).built_by.get("recipe", {}).get("name")
+    label = policy.name if recipe is None else f"{Path(recipe).stem} ({recipe})"
+    result = benchmark_policy(
+        factory, "test", count, factory.env_kwargs(), backend, progress=progress, label=label,
+        store=policy / TEST_DIR / "units",
+    )  # fmt: skip
+    result.write(policy / TEST_DIR)
+    return result
+
+
+SCORES_COLUMNS = (
+    "split", "tasks", "normalized score mean", "mean ratio", "median", "p90", "p99", "success",
+    "success within 1 cm",
+)  # fmt: skip
+"""The columns of :func:`scores_table`."""
+
+
+def scores_table(results: dict[str, BenchmarkResult]) -> str:
+    """A markdown table of one row per split of ``results`` (:data:`SCORES_COLUMNS`)."""
+    lines = ["| " + " | ".join(SCORES_COLUMNS) + " |", "|---" * len(SCORES_COLUMNS) + "|"]
+    for split, result in results.items():
+        s = result.summary()
+        score = s.get("mean_normalized_score")
+        cells = [
+            split, str(len(result.tasks)), "n/a" if score is None else f"{score:.1f}",
+            f"{s['mean_ratio']:.4f}", f"{s['median_ratio']:.4f}", f"{s['p90_ratio']:.4f}",
+            f"{s['p99_ratio']:.4f}", f"{100 * s['success_rate']:.1f} %",
+            f"{100 * s['success_rate_1cm']:.1f} %",
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_scores(out: Path, results: dict[str, BenchmarkResult]) -> list[Path]:
+    """``OUT/scores.json`` (each split's task count and summary) and ``OUT/scores.md``
+    (:func:`scores_table`), beside the policy rather than in its ``run.json``, whose bytes
+    name the policy (:meth:`~mybot.agents.policies.RunPolicy.digest`)."""
+    record = {
+        split: {"tasks_count": len(result.tasks), **result.summary()}
+        for split, result in results.items()
+    }
+    written = []
+    for name, text in (
+        (SCORES_FILE, json.dumps(record, indent=1) + "\n"),
+        (SCORES_TABLE, scores_table(results)),
+    ):
+        temporary = out / f".{name}.tmp"
+        temporary.write_text(text)
+        os.replace(temporary, out / name)
+        written.append(out / name)
+    return written
 
 
 def _member(

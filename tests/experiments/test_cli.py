@@ -18,7 +18,9 @@ from mybot.experiments.command_line import EXTRAS
 ROOT = Path(__file__).resolve().parents[2]
 KEPT_VERBS = {"reference", "ddp", "reproduce", "optimum", "viapoint", "benchmark", "evaluate"}
 KEPT_VERBS |= {"train", "tune"}  # the verbs that need an extra
-STUDIES = ("w3_sweep", "compare", "scaling", "scratch", "demonstrations", "robustness")
+STUDIES = (
+    "w3_sweep", "compare", "scaling", "scratch", "demonstrations", "robustness", "seed_spread",
+)  # fmt: skip
 """The modules of mybot.experiments.studies, none of them a verb of ``mybot`` any more."""
 
 

@@ -1,6 +1,6 @@
 # Every stage of the pipeline at the smallest size (test_learn.py): a few train reaches distilled
 # with DART and one DAgger round into a small network, one DAgger round with MPC labels on fresh
-# reaches, scored on 5 validation reaches. A check of the stages, not a good policy: a dozen
+# reaches, scored on 5 validation reaches and 3 test reaches. A check of the stages, not a good policy: a dozen
 # reaches do not generalize to new ones (experiments/recipes/tiny.yml is the smallest recipe
 # that beats the reference).
 seed: 0
@@ -15,3 +15,4 @@ fresh:
   rounds: 1
   noise: [0.0]
 validation_reaches: 5
+test_reaches: 3

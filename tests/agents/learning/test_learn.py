@@ -1,10 +1,12 @@
 """``mybot learn``: the tiny recipe end to end, its resume after an interruption, what its
-policy records, and that it never reads the test split."""
+policy records, and that nothing but its final test step reads the test split."""
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +15,19 @@ import torch as th
 
 from mybot.agents import optimum, task_splits
 from mybot.agents.benchmark import benchmark_policy
-from mybot.agents.learning import dagger
+from mybot.agents.learning import dagger, recipe
 from mybot.agents.learning.policy import load_policy, network_residuals, policy_network
-from mybot.agents.learning.recipe import load_recipe, parse_recipe, run_recipe
+from mybot.agents.learning.recipe import (
+    SCORES_COLUMNS,
+    TEST_SPLIT_SIZE,
+    load_recipe,
+    parse_recipe,
+    run_recipe,
+)
 from mybot.agents.policies import ReferenceReplay
 from mybot.experiments.cli import main
+
+pytestmark = pytest.mark.slow  # two learning runs of a minute or more
 
 RECIPES = Path(__file__).resolve().parents[3] / "experiments" / "recipes"
 TINY = RECIPES / "tiny.yml"
@@ -25,33 +35,59 @@ PIPELINE = Path(__file__).with_name("pipeline.yml")
 """Every stage (DART, a DAgger round, fresh reaches with MPC labels) at the smallest size."""
 
 
+@dataclass
+class Seal:
+    """Whether the final test step is running (the seal open), and what each of its calls was
+    given: the policy directory and the names it held."""
+
+    open: bool = False
+    calls: list[tuple[Path, list[str]]] = field(default_factory=list)
+
+    def check(self, split: str, what: str) -> None:
+        assert split != "test" or self.open, f"the run read the test split's {what}"
+
+
 class SealedSplits(dict):
-    """The splits, with the test split's seeds behind a tripwire."""
+    """The splits, with the test split's seeds behind the seal."""
+
+    def __init__(self, splits, seal):
+        super().__init__(splits)
+        self.seal = seal
 
     def __getitem__(self, name):
-        assert name != "test", "the run read the test split's seeds"
+        self.seal.check(name, "seeds")
         return super().__getitem__(name)
 
 
 @pytest.fixture(scope="module")
 def no_test_split():
     """Drawing the test split's seeds (``split_seeds("test")``, wherever it was imported) or
-    reading its stored optimum (``load_optimum("test")``) fails the run: the protocol lets only
-    the final benchmark see the test split."""
-    stored_path = optimum.stored_optimum_path
+    reading its stored optimum (``load_optimum("test")``) fails the run anywhere but inside the
+    final test step, :func:`~mybot.agents.learning.recipe.score_test`: the protocol lets only
+    the final benchmark see the test split. Yields the :class:`Seal`."""
+    seal, stored_path, final_step = Seal(), optimum.stored_optimum_path, recipe.score_test
 
     def sealed_path(split):
-        assert split != "test", "the run read the test split's optimum"
+        seal.check(split, "optimum")
         return stored_path(split)
 
+    def opened_final_step(policy, *args, **kwargs):
+        seal.calls.append((Path(policy), sorted(os.listdir(policy))))
+        seal.open = True
+        try:
+            return final_step(policy, *args, **kwargs)
+        finally:
+            seal.open = False
+
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(task_splits, "SPLITS", SealedSplits(task_splits.SPLITS))
+        patch.setattr(task_splits, "SPLITS", SealedSplits(task_splits.SPLITS, seal))
         patch.setattr(optimum, "stored_optimum_path", sealed_path)
+        patch.setattr(recipe, "score_test", opened_final_step)
         for sealed in (lambda: task_splits.split_seeds("test"), lambda: optimum.load_optimum()):
             with pytest.raises(AssertionError, match="the run read the test split"):
                 sealed()
         assert optimum.load_optimum("validation").split == "validation"
-        yield
+        yield seal
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +131,7 @@ def test_an_interrupted_run_resumes_to_the_same_policy(runs):
     for name, weights in first.state_dict().items():
         assert th.equal(weights, theirs[name]), name
     assert [t.cost for t in whole.validation.tasks] == [t.cost for t in resumed.validation.tasks]
+    assert [t.cost for t in whole.test.tasks] == [t.cost for t in resumed.test.tasks]
 
 
 def test_the_tiny_recipe_beats_the_reference_on_the_validation_reaches_it_scores(tiny):
@@ -112,6 +149,44 @@ def test_the_tiny_recipe_beats_the_reference_on_the_validation_reaches_it_scores
     assert count >= 10
     assert scored.summary()["mean_ratio"] < reference.summary()["mean_ratio"]
     assert scored.summary()["success_rate"] >= reference.summary()["success_rate"]
+
+
+def test_the_run_ends_by_scoring_the_test_split_once_on_the_finished_policy(tiny, no_test_split):
+    """The final step saw the saved, validated policy before any test score existed; it wrote
+    the test benchmark of the recipe's first test reaches and the table of both splits."""
+    ((policy, held),) = [call for call in no_test_split.calls if call[0] == tiny.policy]
+    assert {"model.zip", "run.json", "validation"} <= set(held) and "test" not in held
+    count = load_recipe(TINY).test_reaches
+    assert [t.seed for t in tiny.test.tasks] == list(range(200_000, 200_000 + count))
+    written = json.loads((tiny.policy / "test" / "benchmark.json").read_text())
+    assert written["split"] == "test" and written["tasks_count"] == count
+    header, rule, *rows = (tiny.policy / "scores.md").read_text().splitlines()
+    assert header == "| " + " | ".join(SCORES_COLUMNS) + " |"
+    cells = [row.strip("| ").split(" | ") for row in rows]
+    assert [row[:2] for row in cells] == [["validation", "20"], ["test", str(count)]]
+    recorded = json.loads((tiny.policy / "scores.json").read_text())
+    for split, result in tiny.scores.items():
+        assert recorded[split]["mean_ratio"] == pytest.approx(result.summary()["mean_ratio"])
+    assert float(cells[1][3]) == pytest.approx(recorded["test"]["mean_ratio"], abs=1e-4)
+
+
+def test_the_test_step_reads_the_policy_directory_alone(tiny, tmp_path):
+    """The policy's two files copied elsewhere score the same on the first test reaches."""
+    for name in ("model.zip", "run.json"):
+        shutil.copyfile(tiny.policy / name, tmp_path / name)
+    scored = recipe.score_test(tmp_path, 3, 1, progress=False)
+    assert [t.cost for t in scored.tasks] == [t.cost for t in tiny.test.tasks[:3]]
+    assert (tmp_path / "test" / "benchmark.json").is_file()
+    assert scored.policy["label"] == tiny.test.policy["label"] == "tiny (tiny.yml)"
+
+
+def test_mybot_learn_prints_the_validation_and_test_rows(runs, capsys):
+    whole, _, _ = runs  # finished: the command reads its units back and scores nothing
+    argv = ["learn", str(PIPELINE), "--out", str(whole.policy), "--workers", "1"]
+    assert main([*argv, "--no-progress"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "| " + " | ".join(SCORES_COLUMNS) + " |"
+    assert [line.split(" | ")[0] for line in lines[3:]] == ["| validation", "| test"]
 
 
 def test_the_tiny_policy_learns_from_phase_and_reference_torque_rate_from_its_phase_on(tiny):
@@ -199,6 +274,9 @@ def test_the_shipped_recipes_are_valid():
         ({"feedback": "no"}, "feedback must be true or false"),
         ({"label_from_phase": 1.0}, r"label_from_phase must lie in \[0, 1\)"),
         ({"label_from_phase": -0.1}, r"label_from_phase must lie in \[0, 1\)"),
+        ({"test_reaches": TEST_SPLIT_SIZE + 1}, "test_reaches must be between 0 .* and 1000"),
+        ({"test_reaches": -1}, "test_reaches must be between 0"),
+        ({"test_reaches": 1.5}, "test_reaches must be an integer"),
     ],
 )
 def test_a_bad_learning_setting_is_refused_naming_its_key(setting, message):
