@@ -13,6 +13,7 @@ the same, which the stored optimum checks (:mod:`mybot.agents.optimum` keeps eac
 | ``train``      | 0 - 99,999        | 100,000 | demonstrations, DAgger, RL training           |
 | ``validation`` | 100,000 - 100,199 | 200     | every choice (settings, checkpoints, stops)   |
 | ``test``       | 200,000 - 200,999 | 1,000   | the reported benchmark, scored once at the end |
+| ``fresh``      | 400,000 - 400,999 | 1,000   | a check that no recipe runs, outside the rest  |
 
 The protocol: validation is the only split any choice sees (hyperparameters and other
 settings, which checkpoint or ensemble member to keep, when to stop); the test split is scored
@@ -21,7 +22,10 @@ recipe's last step, on the saved policy directory alone
 (:func:`mybot.agents.learning.recipe.score_test`). Training code never draws a test seed nor
 reads the test split's stored optimum (``tests/agents/learning/test_learn.py`` runs the
 learning pipeline and ``mybot train`` with both sealed, opened for that final step alone). The
-test split's first 100 seeds were the whole split before it grew to 1,000.
+test split's first 100 seeds were the whole split before it grew to 1,000. The ``fresh`` split,
+chosen once after the test split had been scored by earlier policies, is reaches nobody trained,
+tuned or tested on: ``mybot benchmark --split fresh`` checks that a policy's test row holds
+there; no recipe and no training code reads it (sealed like test).
 """
 
 from __future__ import annotations
@@ -31,13 +35,14 @@ from typing import Literal, get_args
 TASK_FAMILY_ENV_ID = "MyBotArmReach-v1"
 """The task family the splits index (its default keywords)."""
 
-SplitName = Literal["train", "validation", "test"]
+SplitName = Literal["train", "validation", "test", "fresh"]
 SPLIT_NAMES: tuple[str, ...] = get_args(SplitName)
 
 SPLITS: dict[str, range] = {
     "train": range(0, 100_000),
     "validation": range(100_000, 100_200),
     "test": range(200_000, 201_000),
+    "fresh": range(400_000, 401_000),
 }
 """Reset seeds of each split."""
 

@@ -13,7 +13,8 @@ record of a finished robustness study (``--robustness``) into ``docs/results/rob
 ``docs/results/seed-spread``, draws the
 ratio distributions of the committed benchmarks (``docs/figures/reach_ratios.png``), and
 rewrites every block of ``docs/results.md`` from them, the benchmark tables from the committed
-``mybot benchmark`` outputs under ``docs/results/benchmark`` and ``docs/results/validation``.
+``mybot benchmark`` outputs under ``docs/results/benchmark``, ``docs/results/validation`` and
+``docs/results/fresh``.
 ``tests/test_docs.py`` checks that the blocks equal a rerun (the paper task and the sweep are
 fast) or the committed reports (training and tuning take minutes, so the tests do not retrain
 or retune).
@@ -47,6 +48,8 @@ BENCHMARK_RESULTS = ROOT / "docs" / "results" / "benchmark"
 """One folder per policy, each the ``--out`` of a ``mybot benchmark`` run on the test split."""
 VALIDATION_RESULTS = ROOT / "docs" / "results" / "validation"
 """Likewise on the validation split (``--split validation``)."""
+FRESH_RESULTS = ROOT / "docs" / "results" / "fresh"
+"""Likewise on the fresh split (``--split fresh``), reaches outside every other split."""
 SCALING_RESULTS = ROOT / "docs" / "results" / "scaling" / "scaling.json"
 """The ``scaling.json`` of a finished scaling study (``mybot.experiments.studies.scaling``)."""
 SCRATCH_RESULTS = ROOT / "docs" / "results" / "scratch" / "curve.json"
@@ -164,10 +167,10 @@ BENCHMARK_COLUMNS = (
 """The columns of a benchmark row after the policy's (:func:`_summary_row`)."""
 
 
-def benchmark_table(directory: Path = BENCHMARK_RESULTS) -> str:
+def benchmark_table(directory: Path = BENCHMARK_RESULTS, split: str = "test") -> str:
     """A markdown table of the ``benchmark.json`` of every folder in ``directory``."""
     lines = [
-        f"| policy (test split) | {BENCHMARK_COLUMNS} |",
+        f"| policy ({split} split) | {BENCHMARK_COLUMNS} |",
         "|---" * (BENCHMARK_COLUMNS.count("|") + 2) + "|",
     ]
     for path in sorted(directory.glob("*/benchmark.json")):
@@ -309,6 +312,7 @@ def update(
     blocks["benchmark:expert"] = benchmark_table()
     blocks["benchmark:excess"] = excess_table()
     blocks["benchmark:validation"] = validation_table()
+    blocks["benchmark:fresh"] = benchmark_table(FRESH_RESULTS, "fresh")
     blocks["amortization"] = amortization_table()
     for block, directory in TUNE_RESULTS.items():
         blocks[block] = (directory / "tune.md").read_text()

@@ -33,8 +33,8 @@ RESULTS_TEXT = blocks.RESULTS.read_text()
 DOC_PAGES = sorted((ROOT / "docs").glob("*.md"))
 CHECKED_BLOCKS = {
     "reproduce:metrics", "reproduce:summary", "reproduce:timing", "sweep", "viapoint", "compare",
-    "benchmark:expert", "benchmark:excess", "benchmark:validation", "amortization", "tune",
-    "tune:family", "scaling", "robustness", "seed-spread",
+    "benchmark:expert", "benchmark:excess", "benchmark:validation", "benchmark:fresh",
+    "amortization", "tune", "tune:family", "scaling", "robustness", "seed-spread",
 }  # fmt: skip
 """The blocks of docs/results.md that the tests below check."""
 MARKER = re.compile(r"^<!-- ([\w:-]+) -->$", re.MULTILINE)
@@ -139,6 +139,21 @@ def test_results_prose_quotes_the_committed_benchmarks_and_scratch_curve():
     assert f"from {history[0]['mean_ratio']:.1f} at {history[0]['env_steps']:,}" in text
     scratch = _benchmark(blocks.BENCHMARK_RESULTS, "reach-ppo-scratch")
     assert f"it is {scratch['mean_ratio']:.1f} times the optimum" in text
+
+
+def test_results_prose_quotes_the_fresh_split_beside_the_test_split():
+    text = " ".join(RESULTS_TEXT.split())
+    fresh = _benchmark(blocks.FRESH_RESULTS, "reach-best")
+    test = _benchmark(blocks.BENCHMARK_RESULTS, "reach-best")
+    assert (
+        f"`reach-best` has mean ratio {fresh['mean_ratio']:.4f} and p99 {fresh['p99_ratio']:.4f}, "
+        f"against {test['mean_ratio']:.4f} and {test['p99_ratio']:.4f} on test, and "
+        f"{100 * fresh['success_rate']:.1f} % of them succeed, against "
+        f"{100 * test['success_rate']:.1f} %" in text
+    )
+    stored = load_optimum("fresh").tasks
+    converged = sum(task.status.startswith("converged") for task in stored)
+    assert f"({converged} of the {len(stored):,} converged;" in text
 
 
 def test_results_prose_quotes_the_protocol_and_the_test_splits_tail():
@@ -299,6 +314,9 @@ def test_results_benchmark_tables_are_the_committed_benchmark_outputs():
     assert blocks.read_block(RESULTS_TEXT, "benchmark:excess") == blocks.excess_table()
     assert list(blocks.VALIDATION_RESULTS.glob("*/benchmark.json")), "no committed validation"
     assert blocks.read_block(RESULTS_TEXT, "benchmark:validation") == blocks.validation_table()
+    assert list(blocks.FRESH_RESULTS.glob("*/benchmark.json")), "no committed fresh benchmark"
+    fresh = blocks.benchmark_table(blocks.FRESH_RESULTS, "fresh")
+    assert blocks.read_block(RESULTS_TEXT, "benchmark:fresh") == fresh
 
 
 def test_committed_benchmarks_are_whole_splits_scored_by_the_current_code():
@@ -308,6 +326,7 @@ def test_committed_benchmarks_are_whole_splits_scored_by_the_current_code():
     for folder, split in (
         (blocks.BENCHMARK_RESULTS, "test"),
         (blocks.VALIDATION_RESULTS, "validation"),
+        (blocks.FRESH_RESULTS, "fresh"),
     ):
         for path in folder.glob("*/benchmark.json"):
             written = json.loads(path.read_text())
@@ -328,7 +347,7 @@ def test_committed_benchmarks_are_whole_splits_scored_by_the_current_code():
 def test_committed_benchmarks_and_timings_are_of_shipped_policies():
     """Every committed policy benchmark and timing row is of a policy that ships."""
     policies = ROOT / "experiments" / "policies"
-    for folder in (blocks.BENCHMARK_RESULTS, blocks.VALIDATION_RESULTS):
+    for folder in (blocks.BENCHMARK_RESULTS, blocks.VALIDATION_RESULTS, blocks.FRESH_RESULTS):
         for path in folder.glob("*/benchmark.json"):
             label = json.loads(path.read_text())["policy"]["label"]
             if label.startswith("experiments/policies/"):

@@ -44,11 +44,12 @@ class Seal:
     calls: list[tuple[Path, list[str]]] = field(default_factory=list)
 
     def check(self, split: str, what: str) -> None:
+        assert split != "fresh", f"the run read the fresh split's {what}"  # never, by anything
         assert split != "test" or self.open, f"the run read the test split's {what}"
 
 
 class SealedSplits(dict):
-    """The splits, with the test split's seeds behind the seal."""
+    """The splits, with the test and fresh splits' seeds behind the seal."""
 
     def __init__(self, splits, seal):
         super().__init__(splits)
@@ -63,8 +64,9 @@ class SealedSplits(dict):
 def no_test_split():
     """Drawing the test split's seeds (``split_seeds("test")``, wherever it was imported) or
     reading its stored optimum (``load_optimum("test")``) fails the run anywhere but inside the
-    final test step, :func:`~mybot.agents.learning.recipe.score_test`: the protocol lets only
-    the final benchmark see the test split. Yields the :class:`Seal`."""
+    final test step, :func:`~mybot.agents.learning.recipe.score_test` (the fresh split's,
+    everywhere): the protocol lets only the final benchmark see the test split. Yields the
+    :class:`Seal`."""
     seal, stored_path, final_step = Seal(), optimum.stored_optimum_path, recipe.score_test
 
     def sealed_path(split):
@@ -86,6 +88,8 @@ def no_test_split():
         for sealed in (lambda: task_splits.split_seeds("test"), lambda: optimum.load_optimum()):
             with pytest.raises(AssertionError, match="the run read the test split"):
                 sealed()
+        with pytest.raises(AssertionError, match="the run read the fresh split"):
+            task_splits.split_seeds("fresh")
         assert optimum.load_optimum("validation").split == "validation"
         yield seal
 
