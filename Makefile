@@ -14,9 +14,12 @@ ROBUSTNESS ?=
 
 .PHONY: install system-packages reproduce docs test lint format clean
 
+# After pip, the warm-up compiles the numba kernels of `mybot reference`, `ddp` and `reproduce`
+# into numba's cache (tens of seconds, once), so that their first run only loads them.
 $(BIN)/mybot: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[rl,dev,zoo,minari,cluster,tune]"
+	$(BIN)/python -m mybot.experiments.warm_up
 	touch $@
 
 install: $(BIN)/mybot
