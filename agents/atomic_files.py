@@ -20,3 +20,9 @@ def atomic_file(path: Path | str) -> Iterator[IO[bytes]]:
     ) as file:
         yield file
     os.replace(file.name, path)
+
+
+def write_text(path: Path | str, text: str) -> None:
+    """Replace ``path`` whole with ``text`` (:func:`atomic_file`)."""
+    with atomic_file(path) as file:
+        file.write(text.encode())

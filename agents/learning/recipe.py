@@ -61,6 +61,7 @@ from typing import Any, ClassVar
 import numpy as np
 import yaml
 
+from mybot.agents.atomic_files import write_text
 from mybot.agents.benchmark import BenchmarkResult, benchmark_policy
 from mybot.agents.collection import package_versions
 from mybot.agents.learning.dagger import (
@@ -476,9 +477,7 @@ def write_scores(out: Path, results: dict[str, BenchmarkResult]) -> list[Path]:
         (SCORES_FILE, json.dumps(record, indent=1) + "\n"),
         (SCORES_TABLE, scores_table(results)),
     ):
-        temporary = out / f".{name}.tmp"
-        temporary.write_text(text)
-        os.replace(temporary, out / name)
+        write_text(out / name, text)
         written.append(out / name)
     return written
 

@@ -78,7 +78,7 @@ import gymnasium as gym
 import numpy as np
 
 import mybot_env  # noqa: F401  (registers the ids)
-from mybot.agents.atomic_files import atomic_file
+from mybot.agents.atomic_files import write_text
 from mybot.agents.benchmark import SUCCESS_RADIUS, is_success
 from mybot.agents.expert import EXPERT_MODES
 from mybot.agents.learning.rollout import Policy, rollout
@@ -108,7 +108,8 @@ CONTROLLERS: tuple[str, ...] = (
     "oracle_replay",
 )
 """Every controller the study can score, in the order of its table."""
-DEFAULT_POLICY = Path(__file__).resolve().parents[1] / "policies" / "reach-best"
+REPOSITORY = Path(__file__).resolve().parents[2]
+DEFAULT_POLICY = REPOSITORY / "experiments" / "policies" / "reach-best"
 
 COM_OFFSET = 0.02
 """Radius (m) of each link's CoM ball per unit level."""
@@ -388,20 +389,6 @@ def plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def _shown_path(path: Path) -> str:
-    """``path`` relative to the repository when inside it (a record names no machine's path)."""
-    repository = Path(__file__).resolve().parents[2]
-    try:
-        return str(path.resolve().relative_to(repository))
-    except ValueError:
-        return path.name
-
-
-def _write(path: Path, text: str) -> None:
-    with atomic_file(path) as file:
-        file.write(text.encode())
-
-
 def run_robustness(
     out: Path,
     reaches: int,
@@ -450,6 +437,7 @@ def run_robustness(
     }
     if "learned" in controllers:
         from mybot.agents.policies import RunPolicy  # the rl extra only when it is needed
+        from mybot.agents.training.artifacts import portable
 
         learned = RunPolicy(policy_dir)
         identity["policy_digest"] = learned.digest()
@@ -474,7 +462,8 @@ def run_robustness(
         "seeds": reach_seeds(reaches),
         "levels": sorted(float(level) for level in levels),
         "controllers": controllers,
-        "policy": _shown_path(policy_dir) if learned is not None else None,
+        # relative to the repository when inside it: a record names no machine's path
+        "policy": portable(str(policy_dir.resolve()), REPOSITORY) if learned is not None else None,
         "policy_digest": identity.get("policy_digest"),
         "recipe": recipe(),
         "perturbations": {repr(float(x)): asdict(perturbation(x)) for x in sorted(levels)},
@@ -482,8 +471,8 @@ def run_robustness(
         "units": results,
     }
     out.mkdir(parents=True, exist_ok=True)
-    _write(out / JSON_FILE, json.dumps(data, indent=1) + "\n")
-    _write(out / TABLE_FILE, table(rows, results))
+    write_text(out / JSON_FILE, json.dumps(data, indent=1) + "\n")
+    write_text(out / TABLE_FILE, table(rows, results))
     plot(rows, out / PLOT_FILE)
     return data
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,6 +36,7 @@ import numpy as np
 import yaml
 from scipy import stats
 
+from mybot.agents.atomic_files import write_text
 from mybot.experiments.command_line import study_main
 from mybot.experiments.commands.backend_arguments import (
     add_backend_arguments,
@@ -218,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     with backend:
         for seed in seeds:
             path = out / "recipes" / f"{args.recipe.stem}-seed-{seed}.yml"
-            _write(path, seed_recipe(text, args.recipe.name, seed))
+            write_text(path, seed_recipe(text, args.recipe.name, seed))
             runs[seed] = run_recipe(
                 path, out / f"seed-{seed}", backend, not args.no_progress, out / "plans"
             ).scores
@@ -244,18 +244,11 @@ def run(args: argparse.Namespace) -> int:
             "ratio": [result.ratios.tolist() for result in results],
         }
     record["summary"] = summarize(record)
-    _write(out / SPREAD_FILE, json.dumps(record, indent=1) + "\n")
-    _write(out / TABLE_FILE, table(record))
+    write_text(out / SPREAD_FILE, json.dumps(record, indent=1) + "\n")
+    write_text(out / TABLE_FILE, table(record))
     print(table(record), end="")
     print(f"wrote {out / SPREAD_FILE} and {out / TABLE_FILE}")
     return 0
-
-
-def _write(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically."""
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
