@@ -19,7 +19,7 @@ The protocol: validation is the only split any choice sees (hyperparameters and 
 settings, which checkpoint or ensemble member to keep, when to stop); the test split is scored
 once, on the finished policy, and its score changes nothing. ``mybot learn`` scores it as its
 recipe's last step, on the saved policy directory alone
-(:func:`mybot.agents.learning.recipe.score_test`). Training code never draws a test seed nor
+(:func:`mybot.agents.learning.scores.score_test`). Training code never draws a test seed nor
 reads the test split's stored optimum (``tests/agents/learning/test_learn.py`` runs the
 learning pipeline and ``mybot train`` with both sealed, opened for that final step alone). The
 test split's first 100 seeds were the whole split before it grew to 1,000. The ``fresh`` split,

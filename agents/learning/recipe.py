@@ -49,7 +49,6 @@ as units on a local pool or a Ray cluster (:mod:`mybot.agents.parallel`).
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import types
@@ -61,7 +60,6 @@ from typing import Any, ClassVar
 import numpy as np
 import yaml
 
-from mybot.agents.atomic_files import write_text
 from mybot.agents.benchmark import BenchmarkResult, benchmark_policy
 from mybot.agents.collection import package_versions
 from mybot.agents.learning.dagger import (
@@ -77,6 +75,7 @@ from mybot.agents.learning.dataset import DatasetStore, Samples, aggregate
 from mybot.agents.learning.labelers import ExpertPlan, load_or_plan
 from mybot.agents.learning.learner import combine, members, new_network, randomness
 from mybot.agents.learning.policy import ResidualEnsemble, ResidualNetwork, save_policy
+from mybot.agents.learning.scores import score_test, write_scores
 from mybot.agents.learning.tasks import (
     TrainReaches,
     anchor_reaches,
@@ -86,7 +85,7 @@ from mybot.agents.learning.tasks import (
 from mybot.agents.parallel import Backend, as_backend
 from mybot.agents.policies import RunPolicy
 from mybot.agents.task_splits import SPLITS
-from mybot.agents.training.artifacts import RUN_FILE, RunRecord, git_commit
+from mybot.agents.training.artifacts import RUN_FILE, git_commit
 from mybot_env.envs.arguments import OBSERVATION_LAYOUT
 from mybot_env.envs.reference_residual import (
     DEFAULT_RESIDUAL_SCALE,
@@ -99,9 +98,6 @@ from mybot_env.model import CONTROL_DIM
 
 RECIPE_FILE = "recipe.yml"
 VALIDATION_DIR = "validation"
-TEST_DIR = "test"
-SCORES_FILE = "scores.json"
-SCORES_TABLE = "scores.md"
 TEST_SPLIT_SIZE = len(SPLITS["test"])
 """How many reaches the test split holds (``test_reaches`` at most)."""
 SCREENING = "screening"
@@ -343,8 +339,9 @@ def run_recipe(
     ``OUT/plans/``, ``OUT/members/member-K/`` (each round's data and weights), ``OUT/hard/``,
     the policy itself (``OUT/model.zip`` and ``OUT/run.json``,
     :func:`~mybot.agents.learning.policy.save_policy`), ``OUT/validation/`` (``benchmark.json``,
-    ``benchmark.csv``, ``ratios.png``), then, from :func:`score_test`, ``OUT/test/`` (the same
-    files), and last ``OUT/scores.json`` and ``OUT/scores.md``: both splits side by side.
+    ``benchmark.csv``, ``ratios.png``), then, from
+    :func:`~mybot.agents.learning.scores.score_test`, ``OUT/test/`` (the same files), and last
+    ``OUT/scores.json`` and ``OUT/scores.md``: both splits side by side.
 
     ``backend`` is a :class:`~mybot.agents.parallel.Backend` or a number of local processes;
     ``plan_cache`` keeps the plans instead of ``OUT/plans`` (runs may share one).
@@ -411,75 +408,6 @@ def run_recipe(
     if learned.scores:
         write_scores(out, learned.scores)
     return learned
-
-
-def score_test(
-    policy: Path | str,
-    count: int | None = None,
-    backend: Backend | int = 1,
-    progress: bool = True,
-) -> BenchmarkResult:
-    """Score the finished policy directory ``policy`` (``model.zip`` and ``run.json``, read
-    through :class:`~mybot.agents.policies.RunPolicy`) on the first ``count`` test reaches (all
-    by default) into ``POLICY/test/``: the final step of :func:`run_recipe`, the one that reads
-    the test split. Each scored reach is kept in ``POLICY/test/units``, so a rerun scores only
-    the missing ones.
-
-    The label of the scores is the recipe's name that ``run.json`` records (else the
-    directory's name), as on the validation benchmark.
-
-    Raises ``ValueError`` for a directory without a policy or a ``count`` out of range."""
-    policy = Path(policy)
-    factory = RunPolicy(policy)
-    recipe = RunRecord.read(policy).built_by.get("recipe", {}).get("name")
-    label = policy.name if recipe is None else f"{Path(recipe).stem} ({recipe})"
-    result = benchmark_policy(
-        factory, "test", count, factory.env_kwargs(), backend, progress=progress, label=label,
-        store=policy / TEST_DIR / "units",
-    )  # fmt: skip
-    result.write(policy / TEST_DIR)
-    return result
-
-
-SCORES_COLUMNS = (
-    "split", "tasks", "normalized score mean", "mean ratio", "median", "p90", "p99", "success",
-    "success within 1 cm",
-)  # fmt: skip
-"""The columns of :func:`scores_table`."""
-
-
-def scores_table(results: dict[str, BenchmarkResult]) -> str:
-    """A markdown table of one row per split of ``results`` (:data:`SCORES_COLUMNS`)."""
-    lines = ["| " + " | ".join(SCORES_COLUMNS) + " |", "|---" * len(SCORES_COLUMNS) + "|"]
-    for split, result in results.items():
-        s = result.summary()
-        score = s.get("mean_normalized_score")
-        cells = [
-            split, str(len(result.tasks)), "n/a" if score is None else f"{score:.1f}",
-            f"{s['mean_ratio']:.4f}", f"{s['median_ratio']:.4f}", f"{s['p90_ratio']:.4f}",
-            f"{s['p99_ratio']:.4f}", f"{100 * s['success_rate']:.1f} %",
-            f"{100 * s['success_rate_1cm']:.1f} %",
-        ]  # fmt: skip
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_scores(out: Path, results: dict[str, BenchmarkResult]) -> list[Path]:
-    """``OUT/scores.json`` (each split's task count and summary) and ``OUT/scores.md``
-    (:func:`scores_table`), beside the policy rather than in its ``run.json``, whose bytes
-    name the policy (:meth:`~mybot.agents.policies.RunPolicy.digest`)."""
-    record = {
-        split: {"tasks_count": len(result.tasks), **result.summary()}
-        for split, result in results.items()
-    }
-    written = []
-    for name, text in (
-        (SCORES_FILE, json.dumps(record, indent=1) + "\n"),
-        (SCORES_TABLE, scores_table(results)),
-    ):
-        write_text(out / name, text)
-        written.append(out / name)
-    return written
 
 
 def _member(

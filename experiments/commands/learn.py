@@ -43,7 +43,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mybot.agents.learning.recipe import run_recipe, scores_table
+    from mybot.agents.learning.recipe import run_recipe
+    from mybot.agents.learning.scores import scores_table
 
     result = run_recipe(
         args.recipe, args.out, backend_from_arguments(args), progress=not args.no_progress

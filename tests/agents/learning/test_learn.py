@@ -17,13 +17,8 @@ from mybot.agents import optimum, task_splits
 from mybot.agents.benchmark import benchmark_policy
 from mybot.agents.learning import dagger, recipe
 from mybot.agents.learning.policy import load_policy, network_residuals, policy_network
-from mybot.agents.learning.recipe import (
-    SCORES_COLUMNS,
-    TEST_SPLIT_SIZE,
-    load_recipe,
-    parse_recipe,
-    run_recipe,
-)
+from mybot.agents.learning.recipe import TEST_SPLIT_SIZE, load_recipe, parse_recipe, run_recipe
+from mybot.agents.learning.scores import SCORES_COLUMNS
 from mybot.agents.policies import ReferenceReplay
 from mybot.experiments.cli import main
 
@@ -64,7 +59,7 @@ class SealedSplits(dict):
 def no_test_split():
     """Drawing the test split's seeds (``split_seeds("test")``, wherever it was imported) or
     reading its stored optimum (``load_optimum("test")``) fails the run anywhere but inside the
-    final test step, :func:`~mybot.agents.learning.recipe.score_test` (the fresh split's,
+    final test step, :func:`~mybot.agents.learning.scores.score_test` (the fresh split's,
     everywhere): the protocol lets only the final benchmark see the test split. Yields the
     :class:`Seal`."""
     seal, stored_path, final_step = Seal(), optimum.stored_optimum_path, recipe.score_test
@@ -178,7 +173,7 @@ def test_the_test_step_reads_the_policy_directory_alone(tiny, tmp_path):
     """The policy's two files copied elsewhere score the same on the first test reaches."""
     for name in ("model.zip", "run.json"):
         shutil.copyfile(tiny.policy / name, tmp_path / name)
-    scored = recipe.score_test(tmp_path, 3, 1, progress=False)
+    scored = recipe.score_test(tmp_path, 3, 1, progress=False)  # the final step, seal open
     assert [t.cost for t in scored.tasks] == [t.cost for t in tiny.test.tasks[:3]]
     assert (tmp_path / "test" / "benchmark.json").is_file()
     assert scored.policy["label"] == tiny.test.policy["label"] == "tiny (tiny.yml)"
