@@ -1,6 +1,6 @@
 """Random reaches against the joint ranges: convergence, margins, solve times, replay.
 
-Plans the task of each reset of ``MyBotArmReach-v0`` (one seed per reset) with
+Plans the task of each reset of ``MyBotArmReach-v0`` (or ``--env-id``; one seed per reset) with
 ``plan(task=env.unwrapped.task, preset="default")``, the way every command that plans does,
 and prints
 
@@ -55,9 +55,9 @@ from mybot_env.task import Task
 
 PAPER = -1
 """Work item of the paper task (seeds are >= 0)."""
-WARM_UP_REACH = 1123
+WARM_UP_REACH = 1354
 """A reach planned before anything is timed: its line search takes the step to the joint-range
-thresholds, whose kernel the paper task never compiles."""
+thresholds (on ``MyBotArmReach-v1``), whose kernel the paper task never compiles."""
 
 _worker_envs: dict[str, gym.Env] = {}
 
@@ -68,14 +68,14 @@ def joint_margin(states: np.ndarray) -> float:
     return float(np.min(np.minimum(q - JOINT_RANGES[:, 0], JOINT_RANGES[:, 1] - q)))
 
 
-def _pin(cores: list[int], started: Synchronized) -> None:
+def _pin(cores: list[int], started: Synchronized, env_id: str) -> None:
     """Pool initializer: pin the n-th worker started to core ``cores[n]``."""
     with started.get_lock():
         identity = started.value
         started.value += 1
     os.sched_setaffinity(0, {cores[identity % len(cores)]})
     plan(task=Task.paper())  # compile and warm the caches before anything is timed
-    env = gym.make("mybot_env:MyBotArmReach-v0")
+    env = gym.make(env_id)
     env.reset(seed=WARM_UP_REACH)
     plan(task=env.unwrapped.task)
 
@@ -94,12 +94,14 @@ def _timed_plans(task: Task, repeats: int, variants: list[dict[str, object]]) ->
     return list(zip(results, seconds, strict=True))
 
 
-def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | None) -> dict:
+def _run(
+    item: int, repeats: int, options: dict[str, object], baseline: dict | None, env_id: str
+) -> dict:
     """Plan one task (a reach seed, or the paper task for :data:`PAPER`) ``repeats`` times,
     each solve timed alone (the fastest counts: the least disturbed by other load), and replay
     its controls through the env; with ``baseline`` options also plan it with those,
     interleaved (:func:`_timed_plans`)."""
-    env_id = "mybot_env:MyBotArm-v0" if item == PAPER else "mybot_env:MyBotArmReach-v0"
+    env_id = "mybot_env:MyBotArm-v0" if item == PAPER else env_id
     env = _worker_envs.get(env_id)
     if env is None:
         env = _worker_envs[env_id] = gym.make(env_id)
@@ -132,6 +134,7 @@ def _run(item: int, repeats: int, options: dict[str, object], baseline: dict | N
             **_warm_start_record(other, env.unwrapped),
             "seconds": other_seconds,
             "cost": other.cost,
+            "margin": joint_margin(other.X[1:]),
         }
     return record
 
@@ -214,6 +217,11 @@ def _print_baseline(reaches: list[dict], paper: list[dict], baseline: dict) -> N
     change = [(r["cost"] - r["baseline"]["cost"]) / r["baseline"]["cost"] for r in reaches]
     print(f"baseline, options {baseline}, solved interleaved with each task's solves above:")
     print("  status counts: " + ", ".join(f"{s} {n}" for s, n in statuses.most_common()))
+    worst = min(others, key=lambda o: o["margin"])
+    print(
+        f"  joint margin of planned states, min over tasks: {1e3 * worst['margin']:.4f} mrad; "
+        f"states outside a range by > 1e-6 rad: {sum(o['margin'] < -1e-6 for o in others)} tasks"
+    )
     print(f"  reach solve: {_quantiles([o['seconds'] for o in others])}")
     print(f"  iterations: {_counts([o['iterations'] for o in others])}")
     print(f"  line-search rollouts per solve: {_counts([o['rollouts'] for o in others])}")
@@ -240,6 +248,7 @@ def _quantiles(values: list[float]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env-id", default="mybot_env:MyBotArmReach-v0", help="the reach env")
     parser.add_argument("--first-seed", type=int, default=2000)
     parser.add_argument("--count", type=int, default=240, help="number of reaches (seeds)")
     parser.add_argument("--workers", type=int, default=2)
@@ -278,8 +287,10 @@ def main() -> None:
     cores = sorted(os.sched_getaffinity(0))
     workers = min(args.workers, len(cores))
     records = []
-    with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0))) as pool:
-        run = partial(_run, repeats=args.repeats, options=options, baseline=baseline)
+    with Pool(workers, initializer=_pin, initargs=(cores, Value("i", 0), args.env_id)) as pool:
+        run = partial(
+            _run, repeats=args.repeats, options=options, baseline=baseline, env_id=args.env_id
+        )
         runs = pool.imap_unordered(run, items)
         for record in tqdm(runs, total=len(items), desc="plans"):
             records.append(record)
@@ -291,7 +302,7 @@ def main() -> None:
     paper_time = statistics.median(r["seconds"] for r in paper)
     p99 = float(np.quantile([r["seconds"] for r in reaches], 0.99))
     print(
-        f"{len(reaches)} reaches of MyBotArmReach-v0, seeds {seeds[0]}-{seeds[-1]}, "
+        f"{len(reaches)} reaches of {args.env_id}, seeds {seeds[0]}-{seeds[-1]}, "
         f"{workers} workers (one core each), plan(preset='default'), fastest of "
         f"{args.repeats} solves per task" + (f", options {options}" if options else "")
     )

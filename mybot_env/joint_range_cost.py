@@ -30,13 +30,14 @@ the model's error is of the order of the step. psi <= d^2 everywhere (beyond the
 d^2 - psi = s d - s^2 / 3: the threshold in effect moves s / 2 outward, small beside the
 margin), so no plan's J can rise against the quadratic barrier's. A barrier whose curvature
 starts before the threshold (so that the model sees it coming) would charge states inside
-[lower, upper], the paper's start among them, and change their optima; an augmented-Lagrangian
-loop (ALTRO, ProxDDP) would converge onto the range's end itself, where MuJoCo's constraint
-switches, and needs outer iterations; an interior (log) barrier changes every optimum and is
-undefined for a state outside the range (a noisy start on a limit). The penalty is not a hard
-constraint: inside the margin a plan may trade l^q against tracking, so the margin is set wider
-than any depth d the default weight lets tracking buy (checked over random reaches by
-``benchmarks/bench_joint_ranges.py``).
+[lower, upper], the paper's start among them, and change their optima; an interior (log)
+barrier changes every optimum and is undefined for a state outside the range (a noisy start on a
+limit). The penalty is not a hard constraint: inside the margin a plan may trade l^q against
+tracking, so the margin is set wider than any depth d the default weight lets tracking buy
+(checked over random reaches by ``benchmarks/bench_joint_ranges.py``). Where the threshold is
+the range's end itself (a start on a limit), a plan can still ride past it; the planner then
+holds the ranges as constraints, by an augmented-Lagrangian outer loop on top of this term
+(:mod:`mybot.planning.joint_range_constraint`).
 
 The activation thresholds: ``lower = lo + margin``, ``upper = hi - margin``, except where the
 task's start posture q*_0 already lies inside the margin (the paper's p0 has q4 = 0, exactly on

@@ -5,7 +5,9 @@ solves it with a preset of :mod:`mybot.planning.presets` (solver settings and de
 provider); with the default preset it starts from the task's optimum on a coarser time grid
 (:func:`coarse_warm_start`, :mod:`mybot.planning.coarse_start`), the paper preset from eq. (9)'s
 controls; with ``initial_controls`` either starts from the caller's controls instead (e.g. a
-learned policy's rollout, :mod:`mybot.agents.policy_warm_start`).
+learned policy's rollout, :mod:`mybot.agents.policy_warm_start`). A plan that leaves a joint
+range is then solved again with the ranges as constraints
+(:mod:`mybot.planning.joint_range_constraint`), unless ``joint_ranges="soft"``.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from mybot.planning.coarse_start import (
     coarsened_reference,
     refined_plan,
 )
+from mybot.planning.joint_range_constraint import solve_within_ranges
 from mybot.planning.presets import Preset, default_provider, preset_options, preset_provider
 from mybot.planning.problem import MyBotProblem
 from mybot_env.model import CONTROL_DIM, load_model
@@ -103,6 +106,7 @@ def plan(
     reference: ReferenceTrajectory | None = None,
     initial_state: np.ndarray | None = None,
     initial_controls: ArrayLike | None = None,
+    joint_ranges: Literal["hard", "soft"] = "hard",
     **options: object,
 ) -> DDPResult:
     """Optimize ``task``'s reference (Sec. III) with DDP or iLQR (Sec. IV).
@@ -141,6 +145,13 @@ def plan(
         as every first guess is), instead of the preset's warm start: e.g. a learned policy's
         rollout on the task (:func:`mybot.agents.policy_warm_start.policy_warm_start`). Not
         with a ``coarse_factor``, which chooses the start these replace.
+    joint_ranges : {"hard", "soft"}
+        ``"hard"`` (default): where the solve leaves a joint range (of ``model``) by more than
+        :data:`~mybot.planning.joint_range_constraint.RANGE_TOLERANCE`, it goes on with the
+        ranges as constraints, by an augmented-Lagrangian outer loop
+        (:func:`~mybot.planning.joint_range_constraint.solve_within_ranges`); a plan inside
+        every range is returned as solved. ``"soft"``: the joint-range term of the cost alone,
+        a barrier that a plan may ride past a range's end.
     **options
         Further :class:`DDPOptions` fields (``max_iterations``, ``verbose``, ...).
 
@@ -157,8 +168,13 @@ def plan(
         For an unknown preset, invalid options, a reference whose horizon or Ts is not
         ``model``'s and ``task``'s, an ``initial_state`` that is not 21 finite numbers, or
         ``initial_controls`` that are not (N, 7) finite numbers or come with a
-        ``coarse_factor``.
+        ``coarse_factor``, or a ``joint_ranges`` other than "hard" and "soft".
     """
+    if joint_ranges not in ("hard", "soft"):
+        raise ValueError(
+            f"joint_ranges must be 'hard' (the ranges as constraints) or 'soft' (the cost's "
+            f"barrier alone), got {joint_ranges!r}"
+        )
     if initial_controls is not None and coarse_factor != "default":
         raise ValueError(
             f"give initial_controls or coarse_factor (got {coarse_factor!r}), not both: the "
@@ -181,6 +197,8 @@ def plan(
         factor = COARSE_FACTOR if coarse_factor == "default" else coarse_factor
         warm = coarse_warm_start(problem, settings, factor if preset == "default" else None)
     result = solve(problem, problem.initial_state, warm.controls, settings)
+    if joint_ranges == "hard":
+        result = solve_within_ranges(problem, result, settings)
     result.warm_start = warm.coarse
     return result
 

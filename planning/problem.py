@@ -32,6 +32,11 @@ cost-to-go beyond the window's end, as an MPC controller uses). It enters the pr
 derivatives alike, so the solver's J includes it; the environment's reward is eq. (7) alone and
 never sees it.
 
+While :func:`~mybot.planning.joint_range_constraint.solve_within_ranges` holds a plan inside
+the joint ranges, ``range_multipliers`` (a
+:class:`~mybot.planning.joint_range_constraint.RangeMultipliers`) adds its augmented-Lagrangian
+term to the cost and its derivatives in the same way; it is ``None`` otherwise.
+
 :func:`mybot.planning.plan.plan` builds the problem of a task and solves it.
 """
 
@@ -45,6 +50,7 @@ import numpy as np
 
 from mybot.optimizers.problem import Derivatives, QuadraticTerminalCost, StateBounds
 from mybot.planning.derivatives import DynamicsDerivativeProvider
+from mybot.planning.joint_range_constraint import RangeMultipliers
 from mybot.planning.presets import default_provider
 from mybot_env import dynamics
 from mybot_env.cost import TrackingCost, trajectory_cost
@@ -101,6 +107,9 @@ class MyBotProblem:
     cost_model : TrackingCost
         Eq. (7) around the reference.
     terminal_cost : QuadraticTerminalCost or None
+    range_multipliers : RangeMultipliers or None
+        The joint ranges' augmented-Lagrangian term of a constrained solve (module docstring);
+        ``None`` (default) leaves J as eq. (7) (plus the terminal cost).
     derivative_times : list of DerivativeTimes
         One entry per :meth:`derivatives` call, for profiling.
     """
@@ -157,6 +166,7 @@ class MyBotProblem:
                 f"{described}"
             )
         self.terminal_cost = terminal_cost
+        self.range_multipliers: RangeMultipliers | None = None
         start = reference.states[0] if initial_state is None else initial_state
         start = np.array(start, dtype=float)
         if start.shape != (STATE_DIM,) or not np.all(np.isfinite(start)):
@@ -230,6 +240,8 @@ class MyBotProblem:
         total = trajectory_cost(self.cost_model, self.kinematics, X, U).total
         if self.terminal_cost is not None:
             total += self.terminal_cost.value(X[-1])
+        if self.range_multipliers is not None:
+            total += self.range_multipliers.value(X[:, : self.model.nv])
         return total
 
     def soft_state_bounds(self) -> StateBounds | None:
@@ -274,7 +286,8 @@ class MyBotProblem:
         self, X: np.ndarray, U: np.ndarray, second_order: bool = False
     ) -> dict[str, np.ndarray]:
         """l_x (N+1, 21), l_u (N, 7), l_xx (N+1, 21, 21), l_uu (N, 7, 7), l_ux (N, 7, 21) of
-        eq. (7) along ``X``, ``U``, with the terminal cost's in row N of l_x, l_xx.
+        eq. (7) along ``X``, ``U``, with the terminal cost's in row N of l_x, l_xx and the range
+        multipliers' term (where set) in the q block of every row.
 
         l_x, l_u, l_uu = Ts W3 and l_ux = 0 are analytic; l_xx is the Gauss-Newton Hessian of
         :meth:`TrackingCost.derivatives`, or, if ``second_order``, the full Hessian
@@ -288,6 +301,13 @@ class MyBotProblem:
             cost["lxx"][-1] += self.terminal_cost.hessian
         if self.terminal_cost is not None:
             cost["lx"][-1] += self.terminal_cost.derivative(X[-1])
+        if self.range_multipliers is not None:
+            positions, diagonal = X[:, : self.model.nv], np.arange(self.model.nv)
+            cost["lx"][:, diagonal] += self.range_multipliers.gradient(positions)
+            if not second_order:
+                cost["lxx"][:, diagonal, diagonal] += self.range_multipliers.hessian_diagonal(
+                    positions
+                )
         return cost
 
     def residual_curvature(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -336,6 +356,11 @@ class MyBotProblem:
         hessian = 0.5 * (hessian + np.swapaxes(hessian, 1, 2))
         if self.terminal_cost is not None:
             hessian[-1] += self.terminal_cost.hessian
+        if self.range_multipliers is not None:
+            diagonal = np.arange(self.model.nv)
+            hessian[:, diagonal, diagonal] += self.range_multipliers.hessian_diagonal(
+                X[:, : self.model.nv]
+            )
         return hessian
 
     def _cost_derivatives(self, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:

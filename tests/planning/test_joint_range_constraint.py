@@ -1,0 +1,117 @@
+"""Hard joint ranges: the augmented-Lagrangian term against finite differences, and plans that
+stay inside every range where the barrier alone lets them leave one."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mybot_env  # noqa: F401  (registers the ids)
+from mybot.planning.joint_range_constraint import (
+    FIRST_CONSTRAINED_STEP,
+    RangeMultipliers,
+    aimed_bounds,
+    model_ranges,
+    range_excursion,
+)
+from mybot.planning.plan import plan
+from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.task import Task
+
+START_ON_A_LIMIT = 7146
+"""A reach of ``MyBotArmReach-v1`` that starts with ELY exactly on its limit (0): the barrier
+alone lets its plan ride past it by millimetres."""
+
+
+@pytest.fixture(scope="module")
+def multipliers() -> tuple[RangeMultipliers, np.ndarray]:
+    """A term with some multipliers set, and positions that cross both bounds of some joints."""
+    rng = np.random.default_rng(0)
+    lower, upper, _ = aimed_bounds(JOINT_RANGES[:, 0], JOINT_RANGES[:, 1], horizon=12)
+    term = RangeMultipliers.zero(lower, upper, penalty=30.0)
+    term = RangeMultipliers(
+        lower,
+        upper,
+        rng.uniform(0, 0.5, lower.shape) * (rng.random(lower.shape) < 0.3),
+        rng.uniform(0, 0.5, lower.shape) * (rng.random(lower.shape) < 0.3),
+        term.penalty,
+    )
+    positions = rng.uniform(JOINT_RANGES[:, 0] - 0.05, JOINT_RANGES[:, 1] + 0.05, (13, 7))
+    return term, positions
+
+
+def test_gradient_and_curvature_match_finite_differences(multipliers):
+    term, positions = multipliers
+    step = 1e-7
+    gradient = np.zeros_like(positions)
+    for index in np.ndindex(positions.shape):
+        shift = np.zeros_like(positions)
+        shift[index] = step
+        gradient[index] = (term.value(positions + shift) - term.value(positions - shift)) / (
+            2 * step
+        )
+    np.testing.assert_allclose(term.gradient(positions), gradient, rtol=1e-6, atol=1e-8)
+    curvature = (term.gradient(positions + step) - term.gradient(positions - step)) / (2 * step)
+    np.testing.assert_allclose(term.hessian_diagonal(positions), curvature, atol=1e-6)
+    assert np.all(term.gradient(positions)[:FIRST_CONSTRAINED_STEP] == 0.0)
+
+
+def test_inactive_bounds_cost_nothing_and_the_update_is_the_multiplier_rule(multipliers):
+    term, positions = multipliers
+    inside = np.clip(positions, term.lower + 1e-3, term.upper - 1e-3)
+    zero = RangeMultipliers.zero(term.lower, term.upper)
+    assert zero.value(inside) == 0.0
+    assert np.all(zero.gradient(inside) == 0.0)
+    updated = term.updated(positions)
+    expected = np.maximum(0.0, term.upper_multipliers + term.penalty * (positions - term.upper))
+    expected[:FIRST_CONSTRAINED_STEP] = 0.0
+    np.testing.assert_array_equal(updated.upper_multipliers, expected)
+    assert updated.penalty > term.penalty
+
+
+def test_the_clearance_ramps_from_the_start():
+    lower, upper, clearance = aimed_bounds(np.zeros(7) - 1, np.zeros(7), horizon=200)
+    assert clearance[1, 0] == 0.0 and np.all(np.diff(clearance[:, 0]) >= 0)
+    np.testing.assert_array_equal(upper, -clearance * np.ones(7))
+    np.testing.assert_array_equal(lower, -1 + clearance * np.ones(7))
+
+
+@pytest.fixture(scope="module")
+def start_on_a_limit():
+    env = gym.make("MyBotArmReach-v1")
+    env.reset(seed=START_ON_A_LIMIT)
+    yield env
+    env.close()
+
+
+def test_a_plan_that_rides_the_barrier_is_held_inside_every_range(start_on_a_limit):
+    """The barrier alone leaves ELY's range by over 1 mrad; the hard ranges keep every state
+    inside to 1e-6 rad, converged, no dearer, and the env's return of the plan's controls is
+    minus its J."""
+    unwrapped = start_on_a_limit.unwrapped
+    task, reference = unwrapped.task, unwrapped.reference
+    lower, upper = model_ranges(unwrapped.model, reference.states[0, :7])
+    soft = plan(task, reference=reference, joint_ranges="soft")
+    hard = plan(task, reference=reference)
+    assert range_excursion(soft.X[1:, :7], lower, upper) > 1e-3
+    assert range_excursion(hard.X[1:, :7], lower, upper) <= 1e-6
+    assert hard.converged
+    assert hard.cost <= soft.cost * (1 + 1e-3)
+    env = start_on_a_limit
+    env.reset(seed=START_ON_A_LIMIT)
+    episode_return = sum(env.step(unwrapped.action_from_torque_rate(u))[1] for u in hard.U)
+    assert abs(-episode_return - hard.cost) <= 1e-9 * hard.cost
+
+
+def test_a_plan_inside_the_ranges_is_returned_as_solved():
+    """The paper's optimum keeps inside every range: the hard ranges leave it bit for bit."""
+    soft = plan(Task.paper(), joint_ranges="soft")
+    hard = plan(Task.paper())
+    assert hard.cost == soft.cost
+    np.testing.assert_array_equal(hard.U, soft.U)
+
+
+def test_an_unknown_joint_ranges_mode_is_refused():
+    with pytest.raises(ValueError, match="joint_ranges must be 'hard'"):
+        plan(Task.paper(), joint_ranges="hrad")
