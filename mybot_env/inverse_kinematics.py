@@ -1,13 +1,21 @@
-"""Damped least-squares inverse kinematics (paper eq. 3, Table II)."""
+"""Damped least-squares inverse kinematics (paper eq. 3, Table II).
+
+The iteration's arithmetic (J J^T, the Cholesky solve, J^T x, the residual norm and the
+rotation error of :func:`mybot_env.kinematics.rotation_error`) runs in compiled loops with a
+fixed order of operations, not through BLAS or LAPACK, whose kernels (and so whose round-off)
+differ per CPU: the iterates, and so the iterations a pose takes, are the same on every BLAS
+kernel.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from mybot_env.kinematics import ArmKinematics, posture_error
+from mybot_env.linalg import cholesky_factor, cholesky_solve, norm
 from mybot_env.self_motion import nearest_on_self_motion
 
 
@@ -42,8 +50,10 @@ def solve_inverse_kinematics(
     """Iterate eq. (3), q <- q + J^T (J J^T + lambda^2 I)^-1 Delta p, until |Delta p| < tolerance.
 
     The 6x6 system is solved by a Cholesky factorization (J J^T + lambda^2 I is symmetric
-    positive definite; the paper uses LDL^T). After each update q is projected onto
-    ``joint_ranges`` (nv, 2), which keeps ELY at q4 <= 0 as the paper requires.
+    positive definite; the paper uses LDL^T), in the compiled loops of
+    :func:`_damped_least_squares_step`. After each update q is projected onto ``joint_ranges``
+    (nv, 2), which keeps ELY at q4 <= 0 as the paper requires. The residual is |Delta p|
+    (:func:`posture_error_norm`).
 
     With ``nearest_to_seed`` the converged posture then walks along the arm's self-motion to
     the posture nearest ``initial_q`` that reaches the pose inside the ranges
@@ -56,26 +66,36 @@ def solve_inverse_kinematics(
     ------
     InverseKinematicsError
         If the residual is still above ``tolerance`` after ``max_iterations`` (an unreachable
-        target, or one outside the joint ranges); it carries the residual and iteration count.
+        target, or one outside the joint ranges), or if J J^T + lambda^2 I is not positive
+        definite (a zero ``damping`` at a singular Jacobian, or a Jacobian that is not finite);
+        it carries the residual and iteration count.
     """
     target_pose = np.asarray(target_pose, dtype=float)
     if target_pose.shape != (6,) or not np.all(np.isfinite(target_pose)):
         raise ValueError(f"target_pose must be 6 finite numbers, got {target_pose!r}")
-    q = np.clip(np.asarray(initial_q, dtype=float), joint_ranges[:, 0], joint_ranges[:, 1])
-    damping_matrix = damping**2 * np.eye(6)
+    lower = np.ascontiguousarray(joint_ranges[:, 0], dtype=float)
+    upper = np.ascontiguousarray(joint_ranges[:, 1], dtype=float)
+    q = np.clip(np.asarray(initial_q, dtype=float), lower, upper)
     for iteration in range(max_iterations + 1):
         error = posture_error(kinematics, q, target_pose)
-        residual = float(np.linalg.norm(error))
+        residual = posture_error_norm(error)
         if residual < tolerance:
             if not nearest_to_seed:
                 return InverseKinematicsResult(q, residual, iteration)
             return _nearest_to_seed(kinematics, target_pose, q, initial_q, joint_ranges, iteration)
         if iteration == max_iterations:
             break
-        jacobian = kinematics.jacobian(q)
-        factor = cho_factor(jacobian @ jacobian.T + damping_matrix)
-        q = q + jacobian.T @ cho_solve(factor, error)
-        q = np.clip(q, joint_ranges[:, 0], joint_ranges[:, 1])
+        if not _damped_least_squares_step(
+            kinematics.jacobian(q), error, float(damping) ** 2, lower, upper, q
+        ):
+            raise InverseKinematicsError(
+                f"inverse kinematics towards pose {np.array2string(target_pose, precision=4)}: "
+                f"J J^T + lambda^2 I is not positive definite at iteration {iteration} (damping "
+                f"{damping}); the Jacobian is singular or not finite there: use a positive "
+                "damping and a finite initial q.",
+                residual,
+                iteration,
+            )
     raise InverseKinematicsError(
         f"inverse kinematics did not reach pose {np.array2string(target_pose, precision=4)}: "
         f"posture error {residual:.3e} > tolerance {tolerance:.1e} after {max_iterations} "
@@ -102,8 +122,43 @@ def _nearest_to_seed(
         raise InverseKinematicsError(
             f"inverse kinematics reached pose {np.array2string(target_pose, precision=4)} but "
             f"could not move to the posture nearest the seed: {error}",
-            float(np.linalg.norm(posture_error(kinematics, q, target_pose))),
+            posture_error_norm(posture_error(kinematics, q, target_pose)),
             iterations,
         ) from error
-    residual = float(np.linalg.norm(posture_error(kinematics, q, target_pose)))
+    residual = posture_error_norm(posture_error(kinematics, q, target_pose))
     return InverseKinematicsResult(q, residual, iterations + steps)
+
+
+def posture_error_norm(error: np.ndarray) -> float:
+    """|Delta p|, the Euclidean norm of a posture error (6,), as the square root of its squares
+    summed in index order (:func:`mybot_env.linalg.norm`)."""
+    return float(norm(np.ascontiguousarray(error, dtype=float)))
+
+
+@numba.njit(cache=True)
+def _damped_least_squares_step(jacobian, error, damping_squared, lower, upper, q):
+    """One step of eq. (3) in place: q <- clip(q + J^T (J J^T + lambda^2 I)^-1 Delta p, lower,
+    upper), with J = ``jacobian`` (6, n), Delta p = ``error`` (6,) and lambda^2 =
+    ``damping_squared``. J J^T (its lower triangle) and J^T x are summed in index order and the
+    system is solved by :func:`mybot_env.linalg.cholesky_factor` and ``cholesky_solve``. Returns
+    False, with q untouched, where J J^T + lambda^2 I is not positive definite."""
+    rows, n = jacobian.shape
+    normal = np.empty((rows, rows))
+    for i in range(rows):
+        for j in range(i + 1):
+            value = 0.0
+            for k in range(n):
+                value += jacobian[i, k] * jacobian[j, k]
+            normal[i, j] = value
+    factor = np.zeros((rows, rows))
+    if not cholesky_factor(normal, damping_squared, factor):
+        return False
+    solution = np.empty((1, rows))
+    solution[0] = error
+    cholesky_solve(factor, solution)
+    for k in range(n):
+        step = 0.0
+        for i in range(rows):
+            step += jacobian[i, k] * solution[0, i]
+        q[k] = min(max(q[k] + step, lower[k]), upper[k])
+    return True

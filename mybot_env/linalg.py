@@ -1,4 +1,5 @@
-"""Compiled Cholesky factorization and substitution for small dense symmetric systems.
+"""Compiled dense linear algebra for small systems, in explicit loops with a fixed order of
+operations: no BLAS or LAPACK, whose kernels (and so whose round-off) differ per CPU.
 
 For a symmetric A (n, n) and a shift mu >= 0, :func:`cholesky_factor` writes the lower triangle L
 of A + mu 1 = L L^T (L_jj = sqrt(A_jj + mu - sum_{k<j} L_jk^2),
@@ -8,6 +9,10 @@ caller can react: raise the shift (a regularized Newton or DDP step), or report.
 of eq. (6) is factored with mu = 0. :func:`cholesky_solve` then overwrites each row x of X by
 (L L^T)^-1 x (forward, then backward substitution). Both read only the lower triangles of their
 inputs and accept any array layout (views included).
+
+For a general square A, :func:`determinant` and :func:`gaussian_solve` run Gaussian elimination
+with partial pivoting (P A = L U; det A = sign(P) prod_i U_ii). :func:`matmul`, :func:`dot` and
+:func:`norm` sum their products in index order.
 """
 
 from __future__ import annotations
@@ -52,3 +57,92 @@ def cholesky_solve(factor: np.ndarray, rows: np.ndarray) -> None:
             for k in range(i + 1, n):
                 value -= factor[k, i] * rows[row, k]
             rows[row, i] = value / factor[i, i]
+
+
+@numba.njit(cache=True)
+def _eliminate(matrix: np.ndarray, right: np.ndarray) -> float:
+    """Gaussian elimination with partial pivoting in place: the upper triangle of ``matrix``
+    (n, n) <- U of P A = L U, ``right`` (n, m) <- L^-1 P ``right``; returns sign(P), or 0.0 at
+    a pivot column that is zero (A singular), where both are left partly eliminated."""
+    n, m = right.shape[0], right.shape[1]
+    sign = 1.0
+    for column in range(n):
+        pivot = column
+        for row in range(column + 1, n):
+            if abs(matrix[row, column]) > abs(matrix[pivot, column]):
+                pivot = row
+        if matrix[pivot, column] == 0.0:
+            return 0.0
+        if pivot != column:
+            sign = -sign
+            for k in range(column, n):
+                matrix[pivot, k], matrix[column, k] = matrix[column, k], matrix[pivot, k]
+            for k in range(m):
+                right[pivot, k], right[column, k] = right[column, k], right[pivot, k]
+        for row in range(column + 1, n):
+            factor = matrix[row, column] / matrix[column, column]
+            for k in range(column + 1, n):
+                matrix[row, k] -= factor * matrix[column, k]
+            for k in range(m):
+                right[row, k] -= factor * right[column, k]
+    return sign
+
+
+@numba.njit(cache=True)
+def determinant(matrix: np.ndarray) -> float:
+    """det ``matrix`` (n, n) by Gaussian elimination with partial pivoting (0.0 where a pivot
+    column is zero); ``matrix`` is not modified."""
+    work = matrix.copy()
+    value = _eliminate(work, np.empty((matrix.shape[0], 0)))
+    if value == 0.0:
+        return 0.0
+    for i in range(matrix.shape[0]):
+        value *= work[i, i]
+    return value
+
+
+@numba.njit(cache=True)
+def gaussian_solve(matrix: np.ndarray, right: np.ndarray) -> bool:
+    """``right`` (n, m) <- ``matrix``^-1 ``right`` in place, by Gaussian elimination with
+    partial pivoting and back substitution; False where ``matrix`` (n, n, not modified) is
+    singular (a zero pivot column), where ``right`` is left partly eliminated."""
+    work = matrix.copy()
+    if _eliminate(work, right) == 0.0:
+        return False
+    n, m = right.shape[0], right.shape[1]
+    for i in range(n - 1, -1, -1):
+        for k in range(m):
+            value = right[i, k]
+            for j in range(i + 1, n):
+                value -= work[i, j] * right[j, k]
+            right[i, k] = value / work[i, i]
+    return True
+
+
+@numba.njit(cache=True)
+def matmul(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``left`` (n, k) @ ``right`` (k, m), entry (i, j) summed in the order of the inner index."""
+    n, inner, m = left.shape[0], left.shape[1], right.shape[1]
+    product = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            value = 0.0
+            for k in range(inner):
+                value += left[i, k] * right[k, j]
+            product[i, j] = value
+    return product
+
+
+@numba.njit(cache=True)
+def dot(left: np.ndarray, right: np.ndarray) -> float:
+    """sum_i left_i right_i of two vectors of one length, summed in index order."""
+    value = 0.0
+    for i in range(left.shape[0]):
+        value += left[i] * right[i]
+    return value
+
+
+@numba.njit(cache=True)
+def norm(vector: np.ndarray) -> float:
+    """The Euclidean norm sqrt(sum_i vector_i^2), summed in index order."""
+    return np.sqrt(dot(vector, vector))

@@ -3,8 +3,8 @@
 A pose fixes six coordinates of the seven joints, so the postures that reach it form a curve,
 the self-motion. Damped least squares (eq. 3) stops at whichever point of the curve its path
 meets first. Where the iteration presses against the joint ranges for many steps, that point
-depends on the round-off of its matrix products: the same reach can start from postures 0.2
-rad apart on two CPUs.
+moves with the smallest perturbation of its arithmetic (moving its seed by 1e-12 is enough),
+and so with anything that changes its round-off from one machine to another.
 
 :func:`nearest_on_self_motion` removes that dependence. From any point of the curve it walks
 along the curve, inside the ranges, to the posture nearest ``posture`` (a local minimum of
@@ -14,17 +14,23 @@ Jacobian by the tangent component of ``posture - q`` over its secant slope along
 Newton step in one dimension, at most :data:`MAX_STEP`), and returns to the pose by
 Gauss-Newton; a step is kept only if it comes nearer (or the wanted step is below
 :data:`LOCAL_STEP`), and is halved otherwise. Two starting points in the same basin end at the
-same posture to about :data:`STEP_TOLERANCE`. Of 1,101 poses drawn as the reach env draws
-them, walks from eq. (3)'s end point and from its end point with the seed moved by 1e-12 ended
-within 1.0e-10 rad on 1,100; on the other, at the wrist's singularity (WRY = pi/2, where the
-curve branches), they ended in different basins.
+same posture to about :data:`STEP_TOLERANCE`; at the wrist's singularity (WRY = pi/2), where
+the curve branches, two nearby starting points can end in different basins.
+
+The walk's linear algebra (the null direction from the Jacobian's cofactors, the least-squares
+returns through Cholesky factorizations, its dot products and norms) runs in compiled loops
+with a fixed order of operations (:mod:`mybot_env.linalg`), not through BLAS or LAPACK, whose
+kernels differ per CPU: its steps, and so its end point, are the same bit for bit with every
+BLAS kernel.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from mybot_env.kinematics import ArmKinematics, posture_error
+from mybot_env.linalg import cholesky_factor, cholesky_solve, determinant, dot, norm
 
 MAX_STEP = 0.2
 """Largest move (rad) along the self-motion per step, so each return to the pose is short."""
@@ -53,11 +59,68 @@ SECANT_STEP = 1e-8
 HALVINGS = 40
 """How often a step that does not come nearer is halved before the walk stops."""
 
+RANK_TOLERANCE = 1e-12
+"""A Jacobian whose cofactor vector (:func:`_cofactor_direction`) is shorter than this fraction
+of the product of its row norms (Hadamard's bound on that length) counts as rank deficient:
+its null space is more than one direction and its cofactors are round-off."""
+
 
 def null_direction(jacobian: np.ndarray) -> np.ndarray:
     """Unit vector spanning the null space of the 6 x 7 geometric Jacobian: the tangent of
-    the self-motion (the right-singular vector of the smallest singular value)."""
-    return np.linalg.svd(jacobian)[2][-1]
+    the self-motion, of either sign (:func:`_cofactor_direction`).
+
+    Raises
+    ------
+    ValueError
+        If ``jacobian`` is not m x (m + 1), or is rank deficient (:data:`RANK_TOLERANCE`) or
+        not finite.
+    """
+    jacobian = np.asarray(jacobian, dtype=float)
+    if jacobian.ndim != 2 or jacobian.shape[1] != jacobian.shape[0] + 1:
+        raise ValueError(
+            f"null_direction needs an m x (m + 1) Jacobian (6 x 7 for the arm), got shape "
+            f"{jacobian.shape}"
+        )
+    direction = _tangent(jacobian)
+    if direction is None:
+        raise ValueError(
+            "the Jacobian is rank deficient or not finite: the posture is at a singularity, "
+            "where the self-motion has no single direction; pass the Jacobian of another posture"
+        )
+    return direction
+
+
+def _tangent(jacobian: np.ndarray) -> np.ndarray | None:
+    """:func:`null_direction` of an m x (m + 1) Jacobian, or None where it is rank deficient."""
+    direction = np.empty(jacobian.shape[1])
+    relative_length = _cofactor_direction(np.ascontiguousarray(jacobian), direction)
+    return direction if relative_length > RANK_TOLERANCE else None
+
+
+@numba.njit(cache=True)
+def _cofactor_direction(jacobian: np.ndarray, direction: np.ndarray) -> float:
+    """``direction`` (m + 1,) <- n / |n| with n_k = (-1)^k det(J without column k), J =
+    ``jacobian`` (m, m + 1), each determinant by Gaussian elimination with partial pivoting;
+    returns |n| / prod_i |J_i|, or 0.0 where n is zero or not finite (J rank deficient, or not
+    finite), ``direction`` then left unnormalized."""
+    # J n = 0: (J n)_i is the cofactor expansion of J with its row i put on top, a matrix with
+    # two equal rows; n != 0 exactly when J has full row rank.
+    rows, columns = jacobian.shape
+    minor = np.empty((rows, rows))
+    for k in range(columns):
+        for i in range(rows):
+            for j in range(rows):
+                minor[i, j] = jacobian[i, j if j < k else j + 1]
+        direction[k] = determinant(minor) if k % 2 == 0 else -determinant(minor)
+    length = norm(direction)
+    if not length > 0.0:
+        return 0.0
+    bound = 1.0
+    for i in range(rows):
+        bound *= norm(jacobian[i])
+    for k in range(columns):
+        direction[k] /= length
+    return length / bound
 
 
 def nearest_on_self_motion(
@@ -72,7 +135,9 @@ def nearest_on_self_motion(
     nearest ``posture`` within ``joint_ranges`` (nv, 2); return it and the steps taken.
 
     ``q`` should come from a converged IK; the walk keeps only postures that reach the pose to
-    :data:`POSE_TOLERANCE`.
+    :data:`POSE_TOLERANCE`. It stops at a posture whose Jacobian is rank deficient
+    (:data:`RANK_TOLERANCE`; the straight elbow at its range ELY = 0, where the axes of SHZ and
+    WRZ align), where the self-motion branches.
 
     Raises
     ------
@@ -87,15 +152,17 @@ def nearest_on_self_motion(
     q = _returned_to_pose(kinematics, target_pose, start, lower, upper)
     if q is None:
         q = start
-    distance = float(np.linalg.norm(q - posture))
+    distance = norm(q - posture)
     tangent: np.ndarray | None = None
     slope, previous = 1.0, None
     for iteration in range(max_iterations):
-        # Orient the tangent like the last one (an SVD's sign is arbitrary), so that the
+        direction = _tangent(kinematics.jacobian(q))
+        if direction is None:
+            return q, iteration  # a singularity: the curve branches, with no single tangent
+        # Orient the tangent like the last one (the cofactors' sign is arbitrary), so that the
         # tangent component g of posture - q is one function along the curve.
-        direction = null_direction(kinematics.jacobian(q))
-        tangent = direction if tangent is None or direction @ tangent >= 0.0 else -direction
-        wanted = float(tangent @ (posture - q))
+        tangent = direction if tangent is None or dot(direction, tangent) >= 0.0 else -direction
+        wanted = dot(tangent, posture - q)
         if previous is not None and abs(previous[1]) > SECANT_STEP:
             # g's slope along the curve is 1 on a straight self-motion and less where it
             # bends away from posture; its secant keeps the step from overshooting.
@@ -106,13 +173,13 @@ def nearest_on_self_motion(
         local = abs(step) < LOCAL_STEP
         for _ in range(HALVINGS):
             trial = _returned_to_pose(kinematics, target_pose, q + step * tangent, lower, upper)
-            if trial is not None and (local or np.linalg.norm(trial - posture) < distance):
+            if trial is not None and (local or norm(trial - posture) < distance):
                 break
             step /= 2.0
         else:
             return q, iteration  # no step comes nearer: a local minimum at a range or a kink
         previous = (wanted, step)
-        q, distance = trial, float(np.linalg.norm(trial - posture))
+        q, distance = trial, norm(trial - posture)
     raise ValueError(
         f"the walk along the self-motion did not end in {max_iterations} steps "
         f"(last step {step:.2e} rad); raise max_iterations"
@@ -139,20 +206,82 @@ def _returned_to_pose(
     upper: np.ndarray,
 ) -> np.ndarray | None:
     """Gauss-Newton from q back to the pose: the least-squares correction of the joints that
-    are free (a joint at a range that the correction would push further out is held there),
-    then projected onto the ranges; None unless it reaches POSE_TOLERANCE."""
+    are free (a joint at a range that the correction would push further out is held there;
+    :func:`_free_joint_correction`), then projected onto the ranges; None unless it reaches
+    POSE_TOLERANCE (or where the free joints' Jacobian is rank deficient)."""
+    correction = np.empty(len(q))
     for _ in range(RETURN_ITERATIONS):
         error = posture_error(kinematics, q, target_pose)
-        if np.linalg.norm(error) < POSE_TOLERANCE:
+        if norm(error) < POSE_TOLERANCE:
             return q
-        jacobian = kinematics.jacobian(q)
-        free = np.ones(len(q), dtype=bool)
-        while True:
-            correction = np.zeros(len(q))
-            correction[free] = np.linalg.lstsq(jacobian[:, free], error, rcond=None)[0]
-            pushing = ((q <= lower) & (correction < 0)) | ((q >= upper) & (correction > 0))
-            if not pushing.any():
-                break
-            free &= ~pushing
+        if not _free_joint_correction(kinematics.jacobian(q), error, q, lower, upper, correction):
+            return None
         q = np.clip(q + correction, lower, upper)
     return None
+
+
+@numba.njit(cache=True)
+def _free_joint_correction(
+    jacobian: np.ndarray,
+    error: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    correction: np.ndarray,
+) -> bool:
+    """``correction`` (n,) <- the least-squares solution x of J_f x = e on the free joints f
+    (zero on the others), J = ``jacobian`` (m, n), e = ``error`` (m,): the minimum-norm
+    J_f^T (J_f J_f^T)^-1 e where at least m joints are free (J_f of full row rank), else
+    (J_f^T J_f)^-1 J_f^T e, each by :func:`mybot_env.linalg.cholesky_factor` and
+    ``cholesky_solve``. A joint leaves f where it sits at its range (``lower``, ``upper``) and
+    x would push it further out; x is solved again until none does. Returns False where a
+    normal matrix is not positive definite (J_f rank deficient, or not finite)."""
+    rows, n = jacobian.shape
+    free = np.ones(n, dtype=np.bool_)
+    while True:
+        joints = np.nonzero(free)[0]
+        m = len(joints)
+        correction[:] = 0.0
+        if m >= rows:
+            normal, solution = np.empty((rows, rows)), np.empty((1, rows))
+            for i in range(rows):
+                for j in range(i + 1):
+                    value = 0.0
+                    for k in joints:
+                        value += jacobian[i, k] * jacobian[j, k]
+                    normal[i, j] = value
+                solution[0, i] = error[i]
+        else:
+            normal, solution = np.empty((m, m)), np.empty((1, m))
+            for a in range(m):
+                for b in range(a + 1):
+                    value = 0.0
+                    for i in range(rows):
+                        value += jacobian[i, joints[a]] * jacobian[i, joints[b]]
+                    normal[a, b] = value
+                value = 0.0
+                for i in range(rows):
+                    value += jacobian[i, joints[a]] * error[i]
+                solution[0, a] = value
+        factor = np.zeros(normal.shape)
+        if not cholesky_factor(normal, 0.0, factor):
+            return False
+        cholesky_solve(factor, solution)
+        if m >= rows:
+            for k in joints:
+                value = 0.0
+                for i in range(rows):
+                    value += jacobian[i, k] * solution[0, i]
+                correction[k] = value
+        else:
+            for a in range(m):
+                correction[joints[a]] = solution[0, a]
+        pushing = False
+        for k in range(n):
+            if (q[k] <= lower[k] and correction[k] < 0.0) or (
+                q[k] >= upper[k] and correction[k] > 0.0
+            ):
+                free[k] = False
+                pushing = True
+        if not pushing:
+            return True

@@ -19,13 +19,21 @@ system for any number of via points, its continuity of velocity and acceleration
 construction (shared knot values), and with no via points it reduces to eq. (4) itself.
 Jerk and snap continuity, which the closed form states, follow from the optimality of the
 free knot values (stationarity of the total jerk in v_k and a_k).
+
+The linear algebra (A^-1, the products, the Cholesky solve of the system, the evaluation of
+the quintics) runs in compiled loops with a fixed order of operations (:mod:`mybot_env.linalg`),
+not through BLAS or LAPACK, whose kernels differ per CPU: a path, and so whether the via-point
+sampling keeps it inside the joint ranges, is the same bit for bit with every BLAS kernel.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+
+from mybot_env.linalg import cholesky_factor, cholesky_solve, gaussian_solve, matmul
 
 _POWERS = np.arange(6)
 
@@ -42,14 +50,22 @@ def _boundary_matrix(h: float) -> np.ndarray:
 
 
 def _jerk_form(h: float) -> tuple[np.ndarray, np.ndarray]:
-    """H (6, 6) with int_0^h pddd^2 dt = b' H b over end values b, and A^-1 (b -> c)."""
-    inverse = np.linalg.inv(_boundary_matrix(h))
+    """H (6, 6) with int_0^h pddd^2 dt = b' H b over end values b, and A^-1 (b -> c).
+
+    Raises
+    ------
+    ValueError
+        If A is singular in floating point (a segment too short, h^5 underflowing).
+    """
+    inverse = np.eye(6)
+    if not gaussian_solve(_boundary_matrix(h), inverse):
+        raise ValueError(f"a segment of {h} s is too short for a quintic; space the knot times")
     gram = np.zeros((6, 6))
     d = _POWERS * (_POWERS - 1) * (_POWERS - 2)  # d^3/dt^3 t^j = d_j t^(j-3)
     for i in range(3, 6):
         for j in range(3, 6):
             gram[i, j] = d[i] * d[j] * h ** (i + j - 5) / (i + j - 5)
-    return inverse.T @ gram @ inverse, inverse
+    return matmul(matmul(inverse.T, gram), inverse), inverse
 
 
 @dataclass(frozen=True)
@@ -63,13 +79,33 @@ class PiecewiseQuintic:
     def evaluate(self, t: np.ndarray, segment: np.ndarray) -> tuple[np.ndarray, ...]:
         """Positions, velocities, accelerations (len(t), nv) at times ``t`` on ``segment``
         (an index per time: the knot where two segments meet belongs to either)."""
-        tau = (np.asarray(t, dtype=float) - self.times[segment])[:, None]
-        c = self.coefficients[segment]  # (len(t), 6, nv)
-        powers = tau[..., None] ** _POWERS  # (len(t), 1, 6)
-        position = (powers @ c)[:, 0]
-        velocity = (powers[..., :5] @ (c[:, 1:] * _POWERS[1:, None]))[:, 0]
-        acceleration = (powers[..., :4] @ (c[:, 2:] * (_POWERS[2:] * _POWERS[1:5])[:, None]))[:, 0]
-        return position, velocity, acceleration
+        tau = np.asarray(t, dtype=float) - self.times[segment]
+        return _evaluate(tau, self.coefficients[segment])
+
+
+@numba.njit(cache=True)
+def _evaluate(
+    tau: np.ndarray, coefficients: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Positions, velocities and accelerations (len(tau), nv) of the quintics
+    sum_j c_j tau^j with ``coefficients`` (len(tau), 6, nv), each by Horner's rule."""
+    count, _, nv = coefficients.shape
+    position = np.empty((count, nv))
+    velocity = np.empty((count, nv))
+    acceleration = np.empty((count, nv))
+    for i in range(count):
+        t = tau[i]
+        for joint in range(nv):
+            c = coefficients[i, :, joint]
+            p, v, a = c[5], 5.0 * c[5], 20.0 * c[5]
+            for j in range(4, -1, -1):
+                p = p * t + c[j]
+            for j in range(4, 0, -1):
+                v = v * t + j * c[j]
+            for j in range(4, 1, -1):
+                a = a * t + j * (j - 1) * c[j]
+            position[i, joint], velocity[i, joint], acceleration[i, joint] = p, v, a
+    return position, velocity, acceleration
 
 
 def minimum_jerk_via_path(knot_positions: np.ndarray, knot_times: np.ndarray) -> PiecewiseQuintic:
@@ -80,7 +116,9 @@ def minimum_jerk_via_path(knot_positions: np.ndarray, knot_times: np.ndarray) ->
     Raises
     ------
     ValueError
-        Unless the times increase strictly and there is one posture per time.
+        Unless the times increase strictly and there is one posture per time, or where a
+        segment is too short for its quintic or the system of the free knot values is not
+        positive definite in floating point.
     """
     positions = np.asarray(knot_positions, dtype=float)
     times = np.asarray(knot_times, dtype=float)
@@ -102,10 +140,16 @@ def minimum_jerk_via_path(knot_positions: np.ndarray, knot_times: np.ndarray) ->
     free = np.array([3 * k + o for k in range(1, knots - 1) for o in (1, 2)], dtype=int)
     if len(free):
         fixed = np.setdiff1d(np.arange(3 * knots), free)
-        values[free] = np.linalg.solve(
-            total[np.ix_(free, free)], -total[np.ix_(free, fixed)] @ values[fixed]
-        )
+        factor = np.zeros((len(free), len(free)))
+        if not cholesky_factor(total[np.ix_(free, free)], 0.0, factor):
+            raise ValueError(
+                f"the system of the free knot values is not positive definite in floating point "
+                f"(knot times {times.tolist()}); space the knot times"
+            )
+        right = -matmul(total[np.ix_(free, fixed)], values[fixed])  # (2 V, nv)
+        cholesky_solve(factor, right.T)  # one row per joint
+        values[free] = right
     coefficients = np.stack(
-        [inverse @ values[3 * s : 3 * s + 6] for s, (_, inverse) in enumerate(forms)]
+        [matmul(inverse, values[3 * s : 3 * s + 6]) for s, (_, inverse) in enumerate(forms)]
     )
     return PiecewiseQuintic(times=times, coefficients=coefficients)

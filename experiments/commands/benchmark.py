@@ -9,10 +9,11 @@ so nothing is planned again. Writes ``benchmark.json`` (mean, median and p90 rat
 rate, every task), ``benchmark.csv`` and ``ratios.png`` (the distribution of per-task ratios)
 into ``--out``.
 
-A task's optimum is tied to the kind of machine that planned it (the start pose's IK can end
-elsewhere in the arm's self-motion with another CPU's round-off; README). On another kind,
-``mybot optimum --split SPLIT --out FILE`` plans the table there and ``--optimum FILE`` scores
-against it instead of the packaged one.
+Every seed of MyBotArmReach-v1 draws the same task on every machine and BLAS (its IK runs
+without BLAS, and ends at the posture nearest its seed). The stored table keeps each task's
+poses, so a table planned with another version of the sampling is refused with the task named;
+``mybot optimum --split SPLIT --out FILE`` plans a table and ``--optimum FILE`` scores against
+it instead of the packaged one.
 
 The tasks run on ``--workers`` local processes or, with ``--cluster``, on a Ray cluster; the
 scores are the same either way. With ``--out`` each finished task is kept in ``OUT/units``,

@@ -164,19 +164,19 @@ class MyBotArmReachPortableEnv(MyBotArmReachEnv):
     depend on the round-off of the IK.
 
     On a reach whose start or target IK presses against the joint ranges for many iterations,
-    v0's eq. (3) iteration stops at a point of the arm's self-motion that depends on the
-    round-off of its matrix products: the same seed gives another start posture, reference
-    and optimum on another CPU. Here each IK instead ends at the posture nearest its seed (the
-    zero posture for p0, :func:`~mybot_env.reference.initial_guess` for pN) along the
+    v0's eq. (3) iteration stops at a point of the arm's self-motion that moves with the
+    round-off of its arithmetic: where that round-off differs, the same seed gives another
+    start posture, reference and optimum. Here each IK instead ends at the posture nearest its
+    seed (the zero posture for p0, :func:`~mybot_env.reference.initial_guess` for pN) along the
     self-motion, inside the ranges (:mod:`mybot_env.self_motion`). Everything else (spaces,
     reward, sampling boxes, keywords, reset options) is v0's; the same seed draws the same
     joint configurations as long as the sampling IK accepts the same draws. That acceptance
-    (eq. 3 reaching the pose within :data:`SAMPLING_IK_ITERATIONS`) can itself still tip with
-    round-off on rare draws whose iteration is erratic: of 1,200 draws, 9 were kept with one
-    seed and redrawn with the seed moved by 1e-12, and with OpenBLAS's default and Nehalem
-    kernels 6 of the 200 validation seeds (none of the 100 test seeds) drew another task. The
-    walks make a reset about 1.3 times as long as v0's (80 resets of each, interleaved on one
-    machine).
+    (eq. 3 reaching the pose within :data:`SAMPLING_IK_ITERATIONS`) tips with round-off on rare
+    draws whose iteration is erratic (moving the seed by 1e-12 tips some). Eq. (3)'s iteration
+    therefore runs in compiled loops without BLAS or LAPACK (:mod:`mybot_env.inverse_kinematics`),
+    so its round-off, and with it each seed's task (p0, pN), is the same bit for bit with every
+    BLAS kernel: OpenBLAS's default and Nehalem kernels draw the same tasks on the 200
+    validation, 1,000 test and 1,000 fresh seeds. The walks make a reset slower than v0's.
     """
 
     nearest_to_seed: ClassVar[bool] = True

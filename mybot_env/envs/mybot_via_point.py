@@ -259,7 +259,8 @@ class MyBotArmViaPointPortableEnv(MyBotArmViaPointEnv):
     """``MyBotArmViaPoint-v1``: the via-point tasks of ``MyBotArmViaPoint-v0`` with every IK of
     the chain (p0, via points, pN) ending at the posture nearest its seed along the self-motion
     (as ``MyBotArmReach-v1``, :class:`mybot_env.envs.mybot_reach.MyBotArmReachPortableEnv`), so
-    that a drawn task's reference does not depend on the IK's round-off (whether the sampling
-    keeps a draw still can, as there). Spaces, reward, keywords and reset options are v0's."""
+    that a drawn task's reference does not depend on where the damped iteration stopped. The
+    IK, the walk and the via path run without BLAS, so a seed draws the same task with every
+    BLAS kernel. Spaces, reward, keywords and reset options are v0's."""
 
     nearest_to_seed: ClassVar[bool] = True

@@ -32,9 +32,10 @@ def stored():
 
 PORTABLE = (0, 32)
 """Positions of test tasks to re-plan: two whose start posture, on ``MyBotArmReach-v0``, moved
-with the CPU's round-off (its IK stopped at another point of the self-motion: 0.2 rad and more
-between OpenBLAS's default and Nehalem kernels). On v1, the task family, every reach is the same
-on every CPU (``tests/env/test_self_motion.py``), so these reproduce like any other."""
+with the CPU's round-off while eq. (3) ran through BLAS (its IK stopped at another point of the
+self-motion: 0.2 rad and more between OpenBLAS's default and Nehalem kernels). On v1, the task
+family, every reach is the same on every CPU (``tests/env/test_self_motion.py``,
+``tests/env/test_task_sampling.py``), so these reproduce like any other."""
 
 
 @pytest.fixture(scope="module")

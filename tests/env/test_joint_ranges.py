@@ -230,10 +230,13 @@ def test_a_reach_whose_model_misses_curvature_converges_in_few_iterations():
     assert result.cost == pytest.approx(plain.cost, rel=1e-6)
 
 
-CRAWLED_TO_A_THRESHOLD = 1123
-"""A reach whose optimum slides along the arm's self-motion until SHZ's threshold stops it: the
-model, blind to the barrier until a state is past it, sends every full step some 70 mrad past
-it (into MuJoCo's limit), and halving alone reached it only after 8 iterations."""
+CRAWL_ID = "mybot_env:MyBotArmReach-v1"
+"""The portable reaches: the same task on every machine and BLAS, so the crawl below is too."""
+
+CRAWLED_TO_A_THRESHOLD = 1354
+"""A reach whose optimum ends just past SHZ's threshold (1.4 mrad): the model, blind to the
+barrier until a state is past it, sends full steps deep past it, and from eq. (9) halving alone
+crawls there in steps below 0.05 (4 of its 17 iterations)."""
 
 
 def counted_trials(monkeypatch):
@@ -250,7 +253,7 @@ def counted_trials(monkeypatch):
 
 
 def test_the_step_to_the_threshold_ends_the_crawl_toward_it(monkeypatch):
-    env = gym.make(REACH_ID)
+    env = gym.make(CRAWL_ID)
     env.reset(seed=CRAWLED_TO_A_THRESHOLD)
     task = env.unwrapped.task
     trials = counted_trials(monkeypatch)
@@ -261,8 +264,8 @@ def test_the_step_to_the_threshold_ends_the_crawl_toward_it(monkeypatch):
     result = plan(task=task, preset="default", coarse_factor=None)
     assert result.converged and plain.converged
     assert result.cost == pytest.approx(plain.cost, rel=1e-7)
-    # Halving alone takes steps that shrink toward the threshold (0.25 down to 2e-3).
-    assert [round(e.step, 3) for e in plain.log[:8]][-4:] == [0.031, 0.016, 0.008, 0.002]
+    # Halving alone crawls toward the threshold in short accepted steps.
+    assert sum(e.accepted and e.step < 0.05 for e in plain.log) >= 3
     assert result.iterations <= plain.iterations - 3
     assert len(trials) <= plain_trials / 2
 
@@ -271,7 +274,7 @@ def test_no_step_is_rolled_out_twice_in_one_line_search(monkeypatch):
     """The interpolated step capped at twice an accepted step is the step rejected just before
     it (the crawl of :data:`CRAWLED_TO_A_THRESHOLD` without the step to the threshold): its
     trial is reused, not rolled out again."""
-    env = gym.make(REACH_ID)
+    env = gym.make(CRAWL_ID)
     env.reset(seed=CRAWLED_TO_A_THRESHOLD)
     trials = counted_trials(monkeypatch)
     result = plan(

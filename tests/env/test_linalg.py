@@ -1,9 +1,17 @@
-"""The compiled Cholesky routines against numpy, and their failure report."""
+"""The compiled linear algebra against numpy, and its failure reports."""
 
 import numpy as np
 import pytest
 
-from mybot_env.linalg import cholesky_factor, cholesky_solve
+from mybot_env.linalg import (
+    cholesky_factor,
+    cholesky_solve,
+    determinant,
+    dot,
+    gaussian_solve,
+    matmul,
+    norm,
+)
 
 
 def spd(n: int, seed: int) -> np.ndarray:
@@ -40,3 +48,26 @@ def test_factor_reports_an_indefinite_or_nan_matrix():
     assert not cholesky_factor(indefinite, 0.0, factor)
     assert cholesky_factor(indefinite, 1e-6, factor)  # a large enough shift makes it definite
     assert not cholesky_factor(np.full((2, 2), np.nan), 1.0, np.zeros((2, 2)))
+
+
+def test_determinant_and_gaussian_solve_match_numpy():
+    matrix = np.random.default_rng(3).normal(size=(6, 6))
+    assert determinant(matrix) == pytest.approx(np.linalg.det(matrix), rel=1e-12)
+    right = np.random.default_rng(4).normal(size=(6, 2))
+    solution = right.copy()
+    assert gaussian_solve(matrix.copy(), solution)
+    np.testing.assert_allclose(solution, np.linalg.solve(matrix, right), rtol=1e-10, atol=1e-12)
+
+
+def test_gaussian_solve_reports_a_singular_matrix():
+    singular = np.ones((3, 3))
+    assert determinant(singular) == 0.0
+    assert not gaussian_solve(singular.copy(), np.ones((3, 1)))
+
+
+def test_products_match_numpy():
+    rng = np.random.default_rng(5)
+    left, right, vector = rng.normal(size=(6, 7)), rng.normal(size=(7, 3)), rng.normal(size=7)
+    np.testing.assert_allclose(matmul(left, right), left @ right, rtol=1e-13, atol=1e-14)
+    assert dot(vector, vector) == pytest.approx(vector @ vector, rel=1e-14)
+    assert norm(vector) == pytest.approx(np.linalg.norm(vector), rel=1e-14)

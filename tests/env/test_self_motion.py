@@ -15,7 +15,12 @@ from mybot_env.inverse_kinematics import InverseKinematicsError, solve_inverse_k
 from mybot_env.kinematics import ArmKinematics, posture_error
 from mybot_env.reference import compute_reference, initial_guess
 from mybot_env.registration import PORTABLE_REACH_ENV_ID, PORTABLE_VIA_POINT_ENV_ID
-from mybot_env.self_motion import POSE_TOLERANCE, nearest_on_self_motion, null_direction
+from mybot_env.self_motion import (
+    POSE_TOLERANCE,
+    _free_joint_correction,
+    nearest_on_self_motion,
+    null_direction,
+)
 from mybot_env.task import Task
 
 
@@ -45,6 +50,65 @@ def drawn_poses(kinematics, count, seed=3):
             continue
         poses.append((q, pose, ik_seed, iterated.joint_positions))
     return poses
+
+
+def test_null_direction_is_the_svd_null_vector(kinematics):
+    """The cofactor vector spans the SVD's null space (up to its arbitrary sign), for random
+    Jacobians and the arm's."""
+    rng = np.random.default_rng(0)
+    jacobians = [rng.normal(size=(6, 7)) for _ in range(5)]
+    jacobians += [kinematics.jacobian(rng.uniform(*JOINT_RANGES.T)) for _ in range(5)]
+    for jacobian in jacobians:
+        direction = null_direction(jacobian)
+        singular = np.linalg.svd(jacobian)[2][-1]
+        np.testing.assert_allclose(direction * np.sign(direction @ singular), singular, atol=1e-12)
+        np.testing.assert_allclose(jacobian @ direction, 0.0, atol=1e-14)
+
+
+def test_straight_elbow_at_its_range_is_a_singularity_where_the_walk_stops(kinematics):
+    """At ELY = 0 with SHZ and WRZ turned alike their axes align: J has two equal columns and no
+    single null direction, so null_direction refuses it and the walk stays where it starts."""
+    q = np.array([0.25, 0.43, 0.03, 0.0, 0.03, -0.08, 0.1])
+    pose = kinematics.pose(q)
+    with pytest.raises(ValueError, match="rank deficient"):
+        null_direction(kinematics.jacobian(q))
+    walked, steps = nearest_on_self_motion(kinematics, pose, q, np.zeros(7), JOINT_RANGES)
+    np.testing.assert_array_equal(walked, q)
+    assert steps == 0
+    with pytest.raises(ValueError, match=r"m x \(m \+ 1\) Jacobian"):
+        null_direction(np.ones((6, 6)))
+
+
+def _lstsq_correction(jacobian, error, q, lower, upper):
+    """The least-squares correction on the free joints as numpy's lstsq gives it (SVD): a joint
+    at a range that the correction pushes further out is held, until none is."""
+    free = np.ones(len(q), dtype=bool)
+    while True:
+        correction = np.zeros(len(q))
+        correction[free] = np.linalg.lstsq(jacobian[:, free], error, rcond=None)[0]
+        pushing = ((q <= lower) & (correction < 0)) | ((q >= upper) & (correction > 0))
+        if not pushing.any():
+            return correction, free.sum()
+        free &= ~pushing
+
+
+def test_free_joint_correction_is_numpys_least_squares():
+    """Minimum-norm with 6 and 7 free joints, least squares with fewer: numpy's lstsq to
+    round-off, holding the joints at a range that the correction pushes out."""
+    rng = np.random.default_rng(4)
+    lower, upper = np.full(7, -1.0), np.full(7, 1.0)
+    free_counts = set()
+    for trial in range(40):
+        jacobian, error = rng.normal(size=(6, 7)), rng.normal(size=6)
+        q = rng.uniform(-0.5, 0.5, 7)
+        at_range = rng.choice(7, size=trial % 5, replace=False)
+        q[at_range] = np.where(rng.random(len(at_range)) < 0.5, lower[at_range], upper[at_range])
+        expected, free = _lstsq_correction(jacobian, error, q, lower, upper)
+        correction = np.empty(7)
+        assert _free_joint_correction(jacobian, error, q, lower, upper, correction)
+        np.testing.assert_allclose(correction, expected, rtol=0, atol=1e-11)
+        free_counts.add(int(free))
+    assert {7, 6} <= free_counts and min(free_counts) < 6
 
 
 def test_walk_from_two_points_of_one_self_motion_ends_at_one_posture(kinematics):
@@ -118,7 +182,8 @@ def test_v1_observation_names_the_reference_the_env_tracks():
 SEEDS_THAT_MOVE_ON_V0 = (200_000, 200_002, 200_032)
 """Test reaches whose v0 start posture moved by 0.2 rad and more between OpenBLAS's default
 and its Nehalem kernels on an AMD EPYC (AVX2), as it did between that machine and an
-AVX-512 one."""
+AVX-512 one, while eq. (3)'s iteration ran through BLAS: their IK presses against the joint
+ranges, where its end point moves with any round-off."""
 
 _RESET_DIGEST = """
 import json, sys, gymnasium as gym, mybot_env
