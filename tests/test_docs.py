@@ -39,11 +39,17 @@ CHECKED_BLOCKS = {
 """The blocks of docs/results.md that the tests below check."""
 MARKER = re.compile(r"^<!-- ([\w:-]+) -->$", re.MULTILINE)
 
-PYTHON_FILES = sorted(
-    path
-    for path in ROOT.rglob("*.py")
-    if not {".venv", "build", "results", "runs"} & set(path.relative_to(ROOT).parts)
-)
+
+def _ours(path: Path) -> bool:
+    """Whether ``path`` is the project's own: outside virtual environments (``.venv``,
+    ``.venv-peers``, ...) and build or run outputs."""
+    parts = path.relative_to(ROOT).parts
+    return not ({"build", "results", "runs"} & set(parts)) and not any(
+        part.startswith(".venv") for part in parts
+    )
+
+
+PYTHON_FILES = sorted(path for path in ROOT.rglob("*.py") if _ours(path))
 
 
 @pytest.fixture(scope="module")
@@ -269,7 +275,7 @@ def _exists(candidate: str, folder: Path) -> bool:
 
 
 def test_every_path_named_in_the_readme_docs_or_a_docstring_exists():
-    names = {path.name for path in ROOT.rglob("*.py") if ".venv" not in path.parts}
+    names = {path.name for path in ROOT.rglob("*.py") if _ours(path)}
     missing = []
     for path, text in _texts():
         source = path.relative_to(ROOT)
@@ -436,11 +442,17 @@ def test_results_prose_quotes_the_robustness_study():
     learned = ", ".join(success("learned", level) for level in (0.05, 0.1)) + " and "
     assert f"({learned}{success('learned', 0.2)})" in text
     assert round(100 * (rows["learned", 0.0]["mean_ratio"] - 1)) == 10
-    for level in (0.05, 0.1, 0.2):  # MPC: the law's success, ratios within 1 %
-        mpc, law = rows["mpc", level], rows["closed_loop", level]
-        assert mpc["success_rate"] == law["success_rate"]
+    compute = []
+    for level in (0.05, 0.1, 0.2):  # MPC: the law's success but where the text says, ratios
+        mpc, law = rows["mpc", level], rows["closed_loop", level]  # within 1 %
+        if mpc["success_rate"] != law["success_rate"]:
+            assert (
+                f"{success('mpc', level)} against {success('closed_loop', level)} at "
+                f"{100 * level:.0f} %" in text
+            )
         assert abs(mpc["mean_ratio"] / law["mean_ratio"] - 1) < 0.01
-        assert 4 < mpc["step_seconds"] / law["step_seconds"] < 6  # "four to six times"
+        compute.append(mpc["step_seconds"] / law["step_seconds"])
+    assert f"at {min(compute):.1f} to {max(compute):.1f} times its compute" in text
     short = [
         sum(u["oracle"]["status"] not in CONVERGED for u in record["units"]
             if u["level"] == level)
