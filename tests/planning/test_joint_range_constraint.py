@@ -3,6 +3,8 @@ stay inside every range where the barrier alone lets them leave one."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -17,11 +19,16 @@ from mybot.planning.joint_range_constraint import (
 )
 from mybot.planning.plan import plan
 from mybot_env.arm_parameters import JOINT_RANGES
+from mybot_env.cost import TrackingCost, trajectory_cost
+from mybot_env.dynamics import rollout
+from mybot_env.kinematics import ArmKinematics
+from mybot_env.reference import compute_reference
 from mybot_env.task import Task
 
-START_ON_A_LIMIT = 7146
-"""A reach of ``MyBotArmReach-v1`` that starts with ELY exactly on its limit (0): the barrier
-alone lets its plan ride past it by millimetres."""
+WITHOUT_BARRIER = 7038
+"""A reach of ``MyBotArmReach-v1`` whose plan, with the cost's barrier off
+(``joint_range_weight=0``), leaves a joint range by about 1 cm and stops there: MuJoCo's limit
+force is the only thing between it and the range's end."""
 
 
 @pytest.fixture(scope="module")
@@ -77,31 +84,28 @@ def test_the_clearance_ramps_from_the_start():
     np.testing.assert_array_equal(lower, -1 + clearance * np.ones(7))
 
 
-@pytest.fixture(scope="module")
-def start_on_a_limit():
+def test_without_the_barrier_the_plan_is_held_inside_every_range():
+    """With the barrier off, the solve alone leaves a range by millimetres and stops there
+    (MuJoCo's limit makes the step non-smooth); the hard ranges hold every state inside to
+    1e-6 rad, converged, and its J is the eq. (7) cost of an independent rollout of its
+    controls."""
     env = gym.make("MyBotArmReach-v1")
-    env.reset(seed=START_ON_A_LIMIT)
-    yield env
-    env.close()
-
-
-def test_a_plan_that_rides_the_barrier_is_held_inside_every_range(start_on_a_limit):
-    """The barrier alone leaves ELY's range by over 1 mrad; the hard ranges keep every state
-    inside to 1e-6 rad, converged, no dearer, and the env's return of the plan's controls is
-    minus its J."""
-    unwrapped = start_on_a_limit.unwrapped
-    task, reference = unwrapped.task, unwrapped.reference
-    lower, upper = model_ranges(unwrapped.model, reference.states[0, :7])
+    env.reset(seed=WITHOUT_BARRIER)
+    model = env.unwrapped.model
+    task = replace(env.unwrapped.task, joint_range_weight=0.0)
+    reference = compute_reference(model, task)
+    lower, upper = model_ranges(model, reference.states[0, :7])
     soft = plan(task, reference=reference, joint_ranges="soft")
     hard = plan(task, reference=reference)
-    assert range_excursion(soft.X[1:, :7], lower, upper) > 1e-3
+    assert range_excursion(soft.X[1:, :7], lower, upper) > 1e-3 and not soft.converged
     assert range_excursion(hard.X[1:, :7], lower, upper) <= 1e-6
     assert hard.converged
-    assert hard.cost <= soft.cost * (1 + 1e-3)
-    env = start_on_a_limit
-    env.reset(seed=START_ON_A_LIMIT)
-    episode_return = sum(env.step(unwrapped.action_from_torque_rate(u))[1] for u in hard.U)
-    assert abs(-episode_return - hard.cost) <= 1e-9 * hard.cost
+    states = rollout(model, reference.states[0], hard.U)
+    np.testing.assert_array_equal(states, hard.X)
+    cost = trajectory_cost(
+        TrackingCost.for_reference(reference), ArmKinematics(model), states, hard.U
+    )
+    assert abs(cost.total - hard.cost) <= 1e-12 * hard.cost
 
 
 def test_a_plan_inside_the_ranges_is_returned_as_solved():
