@@ -25,10 +25,10 @@ from mybot_env.kinematics import ArmKinematics
 from mybot_env.reference import compute_reference
 from mybot_env.task import Task
 
-WITHOUT_BARRIER = 7038
-"""A reach of ``MyBotArmReach-v1`` whose plan, with the cost's barrier off
-(``joint_range_weight=0``), leaves a joint range by about 1 cm and stops there: MuJoCo's limit
-force is the only thing between it and the range's end."""
+WITHOUT_BARRIER = (7033, 7038)
+"""Reaches of ``MyBotArmReach-v1`` whose plans, with the cost's barrier off
+(``joint_range_weight=0``), leave a joint range by about 1 cm and stop there: MuJoCo's limit
+force is the only thing between them and the range's end."""
 
 
 @pytest.fixture(scope="module")
@@ -84,13 +84,14 @@ def test_the_clearance_ramps_from_the_start():
     np.testing.assert_array_equal(lower, -1 + clearance * np.ones(7))
 
 
-def test_without_the_barrier_the_plan_is_held_inside_every_range():
+@pytest.mark.parametrize("seed", WITHOUT_BARRIER)
+def test_without_the_barrier_the_plan_is_held_inside_every_range(seed):
     """With the barrier off, the solve alone leaves a range by millimetres and stops there
     (MuJoCo's limit makes the step non-smooth); the hard ranges hold every state inside to
     1e-6 rad, converged, and its J is the eq. (7) cost of an independent rollout of its
     controls."""
     env = gym.make("MyBotArmReach-v1")
-    env.reset(seed=WITHOUT_BARRIER)
+    env.reset(seed=seed)
     model = env.unwrapped.model
     task = replace(env.unwrapped.task, joint_range_weight=0.0)
     reference = compute_reference(model, task)
