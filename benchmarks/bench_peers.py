@@ -111,6 +111,7 @@ from tqdm import tqdm
 import mybot_env  # noqa: F401  (registers the ids)
 from mybot.agents.atomic_files import write_text
 from mybot.planning.analytic_derivatives import AnalyticRK4Provider
+from mybot.planning.joint_range_constraint import range_excursion
 from mybot.planning.plan import plan
 from mybot.planning.problem import MyBotProblem
 from mybot_env.arm_parameters import (
@@ -402,9 +403,7 @@ def torque_replay(
 
 def range_violation(positions: np.ndarray) -> float:
     """max over rows and joints of how far q (T, 7) lies outside its range (rad; 0 inside)."""
-    below = JOINT_RANGES[:, 0] - positions
-    above = positions - JOINT_RANGES[:, 1]
-    return float(max(0.0, np.max(below), np.max(above)))
+    return range_excursion(positions, JOINT_RANGES[:, 0], JOINT_RANGES[:, 1])
 
 
 def solve_reach(

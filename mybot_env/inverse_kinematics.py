@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from mybot_env.kinematics import ArmKinematics, posture_error
-from mybot_env.linalg import cholesky_factor, cholesky_solve, norm
+from mybot_env.linalg import minimum_norm_step, norm
 from mybot_env.self_motion import nearest_on_self_motion
 
 
@@ -139,26 +139,12 @@ def posture_error_norm(error: np.ndarray) -> float:
 def _damped_least_squares_step(jacobian, error, damping_squared, lower, upper, q):
     """One step of eq. (3) in place: q <- clip(q + J^T (J J^T + lambda^2 I)^-1 Delta p, lower,
     upper), with J = ``jacobian`` (6, n), Delta p = ``error`` (6,) and lambda^2 =
-    ``damping_squared``. J J^T (its lower triangle) and J^T x are summed in index order and the
-    system is solved by :func:`mybot_env.linalg.cholesky_factor` and ``cholesky_solve``. Returns
-    False, with q untouched, where J J^T + lambda^2 I is not positive definite."""
-    rows, n = jacobian.shape
-    normal = np.empty((rows, rows))
-    for i in range(rows):
-        for j in range(i + 1):
-            value = 0.0
-            for k in range(n):
-                value += jacobian[i, k] * jacobian[j, k]
-            normal[i, j] = value
-    factor = np.zeros((rows, rows))
-    if not cholesky_factor(normal, damping_squared, factor):
+    ``damping_squared``, by :func:`mybot_env.linalg.minimum_norm_step`. Returns False, with q
+    untouched, where J J^T + lambda^2 I is not positive definite."""
+    n = jacobian.shape[1]
+    step = np.empty(n)
+    if not minimum_norm_step(jacobian, error, damping_squared, np.arange(n), step):
         return False
-    solution = np.empty((1, rows))
-    solution[0] = error
-    cholesky_solve(factor, solution)
     for k in range(n):
-        step = 0.0
-        for i in range(rows):
-            step += jacobian[i, k] * solution[0, i]
-        q[k] = min(max(q[k] + step, lower[k]), upper[k])
+        q[k] = min(max(q[k] + step[k], lower[k]), upper[k])
     return True

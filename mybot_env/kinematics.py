@@ -31,6 +31,7 @@ import numpy as np
 
 from mybot_env.chain import serial_chain, site_offset
 from mybot_env.frames import TrajectoryFrames, trajectory_frames
+from mybot_env.linalg import matmul
 from mybot_env.model import END_EFFECTOR_SITE
 
 
@@ -92,32 +93,16 @@ def euler_rate_matrix(angles: np.ndarray) -> np.ndarray:
 def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle, base frame) that turns ``current`` into ``target``.
 
-    The relative rotation ``target @ current.T`` is an explicit compiled product
-    (:func:`_relative_rotation`), so its round-off does not depend on the BLAS kernel the CPU
+    The relative rotation ``target @ current.T`` is the compiled product
+    :func:`mybot_env.linalg.matmul`, so its round-off does not depend on the BLAS kernel the CPU
     selects; MuJoCo's C functions then turn it into a quaternion and a rotation vector.
     """
     quat = np.empty(4)
-    relative = _relative_rotation(
-        np.ascontiguousarray(target, dtype=float), np.ascontiguousarray(current, dtype=float)
-    )
-    mujoco.mju_mat2Quat(quat, relative)
+    relative = matmul(np.asarray(target, dtype=float), np.asarray(current, dtype=float).T)
+    mujoco.mju_mat2Quat(quat, relative.ravel())
     error = np.empty(3)
     mujoco.mju_quat2Vel(error, quat, 1.0)
     return error
-
-
-@numba.njit(cache=True)
-def _relative_rotation(target, current):
-    """target @ current.T of two (3, 3) matrices, row-major as (9,): entry (i, j) is
-    sum_k target[i, k] current[j, k], summed in the order k = 0, 1, 2."""
-    product = np.empty(9)
-    for i in range(3):
-        for j in range(3):
-            value = target[i, 0] * current[j, 0]
-            value += target[i, 1] * current[j, 1]
-            value += target[i, 2] * current[j, 2]
-            product[3 * i + j] = value
-    return product
 
 
 def posture_error(kinematics: ArmKinematics, q: np.ndarray, target_pose: np.ndarray) -> np.ndarray:

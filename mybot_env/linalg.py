@@ -10,6 +10,9 @@ of eq. (6) is factored with mu = 0. :func:`cholesky_solve` then overwrites each 
 (L L^T)^-1 x (forward, then backward substitution). Both read only the lower triangles of their
 inputs and accept any array layout (views included).
 
+:func:`minimum_norm_step` solves J_c x = e for the least-norm x on some columns c of a wide J
+(J_c^T (J_c J_c^T + mu 1)^-1 e: eq. (3)'s damped step, and Gauss-Newton's for mu = 0).
+
 For a general square A, :func:`determinant` and :func:`gaussian_solve` run Gaussian elimination
 with partial pivoting (P A = L U; det A = sign(P) prod_i U_ii). :func:`matmul`, :func:`dot` and
 :func:`norm` sum their products in index order.
@@ -57,6 +60,37 @@ def cholesky_solve(factor: np.ndarray, rows: np.ndarray) -> None:
             for k in range(i + 1, n):
                 value -= factor[k, i] * rows[row, k]
             rows[row, i] = value / factor[i, i]
+
+
+@numba.njit(cache=True)
+def minimum_norm_step(
+    jacobian: np.ndarray, error: np.ndarray, shift: float, columns: np.ndarray, step: np.ndarray
+) -> bool:
+    """``step[columns]`` <- J_c^T (J_c J_c^T + ``shift`` 1)^-1 ``error``, J_c the ``columns`` of
+    ``jacobian`` (m, n), with J_c J_c^T (its lower triangle) and J_c^T x summed in index order
+    and the system solved by :func:`cholesky_factor` and :func:`cholesky_solve`; the other
+    entries of ``step`` are not touched. Returns False, with ``step`` untouched, where
+    J_c J_c^T + shift 1 is not positive definite."""
+    rows = jacobian.shape[0]
+    normal = np.empty((rows, rows))
+    for i in range(rows):
+        for j in range(i + 1):
+            value = 0.0
+            for k in columns:
+                value += jacobian[i, k] * jacobian[j, k]
+            normal[i, j] = value
+    factor = np.zeros((rows, rows))
+    if not cholesky_factor(normal, shift, factor):
+        return False
+    solution = np.empty((1, rows))
+    solution[0] = error
+    cholesky_solve(factor, solution)
+    for k in columns:
+        value = 0.0
+        for i in range(rows):
+            value += jacobian[i, k] * solution[0, i]
+        step[k] = value
+    return True
 
 
 @numba.njit(cache=True)

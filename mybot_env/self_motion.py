@@ -30,7 +30,14 @@ import numba
 import numpy as np
 
 from mybot_env.kinematics import ArmKinematics, posture_error
-from mybot_env.linalg import cholesky_factor, cholesky_solve, determinant, dot, norm
+from mybot_env.linalg import (
+    cholesky_factor,
+    cholesky_solve,
+    determinant,
+    dot,
+    minimum_norm_step,
+    norm,
+)
 
 MAX_STEP = 0.2
 """Largest move (rad) along the self-motion per step, so each return to the pose is short."""
@@ -231,11 +238,12 @@ def _free_joint_correction(
 ) -> bool:
     """``correction`` (n,) <- the least-squares solution x of J_f x = e on the free joints f
     (zero on the others), J = ``jacobian`` (m, n), e = ``error`` (m,): the minimum-norm
-    J_f^T (J_f J_f^T)^-1 e where at least m joints are free (J_f of full row rank), else
-    (J_f^T J_f)^-1 J_f^T e, each by :func:`mybot_env.linalg.cholesky_factor` and
-    ``cholesky_solve``. A joint leaves f where it sits at its range (``lower``, ``upper``) and
-    x would push it further out; x is solved again until none does. Returns False where a
-    normal matrix is not positive definite (J_f rank deficient, or not finite)."""
+    J_f^T (J_f J_f^T)^-1 e where at least m joints are free (J_f of full row rank;
+    :func:`mybot_env.linalg.minimum_norm_step`), else (J_f^T J_f)^-1 J_f^T e by
+    :func:`mybot_env.linalg.cholesky_factor` and ``cholesky_solve``. A joint leaves f where it
+    sits at its range (``lower``, ``upper``) and x would push it further out; x is solved again
+    until none does. Returns False where a normal matrix is not positive definite (J_f rank
+    deficient, or not finite)."""
     rows, n = jacobian.shape
     free = np.ones(n, dtype=np.bool_)
     while True:
@@ -243,14 +251,8 @@ def _free_joint_correction(
         m = len(joints)
         correction[:] = 0.0
         if m >= rows:
-            normal, solution = np.empty((rows, rows)), np.empty((1, rows))
-            for i in range(rows):
-                for j in range(i + 1):
-                    value = 0.0
-                    for k in joints:
-                        value += jacobian[i, k] * jacobian[j, k]
-                    normal[i, j] = value
-                solution[0, i] = error[i]
+            if not minimum_norm_step(jacobian, error, 0.0, joints, correction):
+                return False
         else:
             normal, solution = np.empty((m, m)), np.empty((1, m))
             for a in range(m):
@@ -263,17 +265,10 @@ def _free_joint_correction(
                 for i in range(rows):
                     value += jacobian[i, joints[a]] * error[i]
                 solution[0, a] = value
-        factor = np.zeros(normal.shape)
-        if not cholesky_factor(normal, 0.0, factor):
-            return False
-        cholesky_solve(factor, solution)
-        if m >= rows:
-            for k in joints:
-                value = 0.0
-                for i in range(rows):
-                    value += jacobian[i, k] * solution[0, i]
-                correction[k] = value
-        else:
+            factor = np.zeros((m, m))
+            if not cholesky_factor(normal, 0.0, factor):
+                return False
+            cholesky_solve(factor, solution)
             for a in range(m):
                 correction[joints[a]] = solution[0, a]
         pushing = False
